@@ -1,0 +1,1 @@
+"""Built-in scenes: factory functions registered with :func:`sim.register_scene`, plus YAML files."""

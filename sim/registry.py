@@ -1,0 +1,73 @@
+"""Registry of built-in scenes: factory functions taking an explicit seed (dm_control style).
+
+Factories live in the top-level ``scenes`` package (``scenes/*.py``); scene YAML files in that
+folder register themselves by file stem. ``load_scene`` also accepts a path to any scene YAML.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from .errors import ConfigError
+from .scene import Scene
+
+SceneFactory = Callable[[int], Scene]
+
+
+@dataclass(frozen=True)
+class SceneEntry:
+    name: str
+    factory: SceneFactory
+    description: str
+
+
+_SCENES: dict[str, SceneEntry] = {}
+
+
+def register_scene(name: str, description: str = "") -> Callable[[SceneFactory], SceneFactory]:
+    """Decorator: register ``fn(seed) -> Scene`` as a built-in scene."""
+    def deco(fn: SceneFactory) -> SceneFactory:
+        _SCENES[name] = SceneEntry(name, fn, description or (fn.__doc__ or "").strip().split("\n")[0])
+        return fn
+    return deco
+
+
+def scenes_dir() -> Path:
+    here = Path(__file__).resolve().parent.parent / "scenes"
+    if here.is_dir():
+        return here
+    import importlib.resources
+    return Path(str(importlib.resources.files("scenes")))
+
+
+def _discover() -> dict[str, SceneEntry]:
+    import scenes  # noqa: F401  (registers the factories)
+    from .scenefile import load_scene_file
+
+    for f in sorted(scenes_dir().glob("*.yaml")):
+        if f.stem not in _SCENES:
+            _SCENES[f.stem] = SceneEntry(f.stem, (lambda seed, f=f: load_scene_file(f, seed)),
+                                         f"scene file {f.name}")
+    return _SCENES
+
+
+def list_scenes() -> dict[str, str]:
+    """Built-in scene names -> one-line descriptions."""
+    return {k: v.description for k, v in sorted(_discover().items())}
+
+
+def load_scene(name_or_path: str | Path, seed: int = 0) -> Scene:
+    """A built-in scene by name (``town``, ``office``, ``factory``, ``park``, ...) or a scene YAML path."""
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ConfigError(None, "seed", f"expected an integer, got {seed!r}")
+    s = str(name_or_path)
+    if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
+        from .scenefile import load_scene_file
+        return load_scene_file(s, seed)
+    reg = _discover()
+    if s not in reg:
+        raise ConfigError(None, "scene", f"unknown scene '{s}' (built-in: {', '.join(sorted(reg))}; or give a .yaml path)")
+    scene = reg[s].factory(seed)
+    scene.seed = seed
+    return scene
