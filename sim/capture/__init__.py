@@ -1,0 +1,1 @@
+"""Capture: turning sensors into sequences of poses and frames."""

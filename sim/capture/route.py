@@ -1,0 +1,54 @@
+"""Poses along a route polyline (a minimal drive; the vehicle model builds on this)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ConfigError
+
+
+def resample_route(points: np.ndarray, spacing: float, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``spacing`` metres along a polyline and the unit tangent at each.
+
+    Returns ((M, 3) positions, (M, 3) tangents). ``closed`` joins the last point to the first.
+    """
+    p = np.asarray(points, float)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
+        raise ConfigError(None, "route", "expected an (N, 3) polyline with N >= 2")
+    if not spacing > 0:
+        raise ConfigError(None, "spacing", f"expected > 0, got {spacing}")
+    if closed:
+        p = np.vstack([p, p[:1]])
+    seg = np.diff(p, axis=0)
+    L = np.linalg.norm(seg, axis=1)
+    keep = L > 1e-9
+    p = np.vstack([p[:1], p[1:][keep]])
+    seg, L = seg[keep], L[keep]
+    s = np.concatenate([[0.0], np.cumsum(L)])
+    total = s[-1]
+    q = np.arange(0.0, total - (1e-9 if closed else -1e-9), spacing)
+    k = np.clip(np.searchsorted(s, q, side="right") - 1, 0, len(seg) - 1)
+    f = ((q - s[k]) / L[k])[:, None]
+    pos = p[k] + f * seg[k]
+    tan = seg[k] / L[k][:, None]
+    return pos, tan
+
+
+def poses_along_route(points: np.ndarray, spacing: float, height: float, *, closed: bool = True,
+                      lateral_offset: float = 0.0, start: float = 0.0, count: int | None = None) -> np.ndarray:
+    """(M, 4, 4) world_from_sensor poses every ``spacing`` m along a route, x along the tangent,
+    z up, ``height`` m above the route and ``lateral_offset`` m to the left (negative = right)."""
+    pos, tan = resample_route(points, spacing, closed)
+    if start:
+        shift = int(round(start / spacing))
+        pos, tan = np.roll(pos, -shift, axis=0), np.roll(tan, -shift, axis=0)
+    if count is not None:
+        pos, tan = pos[:count], tan[:count]
+    yaw = np.arctan2(tan[:, 1], tan[:, 0])
+    T = np.tile(np.eye(4), (len(pos), 1, 1))
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, :3, 3] = pos
+    T[:, 0, 3] += -s * lateral_offset
+    T[:, 1, 3] += c * lateral_offset
+    T[:, 2, 3] += height
+    return T

@@ -1,0 +1,248 @@
+"""The ``simgen`` command line: parse arguments, call a library function, print a short result.
+
+User errors (bad files, fields, arguments) exit with status 2 and one line on stderr,
+``simgen: error: ...``, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import ConfigError, SimgenError
+
+
+def _pose_arg(text: str):
+    """``x,y,z,yaw_deg`` -> 4x4 world_from_sensor."""
+    import numpy as np
+
+    from .transforms import pose_matrix
+
+    try:
+        v = [float(t) for t in text.split(",")]
+    except ValueError:
+        raise ConfigError(None, "--pose", f"expected x,y,z,yaw_deg numbers, got '{text}'") from None
+    if len(v) not in (3, 4, 6):
+        raise ConfigError(None, "--pose", f"expected x,y,z[,yaw_deg] or x,y,z,roll,pitch,yaw (deg), got '{text}'")
+    if not all(np.isfinite(v)):
+        raise ConfigError(None, "--pose", f"pose contains NaN or infinity: '{text}'")
+    rpy = (0.0, 0.0, v[3]) if len(v) == 4 else (tuple(v[3:6]) if len(v) == 6 else (0.0, 0.0, 0.0))
+    return pose_matrix(v[:3], rpy)
+
+
+def _lidar_spec(args):
+    from .sensors import lidar_preset, load_lidar_yaml
+
+    s = args.sensor
+    if s.endswith((".yaml", ".yml")) or Path(s).is_file():
+        return load_lidar_yaml(s)
+    opts = {}
+    if getattr(args, "columns", None):
+        opts["columns"] = args.columns
+    if getattr(args, "resolution", None):
+        opts["resolution_deg"] = args.resolution
+    return lidar_preset(s, noise=bool(getattr(args, "noise", False)), **opts)
+
+
+def default_sensor_pose(scene, height: float = 1.8):
+    """A pose on the scene's first route (or the origin), heading along it."""
+    import numpy as np
+
+    from .capture.route import poses_along_route
+
+    if scene.routes:
+        route = next(iter(scene.routes.values()))
+        return poses_along_route(route, 1.0, height, count=1)[0]
+    T = np.eye(4)
+    T[2, 3] = height
+    return T
+
+
+# -- commands -----------------------------------------------------------------------------------
+def cmd_scenes(args) -> int:
+    from .registry import list_scenes
+
+    for name, desc in list_scenes().items():
+        print(f"{name:12s} {desc}")
+    return 0
+
+
+def cmd_scene_show(args) -> int:
+    from .registry import load_scene
+
+    scene = load_scene(args.name, args.seed)
+    s = scene.summary()
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    print(f"scene {s['name']} (seed {s['seed']}): {s['objects']} objects, {s['triangles']} triangles")
+    print(f"bounds: {s['bounds_min']} .. {s['bounds_max']} m")
+    for k, v in s["routes"].items():
+        print(f"route {k}: {v} m")
+    print("layers:")
+    for l in s["layers"]:
+        if l["triangles"] or args.all_layers:
+            print(f"  {l['id']:3d} {l['name']:14s} rgb{tuple(l['color'])}  {l['triangles']} triangles")
+    print("prefabs:")
+    for p in s["prefabs"]:
+        if p["instances"] or args.all_prefabs:
+            print(f"  {p['name']:22s} {p['instances']:5d} instances  {p['parts']} parts  {p['triangles']} triangles each")
+    return 0
+
+
+def cmd_scene_export(args) -> int:
+    from .io.mesh_export import export_scene_mesh
+    from .registry import load_scene
+
+    scene = load_scene(args.name, args.seed)
+    export_scene_mesh(scene, args.out)
+    print(f"wrote {args.out} ({scene.world_mesh().n_faces} triangles)")
+    return 0
+
+
+def cmd_sensors(args) -> int:
+    from .sensors.presets import LIDAR_PRESETS
+
+    for name, p in LIDAR_PRESETS.items():
+        spec = p.make(**{k: v[0] for k, v in p.options.items()})
+        opts = ", ".join(f"{k} in {list(v)}" for k, v in p.options.items())
+        print(f"{name:12s} {spec.rows:3d} x {spec.columns:<5d} {spec.min_range}-{spec.max_range} m  "
+              f"{p.description}  [{opts}]")
+        if args.sources:
+            print(f"{'':12s} source: {spec.source}")
+    try:
+        from .sensors.camera import CAMERA_PRESETS
+    except ImportError:
+        return 0
+    for name in CAMERA_PRESETS:
+        print(f"{name:12s} camera")
+    return 0
+
+
+def cmd_lidar(args) -> int:
+    import numpy as np
+
+    from .io.lidar_export import write_scan
+    from .registry import load_scene
+
+    scene = load_scene(args.scene, args.seed)
+    spec = _lidar_spec(args)
+    pose = _pose_arg(args.pose) if args.pose else default_sensor_pose(scene, args.height)
+    scans = spec.cast(scene, pose[None], seed=args.seed, backend=args.backend)
+    out = Path(args.out)
+    write_scan(scans, 0, out, scene=scene, seed=args.seed)
+    hits = float(scans.hit[0].mean())
+    print(f"wrote {out}: {spec.name} {spec.rows}x{spec.columns}, {hits:.1%} returns, "
+          f"range {float(scans.range[0][scans.hit[0]].min()) if hits else 0:.2f}-"
+          f"{float(scans.range[0].max()):.2f} m")
+    return 0
+
+
+def cmd_golden(args) -> int:
+    from .golden import update_goldens
+
+    update_goldens()
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .render_cli import run_render
+
+    return run_render(args)
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    run_demo(out=Path(args.out), frames=args.frames, seed=args.seed, spacing=args.spacing,
+             camera=args.camera, lidar=args.sensor, columns=args.columns)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    ap = argparse.ArgumentParser(prog="simgen", description="Simulated LiDAR and camera data with perfect ground truth.")
+    ap.add_argument("--version", action="version", version=f"simgen {__version__}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("scenes", help="list built-in scenes")
+    p.set_defaults(fn=cmd_scenes)
+
+    p = sub.add_parser("scene", help="inspect or export a scene")
+    ss = p.add_subparsers(dest="scene_cmd", required=True, metavar="ACTION")
+    q = ss.add_parser("show", help="layers, prefabs, object and triangle counts")
+    q.add_argument("name", help="built-in scene name or scene YAML path")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--json", action="store_true", help="print the summary as JSON")
+    q.add_argument("--all-layers", action="store_true", help="also list layers with no triangles")
+    q.add_argument("--all-prefabs", action="store_true", help="also list prefabs with no instances")
+    q.set_defaults(fn=cmd_scene_show)
+    q = ss.add_parser("export", help="write the world-frame mesh with per-face layer and instance ids")
+    q.add_argument("name")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--out", required=True, help="FILE.ply | FILE.obj | FILE.glb")
+    q.set_defaults(fn=cmd_scene_export)
+
+    p = sub.add_parser("sensors", help="list sensor presets")
+    p.add_argument("--sources", action="store_true", help="print the source of every preset's numbers")
+    p.set_defaults(fn=cmd_sensors)
+
+    p = sub.add_parser("lidar", help="cast one LiDAR scan and export panoramas and point clouds")
+    p.add_argument("--scene", default="town")
+    p.add_argument("--sensor", default="os1-128", help="preset name or custom sensor YAML")
+    p.add_argument("--columns", type=int, help="columns per sweep (preset option)")
+    p.add_argument("--resolution", type=float, help="angular resolution in degrees (2D scanners)")
+    p.add_argument("--pose", help="x,y,z,yaw_deg in the world frame (default: on the scene's route)")
+    p.add_argument("--height", type=float, default=1.8, help="sensor height above the route for the default pose (m)")
+    p.add_argument("--noise", action="store_true", help="enable the preset's realistic noise model")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
+    p.add_argument("--out", required=True)
+    p.set_defaults(fn=cmd_lidar)
+
+    p = sub.add_parser("render", help="render camera RGB, segmentation and depth with MuJoCo")
+    p.add_argument("--scene", default="town")
+    p.add_argument("--camera", default="rgb-960x540")
+    p.add_argument("--pose", help="x,y,z,yaw_deg (default: on the scene's route)")
+    p.add_argument("--height", type=float, default=1.5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--appearance-seed", type=int, default=None, help="lighting/colour variation seed")
+    p.add_argument("--binary-class", default=None, help="also write a binary mask for this layer/group (e.g. tree)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(fn=cmd_render)
+
+    p = sub.add_parser("golden", help="golden panoramas for the regression tests")
+    p.add_argument("action", choices=["update"])
+    p.set_defaults(fn=cmd_golden)
+
+    p = sub.add_parser("demo", help="the built-in town, a short drive: LiDAR panoramas, camera RGB/segmentation, a preview")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--frames", type=int, default=8)
+    p.add_argument("--spacing", type=float, default=10.0, help="metres between frames")
+    p.add_argument("--sensor", default="os1-128")
+    p.add_argument("--columns", type=int, default=1024)
+    p.add_argument("--camera", default="rgb-640x480")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(fn=cmd_demo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except SimgenError as e:
+        print(f"simgen: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("simgen: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
