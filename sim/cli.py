@@ -121,15 +121,16 @@ def cmd_sensors(args) -> int:
 
 
 def cmd_lidar(args) -> int:
-    import numpy as np
-
-    from .io.lidar_export import write_scan
     from .registry import load_scene
 
-    scene = load_scene(args.scene, args.seed)
     spec = _lidar_spec(args)
-    pose = _pose_arg(args.pose) if args.pose else default_sensor_pose(scene, args.height)
+    pose = _pose_arg(args.pose) if args.pose else None
+    scene = load_scene(args.scene, args.seed)
+    if pose is None:
+        pose = default_sensor_pose(scene, args.height)
     scans = spec.cast(scene, pose[None], seed=args.seed, backend=args.backend)
+    from .io.lidar_export import write_scan
+
     out = Path(args.out)
     write_scan(scans, 0, out, scene=scene, seed=args.seed)
     hits = float(scans.hit[0].mean())

@@ -1,0 +1,81 @@
+"""CLI: bad input exits 2 with one clear line naming the file/field, no traceback."""
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+
+def simgen(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "sim.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def assert_one_line_error(r, *needles):
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    err = r.stderr.strip()
+    assert "Traceback" not in r.stderr
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("simgen: error: "), err
+    for n in needles:
+        assert n in err, (n, err)
+
+
+def scene_file(tmp_path, body):
+    p = tmp_path / "s.yaml"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+def test_unknown_layer(tmp_path):
+    p = scene_file(tmp_path, """
+        library: none
+        prefabs: {a: {generator: box, layer: lava}}
+    """)
+    assert_one_line_error(simgen("scene", "show", p), str(p), "prefabs.a.layer", "unknown layer 'lava'")
+
+
+def test_missing_mesh_file(tmp_path):
+    p = scene_file(tmp_path, """
+        library: none
+        prefabs: {a: {mesh: meshes/gone.obj}}
+    """)
+    assert_one_line_error(simgen("scene", "show", p), str(p), "prefabs.a.mesh", "gone.obj")
+
+
+def test_malformed_yaml(tmp_path):
+    p = scene_file(tmp_path, "library: none\nprefabs: {a: [1, 2\n")
+    assert_one_line_error(simgen("scene", "show", p), str(p), "malformed YAML", "line")
+
+
+def test_nan_pose_in_scene_file(tmp_path):
+    p = scene_file(tmp_path, """
+        library: none
+        prefabs: {a: {generator: box}}
+        instances: [{prefab: a, position: [0, .nan, 0]}]
+    """)
+    assert_one_line_error(simgen("scene", "show", p), str(p), "instances[0].position", "NaN")
+
+
+def test_nan_pose_argument():
+    assert_one_line_error(simgen("lidar", "--scene", "town", "--pose", "0,nan,1,0", "--out", "/tmp/x"), "--pose", "NaN")
+
+
+def test_impossible_sensor_spec(tmp_path):
+    p = tmp_path / "lidar.yaml"
+    p.write_text("name: broken\nelevation_deg: [2, 1]\ncolumns: 64\nmin_range: 50\nmax_range: 10\n")
+    assert_one_line_error(simgen("lidar", "--scene", "town", "--sensor", p, "--out", tmp_path / "o"),
+                          str(p), "max_range")
+    p.write_text("name: broken\nelevation_deg: []\ncolumns: 64\nmin_range: 0.1\nmax_range: 10\n")
+    assert_one_line_error(simgen("lidar", "--scene", "town", "--sensor", p, "--out", tmp_path / "o"),
+                          str(p), "elevation_deg")
+
+
+def test_unknown_scene_and_sensor():
+    assert_one_line_error(simgen("scene", "show", "atlantis"), "unknown scene 'atlantis'")
+    assert_one_line_error(simgen("lidar", "--sensor", "vlp-999", "--out", "/tmp/x"), "unknown LiDAR preset")
+
+
+def test_scenes_and_sensors_list():
+    r = simgen("sensors", "--sources")
+    assert r.returncode == 0 and "os1-128" in r.stdout and "OUSTER128" in r.stdout
