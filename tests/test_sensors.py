@@ -76,14 +76,31 @@ def ouster_reference_xyz(meta: dict, W: int, r: float) -> np.ndarray:
     return p @ T[:3, :3].T + T[:3, 3]
 
 
-def test_ouster_pattern_matches_ouster_formula(shared_dir):
+def destagger(raw: np.ndarray, shifts) -> np.ndarray:
+    """Ouster's destagger: row i of the raw (staggered) image rolled right by shift[i] columns."""
+    return np.stack([np.roll(raw[i], s, axis=0) for i, s in enumerate(shifts)])
+
+
+@pytest.mark.parametrize("W", [512, 1024, 2048])
+def test_ouster_pattern_is_destaggered_ouster_formula(shared_dir, W):
     m = json.loads((shared_dir / "sensors" / "ouster_os1-128_fw2.3.0.json").read_text())
-    spec = lidar_preset("os1-128", columns=1024)
+    spec = lidar_preset("os1-128", columns=W)
+    shifts = [round(v * W / 1024) for v in m["data_format"]["pixel_shift_by_row"]]
+    assert list(spec.column_shift) == shifts
     o, d = spec.ray_pattern()
     r = 10.0
     n = spec.beam_origin_offset_m
     ours = o + (r - n) * d
-    assert np.allclose(ours, ouster_reference_xyz(m, 1024, r), atol=1e-9)
+    assert np.allclose(ours, destagger(ouster_reference_xyz(m, W, r), shifts), atol=1e-9)
+    # destaggered: every pixel of a column looks at (nearly) the same azimuth
+    az = np.degrees(np.arctan2(d[..., 1], d[..., 0]))
+    spread = np.abs((az - az[:1] + 180) % 360 - 180).max()
+    assert spread < 360 / W
+
+
+def test_os1_64_shifts_from_metadata(shared_dir):
+    m = json.loads((shared_dir / "sensors" / "ouster_os1-64_fw2.1.2.json").read_text())
+    assert list(lidar_preset("os1-64").column_shift) == m["lidar_data_format"]["pixel_shift_by_row"]
 
 
 def test_sick_and_cold_patterns():

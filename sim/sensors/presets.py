@@ -58,18 +58,27 @@ def _hdl32e(columns: int) -> LidarSpec:
     )
 
 
-def _ouster(name: str, alt, az, origin_mm, l2s, src: str) -> Callable[..., LidarSpec]:
+def _ouster(name: str, alt, az, shift_1024, origin_mm, l2s, src: str) -> Callable[..., LidarSpec]:
     def make(columns: int) -> LidarSpec:
         # Ouster: theta = theta_encoder - beam_azimuth; encoder angle 2*pi*(1 - j/W) in the lidar
         # frame, i.e. start 0 (= 360) deg and sweep clockwise.
         return LidarSpec(
             name=name, elevation_deg=tuple(alt), azimuth_offset_deg=tuple(-a for a in az),
+            column_shift=tuple(int(round(v * columns / 1024)) for v in shift_1024),
             columns=columns, azimuth_start_deg=0.0, azimuth_step_deg=-360.0 / columns,
             min_range=0.3, max_range=120.0, rate_hz=10.0,
             beam_origin_offset_m=origin_mm * _MM, lidar_to_sensor=_ouster_l2s(l2s),
-            source=f"{src} beam angles, beam origin, lidar_to_sensor; [ISSUE2] range 0.3-120 m",
+            source=f"{src} beam angles, pixel shifts (destagger), beam origin, lidar_to_sensor; [ISSUE2] range 0.3-120 m",
         )
     return make
+
+
+def ouster_pixel_shift(beam_azimuth_deg, columns: int) -> tuple[int, ...]:
+    """Ouster's ``pixel_shift_by_row`` for ``columns``: each beam's azimuth lead over the
+    last-firing beam, in columns (reproduces the metadata's [24, 16, 8, 0, ...] at 1024)."""
+    az = [float(a) for a in beam_azimuth_deg]
+    lo = min(az)
+    return tuple(int(round((a - lo) * columns / 360.0)) for a in az)
 
 
 def _sick(name: str, fov: float, max_range: float, min_range: float, rate: float, src: str):
@@ -99,13 +108,13 @@ LIDAR_PRESETS: dict[str, Preset] = {p.name: p for p in [
            NoiseModel(range_sigma_m=0.02, dropout_base=0.002, dropout_range=0.05, dropout_low_intensity=0.3),
            "[VLP32DB] [ISSUE2]; noise [ASSUMED] (2 cm accuracy class)"),
     Preset("os1-64", "Ouster OS1-64 (fw 2.1.2 calibration)",
-           _ouster("os1-64", T.OS1_64_ALTITUDE_DEG, T.OS1_64_AZIMUTH_DEG, T.OS1_64_BEAM_ORIGIN_MM,
+           _ouster("os1-64", T.OS1_64_ALTITUDE_DEG, T.OS1_64_AZIMUTH_DEG, T.OS1_64_PIXEL_SHIFT_1024, T.OS1_64_BEAM_ORIGIN_MM,
                    T.OS1_64_LIDAR_TO_SENSOR, "[OUSTER64]"),
            {"columns": (1024, 512, 2048)},
            NoiseModel(range_sigma_m=0.03, dropout_base=0.002, dropout_range=0.08, dropout_low_intensity=0.4),
            "[OUSTER64] [ISSUE2]; noise [ASSUMED] (3 cm accuracy class)"),
     Preset("os1-128", "Ouster OS1-128 (fw 2.3.0 calibration)",
-           _ouster("os1-128", T.OS1_128_ALTITUDE_DEG, T.OS1_128_AZIMUTH_DEG, T.OS1_128_BEAM_ORIGIN_MM,
+           _ouster("os1-128", T.OS1_128_ALTITUDE_DEG, T.OS1_128_AZIMUTH_DEG, T.OS1_128_PIXEL_SHIFT_1024, T.OS1_128_BEAM_ORIGIN_MM,
                    T.OS1_128_LIDAR_TO_SENSOR, "[OUSTER128]"),
            {"columns": (1024, 512, 2048)},
            NoiseModel(range_sigma_m=0.03, dropout_base=0.002, dropout_range=0.08, dropout_low_intensity=0.4),

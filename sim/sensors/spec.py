@@ -10,6 +10,13 @@ azimuth *decreases* with the column index (clockwise seen from above): column W/
 (+y), W/2 forward (+x), 3W/4 right (-y). This is Ouster's destaggered image layout and the usual
 range-image projection (RangeNet++/SemanticKITTI).
 
+Ouster sensors fire their beams at different azimuth offsets (``beam_azimuth_angles``); their raw
+("staggered") image is aligned by shifting row i by ``pixel_shift_by_row[i]`` columns. simgen
+panoramas are the *destaggered* image: pixel (i, j) holds the shot of beam i fired at encoder
+column ``m = (j - column_shift[i]) mod W`` (``column_shift`` = Ouster's pixel_shift_by_row scaled to
+W columns), so every pixel of a column looks at nearly the same azimuth and vertical edges are
+straight, exactly as in Ouster's own destaggered images of real scans.
+
 Range. ``range`` is the distance from the lidar-frame origin, as Ouster reports it: for a beam
 whose origin sits ``beam_origin_offset_m`` (n) off the rotation axis, ``range = n + t`` where t is
 the distance from the beam origin to the hit. For sensors with n = 0 it is the plain ray length.
@@ -61,9 +68,16 @@ class LidarSpec:
 
     elevation_deg: per row, degrees above the lidar-frame xy-plane, strictly descending.
     azimuth_offset_deg: per row, added to every column's azimuth (Ouster: minus beam_azimuth_angles).
+    column_shift: per row, destagger shift in columns (pixel (i, j) = encoder column j - shift[i]);
+    None = no shift.
     azimuth_start_deg / azimuth_step_deg: lidar-frame azimuth of column j is
     ``start + j * step`` (degrees, counter-clockwise positive; step < 0 sweeps clockwise).
-    Intensity model: ``I = clip(reflectivity * |cos(incidence)| * exp(-2 * attenuation_per_m * r), 0, 1)``.
+    Intensity model: ``I = clip(reflectivity * |cos(incidence)| * exp(-2 * attenuation_per_m * r), 0, 1)``
+    with the hit face's material reflectivity, the angle between the beam and the face normal, and
+    the noise-free range r (m); attenuation_per_m is the one-way amplitude loss (1/m).
+    Casting (:meth:`cast`): a beam is traced from its origin up to ``max_range - beam_origin_offset_m``;
+    ``range = beam_origin_offset_m + t`` and returns with ``range < min_range`` (or no hit) read as
+    no return. Noise and its seeding: :class:`NoiseModel` and :mod:`sim.backends._post`.
     """
 
     name: str
@@ -74,6 +88,7 @@ class LidarSpec:
     azimuth_start_deg: float = 180.0
     azimuth_step_deg: float = -360.0 / 1024
     azimuth_offset_deg: tuple[float, ...] | None = None
+    column_shift: tuple[int, ...] | None = None
     rate_hz: float = 10.0
     beam_origin_offset_m: float = 0.0
     lidar_to_sensor: tuple[float, ...] = tuple(np.eye(4).ravel().tolist())
@@ -98,14 +113,20 @@ class LidarSpec:
     def lidar_to_sensor_matrix(self) -> np.ndarray:
         return np.asarray(self.lidar_to_sensor, float).reshape(4, 4)
 
+    def encoder_columns(self) -> np.ndarray:
+        """(H, W) int: the encoder column (firing time slot) of each panorama pixel."""
+        j = np.arange(self.columns)[None, :]
+        if self.column_shift is None:
+            return np.broadcast_to(j, self.shape).copy()
+        return (j - np.asarray(self.column_shift, int)[:, None]) % self.columns
+
     def column_azimuth_deg(self) -> np.ndarray:
-        """(W,) nominal azimuth of each column in the *sensor* frame, degrees in (-180, 180]."""
-        az = self.azimuth_start_deg + np.arange(self.columns) * self.azimuth_step_deg
-        R = self.lidar_to_sensor_matrix[:3, :3]
-        yaw = math.degrees(math.atan2(R[1, 0], R[0, 0]))
-        a = (az + yaw + 180.0) % 360.0 - 180.0
-        a[a == -180.0] = 180.0
-        return a
+        """(W,) azimuth of each column in the *sensor* frame (mean over its rows), degrees in (-180, 180]."""
+        _, d = self.ray_pattern()
+        z = np.exp(1j * np.arctan2(d[..., 1], d[..., 0])).mean(axis=0)
+        a = np.degrees(np.angle(z))
+        a = np.where(np.isclose(a, -180.0), 180.0, a)
+        return np.round(a, 9) + 0.0
 
     def row_elevation_deg(self) -> np.ndarray:
         return np.asarray(self.elevation_deg, float)
@@ -113,7 +134,7 @@ class LidarSpec:
     def ray_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         """Ray origins and unit directions in the sensor frame, each (H, W, 3) float64."""
         el = np.deg2rad(np.asarray(self.elevation_deg, float))[:, None]
-        enc = np.deg2rad(self.azimuth_start_deg + np.arange(self.columns) * self.azimuth_step_deg)[None, :]
+        enc = np.deg2rad(self.azimuth_start_deg + self.encoder_columns() * self.azimuth_step_deg)
         off = np.zeros((self.rows, 1)) if self.azimuth_offset_deg is None else \
             np.deg2rad(np.asarray(self.azimuth_offset_deg, float))[:, None]
         az = enc + off
@@ -126,6 +147,18 @@ class LidarSpec:
         d = d @ T[:3, :3].T
         o = o @ T[:3, :3].T + T[:3, 3]
         return np.ascontiguousarray(o), np.ascontiguousarray(d / np.linalg.norm(d, axis=-1, keepdims=True))
+
+    def cast(self, scene, poses, seed: int = 0, backend: str = "auto", device=None, pose_offset: int = 0):
+        """Scan ``scene`` from each world_from_sensor pose ((N, 4, 4) or one (4, 4)) -> ScanBatch.
+
+        The ray caster is built on first use and cached per scene object (see
+        :func:`sim.backends.cached_raycaster`); ``backend``: ``"auto"`` (Warp on CUDA if a GPU is
+        visible, else Embree), ``"warp"`` or ``"embree"``. ``seed`` and the pose index
+        ``pose_offset + i`` key the noise model. The backend is imported only here.
+        """
+        from ..backends import cached_raycaster
+
+        return cached_raycaster(scene, backend, device).cast(self, poses, seed=seed, pose_offset=pose_offset)
 
     def with_(self, **changes) -> "LidarSpec":
         spec = replace(self, **changes)
@@ -149,6 +182,10 @@ class LidarSpec:
                 raise ConfigError(source, "azimuth_offset_deg", f"expected {el.size} values (one per beam), got {off.size}")
             if not np.all(np.isfinite(off)):
                 raise ConfigError(source, "azimuth_offset_deg", "contains NaN or infinity")
+        if self.column_shift is not None:
+            sh = np.asarray(self.column_shift)
+            if sh.shape != el.shape or not np.issubdtype(sh.dtype, np.integer):
+                raise ConfigError(source, "column_shift", f"expected {el.size} integers (one per beam)")
         if not isinstance(self.columns, (int, np.integer)) or self.columns < 1:
             raise ConfigError(source, "columns", f"expected a positive integer, got {self.columns!r}")
         for name in ("azimuth_start_deg", "azimuth_step_deg", "rate_hz", "min_range", "max_range",
@@ -180,6 +217,7 @@ class LidarSpec:
             "name": self.name, "rows": self.rows, "columns": self.columns,
             "elevation_deg": list(map(float, self.elevation_deg)),
             "azimuth_offset_deg": None if self.azimuth_offset_deg is None else list(map(float, self.azimuth_offset_deg)),
+            "column_shift": None if self.column_shift is None else [int(v) for v in self.column_shift],
             "azimuth_start_deg": self.azimuth_start_deg, "azimuth_step_deg": self.azimuth_step_deg,
             "min_range": self.min_range, "max_range": self.max_range, "rate_hz": self.rate_hz,
             "beam_origin_offset_m": self.beam_origin_offset_m,
@@ -197,6 +235,8 @@ class LidarSpec:
         if d.get("azimuth_offset_deg") is not None:
             d["azimuth_offset_deg"] = tuple(d["azimuth_offset_deg"])
         d["lidar_to_sensor"] = tuple(d["lidar_to_sensor"])
+        if d.get("column_shift") is not None:
+            d["column_shift"] = tuple(int(v) for v in d["column_shift"])
         d["noise"] = NoiseModel(**d.get("noise", {}))
         return cls(**d).validate()
 
@@ -231,7 +271,7 @@ def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
         raise ConfigError(source, None, "expected a mapping of sensor fields")
     known = {"name", "elevation_deg", "beams", "azimuth_offset_deg", "columns", "azimuth",
              "min_range", "max_range", "rate_hz", "beam_origin_offset_m", "lidar_to_sensor",
-             "attenuation_per_m", "noise", "source", "base"}
+             "attenuation_per_m", "noise", "source", "base", "column_shift"}
     for k in d:
         if k not in known:
             raise ConfigError(source, k, f"unknown field (expected one of: {', '.join(sorted(known))})")
@@ -294,6 +334,7 @@ def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
         beam_origin_offset_m=_num(d, "beam_origin_offset_m", source, 0.0),
         lidar_to_sensor=tuple(np.eye(4).ravel()) if T is None else _num_list(T, source, "lidar_to_sensor"),
         attenuation_per_m=_num(d, "attenuation_per_m", source, 0.002),
+        column_shift=None if d.get("column_shift") is None else tuple(int(v) for v in d["column_shift"]),
         noise=noise_model, source=str(d.get("source", source or "custom")),
     )
     return spec.validate(source)
