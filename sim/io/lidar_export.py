@@ -54,9 +54,10 @@ PANORAMA_CONVENTION = (
     "H x W panorama in the sensor frame (x forward, y left, z up). Row 0 = the highest beam, rows "
     "in descending elevation (row_elevation_deg). Column 0 = azimuth +180 deg (straight behind); "
     "azimuth decreases with the column index (clockwise seen from above): column W/4 looks left "
-    "(+y), W/2 forward (+x), 3W/4 right (-y); column_azimuth_deg gives each column's nominal "
-    "sensor-frame azimuth (per-beam offsets: spec.azimuth_offset_deg). range is metres from the "
-    "lidar origin, 0 = no return."
+    "(+y), W/2 forward (+x), 3W/4 right (-y); column_azimuth_deg gives each column's mean "
+    "sensor-frame azimuth. Ouster panoramas are destaggered (pixel (i, j) = the shot of beam i at "
+    "encoder column j - column_shift[i]), so Ouster's per-beam azimuth offsets shift every column "
+    "by about +4 deg. range is metres from the lidar origin, 0 = no return."
 )
 
 SEMANTICKITTI_LABEL = ("uint32 per point = (instance & 0xFFFF) << 16 | layer; instance ids above "
