@@ -17,7 +17,7 @@ def read_yaml(path: str | Path):
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(str(p), None, f"cannot read file ({e.__class__.__name__}: {e})") from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
