@@ -148,9 +148,25 @@ def cmd_golden(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from .render_cli import run_render
+    from .registry import load_scene
+    from .sensors.camera import Appearance, camera_preset
 
-    return run_render(args)
+    spec = camera_preset(args.camera)
+    pose = _pose_arg(args.pose) if args.pose else None
+    scene = load_scene(args.scene, args.seed)
+    if pose is None:
+        pose = default_sensor_pose(scene, args.height)
+    appearance = Appearance.from_seed(args.appearance_seed) if args.appearance_seed is not None else None
+    from .backends.mujoco_render import MujocoRenderer
+    from .io.camera_export import write_frame
+
+    with MujocoRenderer(scene, spec, appearance) as renderer:
+        frames = renderer.render(pose[None])
+    frames.seed = args.seed
+    out = write_frame(Path(args.out), frames, 0, binary_class=args.binary_class)
+    sem = frames.semantic[0]
+    print(f"wrote {out}: {spec.name} {spec.width}x{spec.height}, {len(set(sem.ravel().tolist()) - {0})} layers visible")
+    return 0
 
 
 def cmd_demo(args) -> int:
