@@ -16,11 +16,24 @@ from .layers import Layer, LayerTable
 from .registry import list_scenes, load_scene, register_scene
 from .scene import Instance, Material, MeshData, Part, Prefab, Scene, WorldMesh
 from .sensors import LidarSpec, NoiseModel, lidar_preset, list_lidar_presets, load_lidar_yaml
+from .sensors.camera import Appearance, CameraSpec, camera_preset, list_camera_presets
 from .transforms import pose_from_xyzyaw, pose_matrix
+
+
+
+def render(scene, camera, poses, appearance=None, **kw):
+    """Render RGB, segmentation and depth of ``scene`` from (N, 4, 4) world_from_camera poses
+    with MuJoCo (imported only here); ``camera`` is a :class:`CameraSpec` or a preset name."""
+    from .backends.mujoco_render import render as _render
+
+    spec = camera_preset(camera) if isinstance(camera, str) else camera
+    return _render(scene, spec, poses, appearance, **kw)
+
 
 __all__ = [
     "ConfigError", "SimgenError", "Layer", "LayerTable", "list_scenes", "load_scene", "register_scene",
     "Instance", "Material", "MeshData", "Part", "Prefab", "Scene", "WorldMesh", "LidarSpec",
     "NoiseModel", "lidar_preset", "list_lidar_presets", "load_lidar_yaml", "pose_from_xyzyaw",
-    "pose_matrix", "__version__",
+    "pose_matrix", "__version__", "Appearance", "CameraSpec", "camera_preset", "list_camera_presets",
+    "render",
 ]

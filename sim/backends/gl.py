@@ -1,0 +1,145 @@
+"""Headless OpenGL backend for MuJoCo rendering: pick one that works, before mujoco needs it.
+
+MuJoCo's Python package reads ``MUJOCO_GL`` when ``mujoco`` is imported and PyOpenGL binds its
+platform (``PYOPENGL_PLATFORM``) on first import, so the backend has to be decided before either
+happens in this process. :func:`gl_backend` does that once:
+
+1. a ``MUJOCO_GL`` set by the user wins (``egl``, ``osmesa`` or ``glfw``);
+2. otherwise each candidate -- EGL (an NVIDIA GPU, or Mesa's llvmpipe on a CPU machine), then
+   OSMesa -- is tried in a short subprocess (a failed EGL initialisation cannot be undone in this
+   process) and the first that creates a MuJoCo render context is used;
+3. the choice is written to ``os.environ["MUJOCO_GL"]`` (and ``PYOPENGL_PLATFORM``), so child
+   processes inherit it without probing again.
+
+If nothing works, :class:`sim.errors.SimgenError` says in one line which Debian packages to
+install. :func:`create_context` makes a GL context of the chosen kind (current on return).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from ..errors import SimgenError
+
+CANDIDATES = ("egl", "osmesa")
+PACKAGES = {"egl": "libegl1 libgl1-mesa-dri", "osmesa": "libosmesa6", "glfw": "libglfw3 (and a display)"}
+_INSTALL_HINT = ("install the Debian packages 'libegl1 libgl1-mesa-dri' (EGL, GPU or Mesa llvmpipe) or "
+                 "'libosmesa6' (OSMesa), or set MUJOCO_GL")
+
+_chosen: str | None = None
+_probe_errors: dict[str, str] = {}
+
+_PROBE = r"""
+import os, sys
+b = sys.argv[1]
+os.environ["MUJOCO_GL"] = b
+os.environ["PYOPENGL_PLATFORM"] = b
+import mujoco
+if b == "egl":
+    from mujoco.egl import GLContext
+elif b == "osmesa":
+    from mujoco.osmesa import GLContext
+else:
+    from mujoco.glfw import GLContext
+ctx = GLContext(16, 16)
+ctx.make_current()
+m = mujoco.MjModel.from_xml_string("<mujoco/>")
+con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
+from OpenGL import GL
+r = GL.glGetString(GL.GL_RENDERER)
+con.free()
+ctx.free()
+print("OK", (r or b"?").decode(errors="replace"))
+"""
+
+
+def _last_line(text: str) -> str:
+    lines = [l.strip() for l in (text or "").strip().splitlines() if l.strip()]
+    return lines[-1][:200] if lines else "no output"
+
+
+def probe(backend: str, timeout: float = 60.0) -> tuple[bool, str]:
+    """Try ``backend`` in a subprocess: (works, GL renderer string or why it failed)."""
+    env = dict(os.environ)
+    env.pop("PYOPENGL_PLATFORM", None)
+    try:
+        r = subprocess.run([sys.executable, "-c", _PROBE, backend], capture_output=True, text=True,
+                           timeout=timeout, env=env, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return False, f"timed out after {timeout:.0f} s"
+    except OSError as e:
+        return False, str(e)
+    out = r.stdout.strip().splitlines()
+    if r.returncode == 0 and out and out[-1].startswith("OK"):
+        return True, out[-1][3:].strip()
+    return False, _last_line(r.stderr or r.stdout)
+
+
+def gl_backend() -> str:
+    """The GL backend for MuJoCo in this process (decided on the first call; see the module doc)."""
+    global _chosen
+    if _chosen is not None:
+        return _chosen
+    user = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if user:
+        if user not in ("egl", "osmesa", "glfw"):
+            raise SimgenError(f"MUJOCO_GL={user!r} is not a headless backend simgen can use "
+                              "(expected egl, osmesa or glfw)")
+        _chosen = user
+        return user
+    if "OpenGL.platform" in sys.modules and os.environ.get("PYOPENGL_PLATFORM"):
+        # PyOpenGL is already bound to a platform in this process: it decides.
+        plat = os.environ["PYOPENGL_PLATFORM"].strip().lower()
+        if plat in ("egl", "osmesa"):
+            _chosen = plat
+            os.environ["MUJOCO_GL"] = plat
+            return plat
+    for b in CANDIDATES:
+        ok, why = probe(b)
+        if ok:
+            _chosen = b
+            os.environ["MUJOCO_GL"] = b
+            os.environ.setdefault("PYOPENGL_PLATFORM", b)
+            return b
+        _probe_errors[b] = why
+    tried = "; ".join(f"{b}: {w}" for b, w in _probe_errors.items())
+    raise SimgenError(f"no working headless OpenGL backend for MuJoCo rendering (tried {tried}); {_INSTALL_HINT}")
+
+
+def _context_class(backend: str):
+    if backend == "egl":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        from mujoco.osmesa import GLContext
+    else:
+        from mujoco.glfw import GLContext
+    return GLContext
+
+
+def create_context(width: int, height: int):
+    """A MuJoCo GL context (``mujoco.egl/osmesa/glfw.GLContext``) of the chosen backend, made current."""
+    backend = gl_backend()
+    try:
+        cls = _context_class(backend)
+        ctx = cls(int(width), int(height))
+        ctx.make_current()
+    except SimgenError:
+        raise
+    except Exception as e:  # ImportError, RuntimeError, OpenGL errors: one line for the user
+        msg = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+        raise SimgenError(f"cannot create an OpenGL context with MUJOCO_GL={backend} ({msg}); "
+                          f"install the Debian packages '{PACKAGES.get(backend, '?')}', or {_INSTALL_HINT.split(', or ')[-1]}") from None
+    return ctx
+
+
+def renderer_string() -> str:
+    """GL_RENDERER of the current context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)' or an NVIDIA GPU)."""
+    try:
+        from OpenGL import GL
+        r = GL.glGetString(GL.GL_RENDERER)
+        return (r or b"?").decode(errors="replace")
+    except Exception:
+        return "?"
