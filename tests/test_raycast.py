@@ -2,6 +2,7 @@
 noise model, dynamic instances, batching and the Ouster beam-origin convention (CPU only)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -14,6 +15,9 @@ from sim.procedural import primitives as prim
 from sim.scene import Instance, Material, Part, Prefab, Scene
 from sim.sensors.spec import LidarSpec, NoiseModel
 from sim.transforms import pose_from_xyzyaw, pose_matrix
+
+# The Warp tests run on the CPU in CI; SIMGEN_WARP_DEVICE=cuda runs them on a GPU.
+WARP_DEVICE = os.environ.get("SIMGEN_WARP_DEVICE", "cpu")
 
 OUTPUTS = ("range", "points", "normal", "intensity", "label", "instance", "hit")
 
@@ -90,7 +94,7 @@ def rscene():
 
 @pytest.fixture(scope="module")
 def casters(rscene):
-    return {"warp": get_raycaster(rscene, "warp", "cpu", threads=2),
+    return {"warp": get_raycaster(rscene, "warp", WARP_DEVICE, threads=2),
             "embree": get_raycaster(rscene, "embree")}
 
 
@@ -108,7 +112,7 @@ def test_cast_rays_matches_brute_force(backend, seed):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     t_ref, f_ref, robust = robust_reference(scene, o, d)
     assert robust.mean() > 0.97
-    rc = get_raycaster(scene, backend, "cpu" if backend == "warp" else None)
+    rc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None)
     h = rc.cast_rays(o, d)
     hit_ref = f_ref >= 0
     assert np.array_equal(h.hit[robust], hit_ref[robust])
@@ -150,7 +154,7 @@ def test_inside_icosphere(backend):
     d_min = np.abs(np.einsum("fk,fk->f", n, tri[:, 0] - c)).min()  # closest face plane: faceting tolerance
     assert r - d_min < 0.01
     spec = custom_spec(el=tuple(np.linspace(80, -80, 33)), columns=180, max_range=50.0)
-    sc = get_raycaster(scene, backend, "cpu" if backend == "warp" else None).cast(spec, pose_matrix(c))
+    sc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None).cast(spec, pose_matrix(c))
     assert sc.hit.all()
     assert sc.range.min() >= d_min - 1e-4 and sc.range.max() <= r + 1e-4
     # points are in the sensor frame (here a pure translation), normals face the sensor (inwards)
@@ -178,7 +182,7 @@ def test_plane_ranges_and_intensity(backend):
     scene = _plane_scene(reflectivity=refl)
     el = np.array([-3.0, -7.0, -15.0, -30.0, -60.0, -89.0])
     spec = custom_spec(el=tuple(el), columns=90, attenuation_per_m=att, max_range=200.0)
-    sc = get_raycaster(scene, backend, "cpu" if backend == "warp" else None).cast(
+    sc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None).cast(
         spec, pose_matrix((3.0, -2.0, h), (4.0, -6.0, 30.0)))
     # the beam's angle to the plane normal: from the world-frame ray directions
     _, d = spec.ray_pattern()
@@ -207,7 +211,7 @@ def test_plane_ranges_and_intensity(backend):
 def test_min_and_max_range(backend):
     scene = _plane_scene()
     spec = custom_spec(el=(-90.0 + 1e-3,), columns=8, min_range=3.0, max_range=10.0)
-    rc = get_raycaster(scene, backend, "cpu" if backend == "warp" else None)
+    rc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None)
     heights = [2.0, 5.0, 12.0]
     sc = rc.cast(spec, np.stack([pose_matrix((0, 0, z)) for z in heights]))
     assert not sc.hit[0].any() and sc.hit[1].all() and not sc.hit[2].any()
@@ -288,7 +292,7 @@ def test_noise_statistics(backend):
     sigma = 0.05
     el = tuple(np.linspace(-5.0, -85.0, 40))
     spec = custom_spec(el=el, columns=512, max_range=50.0, attenuation_per_m=0.0)
-    rc = get_raycaster(scene, backend, "cpu" if backend == "warp" else None)
+    rc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None)
     P = pose_matrix((0, 0, h))
     clean = rc.cast(spec, P)
     noisy = rc.cast(spec.with_(noise=NoiseModel(range_sigma_m=sigma)), P, seed=1)
@@ -317,14 +321,14 @@ def test_noise_statistics(backend):
     dark_scene = _plane_scene(reflectivity=0.1)
     low = spec.with_(noise=NoiseModel(dropout_low_intensity=0.8))
     bright = rc.cast(low, P, seed=4)
-    dark = get_raycaster(dark_scene, backend, "cpu" if backend == "warp" else None).cast(low, P, seed=4)
+    dark = get_raycaster(dark_scene, backend, WARP_DEVICE if backend == "warp" else None).cast(low, P, seed=4)
     assert (1 - dark.hit[0][clean.hit[0]].mean()) > (1 - bright.hit[0][clean.hit[0]].mean()) + 0.2
 
 
 # -- (e) dynamic instances -------------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["warp", "embree"])
 def test_set_instance_pose_equals_fresh_build(backend):
-    opts = {"device": "cpu"} if backend == "warp" else {}
+    opts = {"device": WARP_DEVICE} if backend == "warp" else {}
     scene = random_scene(3, n_objects=6, dynamic_box=True)
     iid = len(scene.instances)
     assert scene.instances[iid - 1].dynamic
@@ -391,7 +395,7 @@ def test_beam_origin_offset_convention(backend):
     spec = sim.lidar_preset("os1-64", columns=512)
     n = spec.beam_origin_offset_m
     assert n > 0.01
-    sc = get_raycaster(s, backend, "cpu" if backend == "warp" else None).cast(spec, np.eye(4))
+    sc = get_raycaster(s, backend, WARP_DEVICE if backend == "warp" else None).cast(spec, np.eye(4))
     o, d = spec.ray_pattern()
     front = d[..., 0] > 0.2
     t = (D - o[..., 0]) / np.where(front, d[..., 0], 1.0)
