@@ -115,6 +115,7 @@ def _buildings(scene, rng, block, zone, footprints, fences: bool):
         start = np.array({"S": (x0, y0), "E": (x1, y0), "N": (x1, y1), "W": (x0, y1)}[side])
         L = (x1 - x0) if side in "SN" else (y1 - y0)
         t = rng.uniform(1.0, 4.0)
+        fence_from = -np.inf  # fences of neighbouring plots must not overlap (coplanar faces)
         while t < L - 6.0:
             tpl, params, w, d, setback, gap = _pick_building(rng, zone)
             if t + w > L - 1.0:
@@ -132,8 +133,9 @@ def _buildings(scene, rng, block, zone, footprints, fences: bool):
             footprints.append(fp)
             if fences:
                 a, n = np.asarray(along), np.asarray(inward)
-                f0 = start + a * (t - 0.5) + n * 0.8
+                f0 = start + a * max(t - 0.5, fence_from) + n * 0.8
                 f1 = start + a * (t + w + 0.5) + n * 0.8
+                fence_from = t + w + 0.5
                 mid = (f0 + f1) / 2
                 fence = "fence_rail_5m"
                 _fence_run(scene, f0, mid - a * 0.8, fence)
