@@ -230,6 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(fn=cmd_render)
 
+    from .capture.cli_commands import register as register_capture
+
+    register_capture(sub)
+
     p = sub.add_parser("golden", help="golden panoramas for the regression tests")
     p.add_argument("action", choices=["update"])
     p.set_defaults(fn=cmd_golden)

@@ -1,0 +1,735 @@
+"""A driven vehicle: route loading, a kinematic bicycle model with pure-pursuit steering, a speed
+profile limited by lateral acceleration, capture schedules, and LiDAR motion distortion.
+
+Frames. World z-up, metres. The *vehicle frame* (``world_from_vehicle``) has its origin at the
+centre of the rear axle on the road surface, x forward, y left, z up (ROS ``base_link``). Sensor
+extrinsics (:mod:`sim.capture.rig`) are ``vehicle_from_sensor``. Angles are radians unless a
+name ends in ``_deg``.
+
+The model is the kinematic single-track ("bicycle") model of a four-wheeled car with Ackermann
+steering: the two front wheels are lumped into one virtual wheel at the axle centre (the left and
+right wheel angles follow from the track width, :func:`ackermann_angles`)::
+
+    x' = v cos(yaw)    y' = v sin(yaw)    yaw' = v tan(delta) / L
+
+Steering is pure pursuit (Coulter 1992) on the rear axle: the target point lies ``Ld`` ahead on
+the (laterally offset) route and ``delta = atan(2 L sin(alpha) / Ld)`` with alpha the target's
+bearing in the vehicle frame. The target speed comes from a profile that keeps the lateral
+acceleration ``v^2 |kappa|`` under ``max_lat_accel`` and respects acceleration/braking limits
+(forward/backward passes over the route), so the car slows down before and in turns.
+
+Capture schedules: a constant time interval (as the reference thesis did; the car stopping or
+slowing gives more frames per metre) or a constant travelled distance.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ConfigError
+
+__all__ = ["Route", "VehicleParams", "CaptureSchedule", "Trajectory", "load_route", "drive",
+           "capture_times", "ackermann_angles", "sweep_column_times", "cast_with_motion"]
+
+
+# ---------------------------------------------------------------------------------------------
+# routes
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Route:
+    """A polyline route in world metres: ``points`` (N, 3); ``closed`` joins the end to the start.
+
+    Arc length ``s`` (m) parametrises it: :meth:`position`, :meth:`tangent`, :meth:`heading`,
+    :meth:`project` (closest point), :meth:`offset` (a lateral copy, + = left of travel).
+    """
+
+    points: np.ndarray
+    closed: bool = True
+    name: str = "route"
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.points, float)
+        if p.ndim != 2 or p.shape[1] not in (2, 3):
+            raise ConfigError(self.source or None, "route", f"expected (N, 2|3) waypoints, got shape {p.shape}")
+        if p.shape[1] == 2:
+            p = np.hstack([p, np.zeros((len(p), 1))])
+        if not np.all(np.isfinite(p)):
+            raise ConfigError(self.source or None, "route", "waypoints contain NaN or infinity")
+        # drop repeated points
+        keep = np.ones(len(p), bool)
+        keep[1:] = np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9
+        p = p[keep]
+        if self.closed and len(p) > 2 and np.linalg.norm(p[-1] - p[0]) < 1e-9:
+            p = p[:-1]
+        if len(p) < 2:
+            raise ConfigError(self.source or None, "route", "a route needs at least 2 distinct waypoints")
+        self.points = p
+        q = np.vstack([p, p[:1]]) if self.closed else p
+        self._verts = q
+        seg = np.diff(q, axis=0)
+        self._seg = seg
+        self._seglen = np.linalg.norm(seg[:, :2], axis=1)  # horizontal length drives s
+        self._seglen = np.maximum(self._seglen, 1e-12)
+        self._s = np.concatenate([[0.0], np.cumsum(self._seglen)])
+
+    @property
+    def length(self) -> float:
+        """Horizontal length in metres (including the closing segment of a closed route)."""
+        return float(self._s[-1])
+
+    def _wrap(self, s):
+        s = np.asarray(s, float)
+        return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
+
+    def _locate(self, s):
+        s = self._wrap(s)
+        k = np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self._seg) - 1)
+        f = (s - self._s[k]) / self._seglen[k]
+        return k, f
+
+    def position(self, s) -> np.ndarray:
+        """(..., 3) world position at arc length ``s`` (m)."""
+        k, f = self._locate(s)
+        return self._verts[k] + f[..., None] * self._seg[k]
+
+    def tangent(self, s) -> np.ndarray:
+        """(..., 3) unit horizontal tangent (z = 0) at ``s``."""
+        k, _ = self._locate(s)
+        t = self._seg[k].copy()
+        t[..., 2] = 0.0
+        return t / np.linalg.norm(t, axis=-1, keepdims=True)
+
+    def heading(self, s) -> np.ndarray:
+        """Yaw of the tangent (rad) at ``s``."""
+        t = self.tangent(s)
+        return np.arctan2(t[..., 1], t[..., 0])
+
+    def grade(self, s) -> np.ndarray:
+        """dz/ds (unitless) at ``s``."""
+        k, _ = self._locate(s)
+        return self._seg[k][..., 2] / self._seglen[k]
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest route point to each of ``xy`` (..., 2): (arc length s, signed lateral distance
+        d, + = left of the direction of travel), measured horizontally."""
+        xy = np.asarray(xy, float)
+        shp = xy.shape[:-1]
+        P = xy.reshape(-1, 2)
+        A = self._verts[:-1, :2]
+        D = self._seg[:, :2]
+        L2 = (self._seglen ** 2)
+        best_s = np.empty(len(P))
+        best_d = np.empty(len(P))
+        for a in range(0, len(P), 4096):  # chunk: (chunk, segments) matrices
+            Q = P[a:a + 4096]
+            rel = Q[:, None, :] - A[None]
+            f = np.clip((rel * D[None]).sum(-1) / L2[None], 0.0, 1.0)
+            c = A[None] + f[..., None] * D[None]
+            dist2 = ((Q[:, None, :] - c) ** 2).sum(-1)
+            k = np.argmin(dist2, axis=1)
+            r = np.arange(len(Q))
+            fk = f[r, k]
+            rk = rel[r, k]
+            cross = D[k, 0] * rk[:, 1] - D[k, 1] * rk[:, 0]
+            best_s[a:a + 4096] = self._s[k] + fk * self._seglen[k]
+            best_d[a:a + 4096] = np.sign(cross) * np.sqrt(dist2[r, k])
+        return best_s.reshape(shp), best_d.reshape(shp)
+
+    def resampled(self, spacing: float) -> np.ndarray:
+        """Arc lengths every ``spacing`` m over the route (excluding the end of a closed one)."""
+        n = max(2, int(math.ceil(self.length / spacing)) + (0 if self.closed else 1))
+        return np.linspace(0.0, self.length, n, endpoint=not self.closed)
+
+    def curvature(self, s, window: float = 4.0) -> np.ndarray:
+        """Signed curvature (1/m, + = turning left) at ``s``: the heading change over
+        ``[s - window/2, s + window/2]`` divided by ``window`` (a polyline's corners are spread
+        over the window, which is what a car following it experiences)."""
+        s = np.asarray(s, float)
+        h0 = self.heading(s - window / 2) if self.closed else self.heading(np.maximum(s - window / 2, 0))
+        h1 = self.heading(s + window / 2) if self.closed else self.heading(np.minimum(s + window / 2, self.length - 1e-9))
+        return _wrap_angle(h1 - h0) / window
+
+    def offset(self, d: float) -> "Route":
+        """A copy shifted ``d`` metres to the left (negative: right) of the direction of travel.
+
+        Each vertex moves along the bisector of its two segment normals (mitre join, limited to
+        4x ``|d|`` at sharp corners)."""
+        if d == 0:
+            return self
+        p = self.points
+        n = len(p)
+        seg = np.diff(np.vstack([p, p[:1]]) if self.closed else p, axis=0)
+        t = seg[:, :2] / np.maximum(np.linalg.norm(seg[:, :2], axis=1, keepdims=True), 1e-12)
+        nrm = np.stack([-t[:, 1], t[:, 0]], -1)  # left normals per segment
+        out = p.copy()
+        for i in range(n):
+            if self.closed:
+                n_in, n_out = nrm[i - 1], nrm[i % len(nrm)]
+            else:
+                n_in = nrm[max(i - 1, 0)]
+                n_out = nrm[min(i, len(nrm) - 1)]
+            b = n_in + n_out
+            nb = np.linalg.norm(b)
+            if nb < 1e-9:
+                b = n_out
+            else:
+                b = b / nb
+                cos_half = max(float(b @ n_out), 0.25)
+                b = b / cos_half
+            out[i, :2] += d * b
+        return Route(out, self.closed, f"{self.name}+{d:g}m", self.source)
+
+    def filleted(self, radius: float) -> "Route":
+        """A copy with every corner replaced by a circular arc of ``radius`` m (or the largest
+        radius that fits between neighbouring corners), sampled every ~0.5 m."""
+        if radius <= 0 or len(self.points) < 3:
+            return self
+        p = self.points
+        n = len(p)
+        idx = range(n) if self.closed else range(1, n - 1)
+        out: list[np.ndarray] = [] if self.closed else [p[0]]
+        for i in idx:
+            a, b, c = p[i - 1], p[i], p[(i + 1) % n]
+            u = a[:2] - b[:2]
+            w = c[:2] - b[:2]
+            lu, lw = np.linalg.norm(u), np.linalg.norm(w)
+            u, w = u / lu, w / lw
+            cosang = float(np.clip(u @ w, -1, 1))
+            theta = math.acos(cosang)  # interior angle
+            if theta > math.pi - 1e-3:  # straight
+                out.append(b)
+                continue
+            tlen = radius / math.tan(theta / 2)
+            tlen = min(tlen, 0.5 * lu, 0.5 * lw)
+            r = tlen * math.tan(theta / 2)
+            p0 = b[:2] + u * tlen
+            p1 = b[:2] + w * tlen
+            bis = (u + w) / np.linalg.norm(u + w)
+            centre = b[:2] + bis * (r / math.sin(theta / 2))
+            a0 = math.atan2(p0[1] - centre[1], p0[0] - centre[0])
+            a1 = math.atan2(p1[1] - centre[1], p1[0] - centre[0])
+            da = _wrap_angle(a1 - a0)
+            m = max(2, int(math.ceil(abs(da) * r / 0.5)) + 1)
+            za = b[2] + (a[2] - b[2]) * tlen / lu
+            zc = b[2] + (c[2] - b[2]) * tlen / lw
+            for k in range(m):
+                f = k / (m - 1)
+                ang = a0 + f * da
+                out.append(np.array([centre[0] + r * math.cos(ang), centre[1] + r * math.sin(ang),
+                                     za + f * (zc - za)]))
+        if not self.closed:
+            out.append(p[-1])
+        return Route(np.array(out), self.closed, self.name, self.source)
+
+
+def _wrap_angle(a):
+    return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def load_route(spec: str | Path | np.ndarray, scene=None, *, closed: bool | None = None) -> Route:
+    """A route from ``scene.routes[name]``, an (N, 2|3) array, or a file.
+
+    Files: ``.csv`` (columns ``x,y[,z]`` with or without a header row), ``.yaml``/``.yml``
+    (``[[x, y, z], ...]`` or ``{points: [...], closed: bool}``), or a KITTI pose file (``.txt``,
+    12 numbers per line = a row-major 3x4 pose; the translations are the waypoints). KITTI poses
+    are in camera axes (x right, y down, z forward): they are turned to z-up as
+    ``(x, y, z)_world = (z, -x, -y)_camera`` unless a ``calib.txt`` beside the file gives ``Tr``
+    (then the LiDAR positions ``inv(Tr) @ P @ Tr`` are used). ``closed`` (a loop) defaults, for
+    scene routes (loops by convention), to "at least 3 waypoints and the last within max(1 m,
+    2 x the median segment) of the first", for files to "ends within 1 m of its start"; a YAML
+    file may say ``closed:`` explicitly.
+    """
+    if isinstance(spec, np.ndarray):
+        return Route(spec, True if closed is None else closed)
+    s = str(spec)
+    if scene is not None and s in getattr(scene, "routes", {}):
+        pts = np.asarray(scene.routes[s], float)
+        return Route(pts, _looks_closed(pts) if closed is None else closed, s, f"scene {scene.name} route {s}")
+    p = Path(s)
+    if not p.is_file():
+        known = ", ".join(sorted(getattr(scene, "routes", {}) or {})) if scene is not None else ""
+        raise ConfigError(None, "route", f"'{s}' is neither a route of the scene"
+                          + (f" (routes: {known})" if known else " (the scene has no routes)")
+                          + " nor a file")
+    src = str(p)
+    suffix = p.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        from ..yamlio import read_yaml
+        data = read_yaml(p)
+        if isinstance(data, dict):
+            if "points" not in data:
+                raise ConfigError(src, "points", "missing: expected points: [[x, y, z], ...]")
+            if closed is None and "closed" in data:
+                closed = bool(data["closed"])
+            data = data["points"]
+        pts = _points_array(data, src, "points")
+    elif suffix == ".csv":
+        pts = _read_csv_points(p)
+    else:
+        pts = _read_kitti_route(p)
+    if closed is None:  # files: a loop only if it ends where it starts
+        closed = bool(len(pts) > 2 and np.linalg.norm(pts[0, :2] - pts[-1, :2]) < 1.0)
+    return Route(pts, closed, p.stem, src)
+
+
+def _looks_closed(pts: np.ndarray) -> bool:
+    """A loop: at least 3 waypoints and the end within max(1 m, 2 x the median segment) of the start."""
+    p = np.asarray(pts, float)
+    if len(p) < 3:
+        return False
+    seg = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
+    return bool(np.linalg.norm(p[0, :2] - p[-1, :2]) <= max(1.0, 2.0 * float(np.median(seg))))
+
+
+def _points_array(data, src, field) -> np.ndarray:
+    try:
+        a = np.asarray(data, float)
+    except (TypeError, ValueError):
+        raise ConfigError(src, field, "expected a list of [x, y] or [x, y, z] numbers") from None
+    if a.ndim != 2 or a.shape[1] not in (2, 3) or len(a) < 2:
+        raise ConfigError(src, field, f"expected at least 2 waypoints of 2 or 3 numbers, got shape {a.shape}")
+    if a.shape[1] == 2:
+        a = np.hstack([a, np.zeros((len(a), 1))])
+    return a
+
+
+def _read_csv_points(p: Path) -> np.ndarray:
+    src = str(p)
+    with open(p, newline="", encoding="utf-8") as f:
+        rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise ConfigError(src, None, "empty route file")
+    cols = None
+    try:
+        [float(v) for v in rows[0]]
+    except ValueError:
+        header = [h.strip().lower() for h in rows[0]]
+        rows = rows[1:]
+        if "x" not in header or "y" not in header:
+            raise ConfigError(src, "header", f"expected columns x, y[, z]; got {', '.join(header)}")
+        cols = [header.index("x"), header.index("y")] + ([header.index("z")] if "z" in header else [])
+    out = []
+    for n, r in enumerate(rows):
+        try:
+            vals = [float(r[c]) for c in cols] if cols else [float(v) for v in r[:3]]
+        except (ValueError, IndexError):
+            raise ConfigError(src, f"row {n + 1}", f"expected numbers, got {r!r}") from None
+        out.append(vals)
+    return _points_array(out, src, "rows")
+
+
+def _read_kitti_route(p: Path) -> np.ndarray:
+    from ..io.real import read_kitti_poses, read_kitti_calib
+
+    poses = read_kitti_poses(p)
+    calib = p.parent / "calib.txt"
+    if calib.is_file():
+        Tr = read_kitti_calib(calib).get("Tr")
+        if Tr is not None:
+            poses = np.linalg.inv(Tr) @ poses @ Tr
+            return poses[:, :3, 3].copy()
+    t = poses[:, :3, 3]
+    return np.stack([t[:, 2], -t[:, 0], -t[:, 1]], -1)
+
+
+# ---------------------------------------------------------------------------------------------
+# vehicle model and controller
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class VehicleParams:
+    """Kinematic car and controller parameters (SI units).
+
+    wheelbase_m / track_m: axle distance and front track (Ackermann wheel angles).
+    max_steer_deg: virtual front-wheel steering limit. max_speed_mps: speed on straights.
+    max_lat_accel_mps2: lateral-acceleration limit of the speed profile (slows in turns).
+    max_accel_mps2 / max_decel_mps2: longitudinal limits. lookahead_s / lookahead_min_m /
+    lookahead_max_m: pure-pursuit lookahead ``Ld = clip(lookahead_s * v, min, max)``.
+    lane_offset_m: lateral offset from the route (+ = left). corner_radius_m: corners of the route
+    are rounded to this radius before following it (0 = follow the polyline as given).
+    dt_s: integration step. speed_gain: 1/s, first-order tracking of the target speed.
+    """
+
+    wheelbase_m: float = 2.7
+    track_m: float = 1.6
+    max_steer_deg: float = 35.0
+    max_speed_mps: float = 10.0
+    max_lat_accel_mps2: float = 2.0
+    max_accel_mps2: float = 1.5
+    max_decel_mps2: float = 3.0
+    lookahead_s: float = 0.8
+    lookahead_min_m: float = 3.0
+    lookahead_max_m: float = 12.0
+    lane_offset_m: float = 0.0
+    corner_radius_m: float = 6.0
+    dt_s: float = 0.01
+    speed_gain: float = 2.0
+
+    def validate(self, source: str | None = None, prefix: str = "vehicle.") -> "VehicleParams":
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ConfigError(source, prefix + f.name, f"expected a finite number, got {v!r}")
+            if f.name != "lane_offset_m" and v < 0:
+                raise ConfigError(source, prefix + f.name, f"expected >= 0, got {v}")
+        for name in ("wheelbase_m", "max_steer_deg", "max_speed_mps", "max_lat_accel_mps2",
+                     "max_accel_mps2", "max_decel_mps2", "lookahead_min_m", "dt_s", "speed_gain"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(source, prefix + name, f"expected > 0, got {getattr(self, name)}")
+        if self.max_steer_deg >= 89:
+            raise ConfigError(source, prefix + "max_steer_deg", f"expected < 89 degrees, got {self.max_steer_deg}")
+        if self.lookahead_max_m < self.lookahead_min_m:
+            raise ConfigError(source, prefix + "lookahead_max_m", "must be >= lookahead_min_m")
+        return self
+
+    @classmethod
+    def from_dict(cls, d: dict | None, source: str | None = None, prefix: str = "vehicle.") -> "VehicleParams":
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        for k in d:
+            if k not in known:
+                raise ConfigError(source, prefix + k, f"unknown field (expected one of: {', '.join(sorted(known))})")
+        return cls(**d).validate(source, prefix)
+
+    def to_json(self) -> dict:
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+
+def ackermann_angles(steer: np.ndarray, wheelbase: float, track: float) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) front-wheel angles (rad) for a virtual bicycle angle ``steer`` (rad)."""
+    steer = np.asarray(steer, float)
+    with np.errstate(divide="ignore"):
+        R = wheelbase / np.tan(steer)  # signed turn radius of the rear-axle centre
+    left = np.where(steer == 0, 0.0, np.arctan(wheelbase / (R - track / 2)))
+    right = np.where(steer == 0, 0.0, np.arctan(wheelbase / (R + track / 2)))
+    return left, right
+
+
+def speed_profile(route: Route, params: VehicleParams, spacing: float = 0.5,
+                  end_speed: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Target speed (m/s) along the route: (s (M,), v (M,)).
+
+    ``v = min(max_speed, sqrt(max_lat_accel / |kappa|))``, then a backward pass (braking limit,
+    so the car slows *before* a turn) and a forward pass (acceleration limit). Closed routes wrap;
+    open routes end at ``end_speed`` (default 0: stop at the last waypoint).
+    """
+    s = route.resampled(spacing)
+    ds = np.diff(s, append=route.length if route.closed else s[-1] + spacing)
+    kappa = np.abs(route.curvature(s, window=max(2.0 * spacing, 4.0)))
+    v = np.minimum(params.max_speed_mps, np.sqrt(params.max_lat_accel_mps2 / np.maximum(kappa, 1e-9)))
+    n = len(v)
+    if not route.closed:
+        v[-1] = min(v[-1], 0.0 if end_speed is None else end_speed)
+    passes = 2 if route.closed else 1
+    a_d, a_a = params.max_decel_mps2, params.max_accel_mps2
+    for _ in range(passes):  # backward: v[i] <= sqrt(v[i+1]^2 + 2 a_dec ds)
+        for i in range(n - 2 if not route.closed else n - 1, -1, -1):
+            j = (i + 1) % n
+            v[i] = min(v[i], math.sqrt(v[j] ** 2 + 2 * a_d * ds[i]))
+    for _ in range(passes):  # forward
+        for i in range(1, n) if not route.closed else range(n):
+            j = i - 1
+            v[i] = min(v[i], math.sqrt(v[j] ** 2 + 2 * a_a * ds[j]))
+    return s, v
+
+
+@dataclass
+class Trajectory:
+    """A driven trajectory sampled every ``dt`` seconds. All arrays (M,).
+
+    t (s), x, y, z (m, rear-axle centre), yaw (rad), pitch (rad, from the route grade; roll = 0),
+    v (m/s), steer (rad, virtual front wheel), s_route (m, arc length of the closest point on the
+    followed route), lateral (m, signed offset from the *un-offset* route, + = left),
+    dist (m, travelled distance).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    yaw: np.ndarray
+    pitch: np.ndarray
+    v: np.ndarray
+    steer: np.ndarray
+    s_route: np.ndarray
+    lateral: np.ndarray
+    dist: np.ndarray
+    route: Route | None = None
+    params: VehicleParams = field(default_factory=VehicleParams)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def sample(self, times: np.ndarray) -> dict[str, np.ndarray]:
+        """Linear interpolation of every state at ``times`` (s); yaw is unwrapped first."""
+        times = np.asarray(times, float)
+        out = {}
+        for k in ("x", "y", "z", "pitch", "v", "steer", "dist", "lateral"):
+            out[k] = np.interp(times, self.t, getattr(self, k))
+        out["yaw"] = _wrap_angle(np.interp(times, self.t, np.unwrap(self.yaw)))
+        return out
+
+    def poses(self, times: np.ndarray) -> np.ndarray:
+        """(K, 4, 4) world_from_vehicle at ``times`` (s)."""
+        st = self.sample(times)
+        return _pose_batch(st["x"], st["y"], st["z"], st["yaw"], st["pitch"])
+
+
+def _pose_batch(x, y, z, yaw, pitch) -> np.ndarray:
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    T = np.tile(np.eye(4), (len(x), 1, 1))
+    # R = Rz(yaw) @ Ry(pitch) (roll = 0), the convention of sim.transforms.rot_rpy
+    T[:, 0, 0], T[:, 0, 1], T[:, 0, 2] = cy * cp, -sy, cy * sp
+    T[:, 1, 0], T[:, 1, 1], T[:, 1, 2] = sy * cp, cy, sy * sp
+    T[:, 2, 0], T[:, 2, 1], T[:, 2, 2] = -sp, 0.0, cp
+    T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = x, y, z
+    return T
+
+
+def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.0,
+          distance_m: float | None = None, start_m: float = 0.0, start_from_rest: bool = False,
+          max_time_s: float | None = None, until_s: float | None = None,
+          until_m: float | None = None) -> Trajectory:
+    """Drive ``route`` with the kinematic bicycle model and pure pursuit.
+
+    The car starts on the (offset) route at arc length ``start_m``, heading along it, at the
+    profile speed there (or at rest), and drives ``distance_m`` metres (default ``laps`` times the
+    route length; an open route ends where it ends). Deterministic: no randomness.
+    ``until_s`` / ``until_m`` stop early, after the first step at or past that time / distance:
+    the states up to there are exactly those of the full drive (a prefix), so capturing the first
+    N frames does not depend on how far the car drives after them.
+    """
+    params = (params or VehicleParams()).validate()
+    base = route
+    follow = route.filleted(params.corner_radius_m).offset(params.lane_offset_m) \
+        if params.lane_offset_m else route.filleted(params.corner_radius_m)
+    # plan with 80 % of the braking and 90 % of the lateral limit: the speed loop lags the plan a
+    # little, and the headroom keeps the driven car within the limits
+    plan = VehicleParams(**{**params.to_json(), "max_decel_mps2": 0.8 * params.max_decel_mps2,
+                            "max_lat_accel_mps2": 0.9 * params.max_lat_accel_mps2})
+    prof_s, prof_v = speed_profile(follow, plan)
+    total = float(distance_m) if distance_m is not None else laps * follow.length
+    if not route.closed:
+        total = min(total, follow.length - start_m)
+    if not total > 0:
+        raise ConfigError(None, "distance_m", f"nothing to drive (distance {total:.2f} m)")
+    L = params.wheelbase_m
+    dmax = math.radians(params.max_steer_deg)
+    dt = params.dt_s
+    p0 = follow.position(start_m)
+    x, y = float(p0[0]), float(p0[1])
+    yaw = float(follow.heading(start_m))
+
+    period = follow.length if follow.closed else None
+    fan = np.linspace(0.0, 1.0, 9)
+
+    def v_target(s: float, ahead: float) -> float:
+        """The slowest planned speed over [s, s + ahead]."""
+        ss = s + ahead * fan
+        ss = np.mod(ss, follow.length) if follow.closed else np.clip(ss, 0.0, follow.length)
+        return float(np.interp(ss, prof_s, prof_v, period=period).min())
+
+    def lookahead(v: float) -> float:
+        return float(np.clip(params.lookahead_s * max(v, 0.5), params.lookahead_min_m, params.lookahead_max_m))
+
+    v = 0.0
+    if not start_from_rest:  # the planned speed at the start (a fixed point of the look-ahead)
+        v = v_target(start_m, lookahead(params.max_speed_mps))
+        for _ in range(5):
+            v = v_target(start_m, v / params.speed_gain + lookahead(v))
+    if start_from_rest and not route.closed and v_target(start_m, 0.0) == 0:
+        raise ConfigError(None, "route", "the route's speed profile is 0 at the start")
+    limit_t = max_time_s if max_time_s is not None else 20.0 * total / max(min(prof_v.max(), params.max_speed_mps), 0.1) + 600
+    n_est = int(limit_t / dt) + 2
+    rec = np.empty((n_est, 10))
+    s_prog = float(start_m)  # unwrapped progress along the followed route
+    dist = 0.0
+    t = 0.0
+    i = 0
+    # a local window around the current progress keeps projection O(1) and avoids jumping to
+    # another part of a route that passes near itself
+    while True:
+        s_loc = _local_project(follow, x, y, s_prog)
+        s_prog = s_loc
+        Ld = lookahead(v)
+        # the slowest planned speed over the stretch the car reaches within the speed loop's lag
+        # (1 / speed_gain) plus the lookahead (pure pursuit starts turning that far before a turn)
+        vt = v_target(s_prog, v / params.speed_gain + Ld)
+        if not follow.closed and total - dist > 0.05:
+            vt = max(vt, 0.5)  # creep the last metres of an open route instead of stalling before its end
+        tx, ty = follow.position(s_prog + Ld)[:2]
+        alpha = math.atan2(ty - y, tx - x) - yaw
+        alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
+        ld_act = max(math.hypot(tx - x, ty - y), 1e-6)
+        steer = float(np.clip(math.atan2(2.0 * L * math.sin(alpha), ld_act), -dmax, dmax))
+        zz = float(follow.position(s_prog)[2])
+        pitch = -math.atan(float(follow.grade(s_prog)))
+        rec[i] = (t, x, y, zz, yaw, pitch, v, steer, s_prog, dist)
+        i += 1
+        if dist >= total - 1e-9 or i >= n_est or (until_s is not None and t >= until_s) \
+                or (until_m is not None and dist >= until_m):
+            break
+        # remaining distance: stop exactly at the end
+        a = params.speed_gain * (vt - v)
+        a = min(max(a, -params.max_decel_mps2), params.max_accel_mps2)
+        v_new = max(v + a * dt, 0.0)
+        step = 0.5 * (v + v_new) * dt
+        h = dt
+        if dist + step > total:  # shorten the last step to land on the end distance
+            frac = (total - dist) / max(step, 1e-12)
+            h = dt * frac
+            v_new = v + (v_new - v) * frac
+            step = total - dist
+        vm = 0.5 * (v + v_new)
+        # exact integration of the bicycle model over the step at constant steer and mean speed
+        w = vm * math.tan(steer) / L
+        if abs(w * h) < 1e-9:
+            x += vm * h * math.cos(yaw)
+            y += vm * h * math.sin(yaw)
+        else:
+            R = vm / w
+            x += R * (math.sin(yaw + w * h) - math.sin(yaw))
+            y += -R * (math.cos(yaw + w * h) - math.cos(yaw))
+            yaw += w * h
+        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        v = v_new
+        dist += step
+        t += h
+        if v < 1e-6 and vt < 1e-6:  # stopped for good
+            break
+    rec = rec[:i]
+    lat = base.project(rec[:, 1:3])[1]
+    s_route = np.mod(rec[:, 8], follow.length) if follow.closed else rec[:, 8]
+    return Trajectory(t=rec[:, 0], x=rec[:, 1], y=rec[:, 2], z=rec[:, 3], yaw=rec[:, 4],
+                      pitch=rec[:, 5], v=rec[:, 6], steer=rec[:, 7], s_route=s_route,
+                      lateral=lat, dist=rec[:, 9], route=follow, params=params)
+
+
+def _local_project(route: Route, x: float, y: float, s_prog: float, window: float = 15.0) -> float:
+    """Progress (unwrapped arc length) of the closest point within ``s_prog +- window``."""
+    ss = s_prog + np.linspace(-window * 0.3, window, 121)
+    if not route.closed:
+        ss = np.clip(ss, 0.0, route.length)
+    pts = route.position(ss)
+    d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
+    k = int(np.argmin(d2))
+    # refine on the segment between neighbours
+    lo, hi = ss[max(k - 1, 0)], ss[min(k + 1, len(ss) - 1)]
+    fine = np.linspace(lo, hi, 41)
+    pts = route.position(fine)
+    d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
+    return float(max(fine[int(np.argmin(d2))], s_prog - window * 0.3))
+
+
+# ---------------------------------------------------------------------------------------------
+# capture schedule
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CaptureSchedule:
+    """When frames are captured: ``mode`` "time" (every ``interval`` seconds) or "distance"
+    (every ``interval`` metres travelled), starting at ``offset`` (s or m)."""
+
+    mode: str = "time"
+    interval: float = 0.5
+    offset: float = 0.0
+
+    def validate(self, source: str | None = None) -> "CaptureSchedule":
+        if self.mode not in ("time", "distance"):
+            raise ConfigError(source, "capture.mode", f"expected 'time' or 'distance', got {self.mode!r}")
+        if not (isinstance(self.interval, (int, float)) and math.isfinite(self.interval) and self.interval > 0):
+            raise ConfigError(source, "capture.interval", f"expected a positive number, got {self.interval!r}")
+        if not (isinstance(self.offset, (int, float)) and math.isfinite(self.offset) and self.offset >= 0):
+            raise ConfigError(source, "capture.offset", f"expected a number >= 0, got {self.offset!r}")
+        return self
+
+    def to_json(self) -> dict:
+        return {"mode": self.mode, "interval": float(self.interval), "offset": float(self.offset)}
+
+
+def capture_times(traj: Trajectory, schedule: CaptureSchedule, max_frames: int | None = None) -> np.ndarray:
+    """Capture timestamps (s) along ``traj``.
+
+    time: ``offset + k * interval`` within the trajectory's duration. distance: the times at
+    which the travelled distance reaches ``offset + k * interval`` (linear interpolation within
+    an integration step, exact to the step's constant speed).
+    """
+    schedule.validate()
+    if schedule.mode == "time":
+        n = int(math.floor((traj.t[-1] - traj.t[0] - schedule.offset) / schedule.interval + 1e-9)) + 1
+        times = traj.t[0] + schedule.offset + schedule.interval * np.arange(max(n, 0))
+    else:
+        d = traj.dist
+        n = int(math.floor((d[-1] - schedule.offset) / schedule.interval + 1e-9)) + 1
+        marks = schedule.offset + schedule.interval * np.arange(max(n, 0))
+        # dist is non-decreasing; interpolate time at each mark (strictly increasing part only)
+        keep = np.concatenate([[True], np.diff(d) > 0])
+        times = np.interp(marks, d[keep], traj.t[keep])
+    if max_frames is not None:
+        times = times[:max_frames]
+    return times
+
+
+# ---------------------------------------------------------------------------------------------
+# LiDAR motion distortion
+# ---------------------------------------------------------------------------------------------
+def sweep_column_times(spec, t0: float = 0.0) -> np.ndarray:
+    """(W,) firing time (s) of each *encoder* column of one sweep starting at ``t0``: encoder
+    column m fires at ``t0 + m / (W * rate_hz)`` (a 360 deg sensor spends one period per sweep; a
+    sensor with a smaller field of view, the fraction ``columns x |step| / 360`` of it). Pixel
+    (i, j) of a destaggered panorama was fired at encoder column ``spec.encoder_columns()[i, j]``."""
+    W = spec.columns
+    period = 1.0 / spec.rate_hz
+    frac = min(abs(spec.azimuth_step_deg) * W / 360.0, 1.0)
+    return t0 + np.arange(W) * (period * frac / W)
+
+
+def column_group_spec(spec, m0: int, m1: int):
+    """The rays of encoder columns ``[m0, m1)`` as a spec of ``m1 - m0`` columns, in encoder
+    (staggered) order: column k of it is encoder column ``m0 + k`` of ``spec`` for every row."""
+    from dataclasses import replace
+
+    return replace(spec, columns=int(m1 - m0), column_shift=None,
+                   azimuth_start_deg=float(spec.azimuth_start_deg + m0 * spec.azimuth_step_deg))
+
+
+def cast_with_motion(raycaster, spec, pose_at: Callable[[np.ndarray], np.ndarray], t0: float, *,
+                     groups: int = 64, seed: int = 0):
+    """One sweep with motion distortion: the encoder columns are cast in ``groups`` contiguous
+    groups, each from the sensor pose at the group's mid firing time (``pose_at(times) ->
+    (K, 4, 4)`` world_from_sensor), and put back in the spec's (destaggered) panorama layout.
+    Points are in the sensor frame *at their own firing time*, as a real spinning LiDAR reports
+    them; the returned batch's pose is the pose at ``t0`` (sweep start).
+
+    ``groups = spec.columns`` casts every encoder column from its own pose (exact; slower).
+    """
+    from ..scan import ScanBatch
+
+    W, H = spec.columns, spec.rows
+    groups = int(max(1, min(groups, W)))
+    edges = np.linspace(0, W, groups + 1).round().astype(int)
+    tcol = sweep_column_times(spec, t0)
+    tmid = np.array([0.5 * (tcol[a] + tcol[b - 1]) for a, b in zip(edges[:-1], edges[1:])])
+    poses = pose_at(tmid)
+    shift = np.zeros(H, int) if spec.column_shift is None else np.asarray(spec.column_shift, int)
+    rows = np.arange(H)[:, None]
+    out = {k: None for k in ("range", "points", "normal", "intensity", "label", "instance", "hit")}
+    ss = np.random.SeedSequence([int(seed), 0x6D6F74])
+    gseeds = ss.generate_state(groups, dtype=np.uint32)
+    for g, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        part = raycaster.cast(column_group_spec(spec, a, b), poses[g][None], seed=int(gseeds[g]))
+        cols = (np.arange(a, b)[None, :] + shift[:, None]) % W  # encoder column -> panorama column
+        for k in out:
+            v = getattr(part, k)[0]
+            if out[k] is None:
+                out[k] = np.zeros((1, H, W) + v.shape[2:], v.dtype)
+            out[k][0, rows, cols] = v
+    return ScanBatch(spec=spec, poses=pose_at(np.array([t0])), seed=int(seed), **out)

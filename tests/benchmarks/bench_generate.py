@@ -1,0 +1,173 @@
+"""End-to-end generation speed: frames/s with an OS1-64 (1024 columns) and one 640x480
+RGB + segmentation + depth camera, everything written to disk (dataset folder, hashes, index).
+
+    python tests/benchmarks/bench_generate.py                    # CPU here: town, 24 frames per mode
+    python tests/benchmarks/bench_generate.py --frames 400 --backend warp   # the GPU machine
+
+Prints a markdown table: per mode the end-to-end rate (setup included: caster/BVH build, MuJoCo
+model compile), the steady rate (after the first batch), and a per-frame breakdown measured on
+the same poses (LiDAR cast, camera render, encoding to file bytes, writing + hashing).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _rig():
+    from sim.capture.rig import rig_from_dict
+
+    return rig_from_dict({"name": "bench", "sensors": [
+        {"name": "lidar", "preset": "os1-64", "options": {"columns": 1024}, "xyz": [0.0, 0.0, 1.8]},
+        {"name": "camera", "preset": "rgb-640x480", "xyz": [1.5, 0.0, 1.6], "outputs": ["rgb", "semantic", "depth"]},
+    ]})
+
+
+class _Clock:
+    """Wraps DatasetWriter.write_frame to time-stamp each written frame."""
+
+    def __init__(self):
+        self.stamps: list[float] = []
+
+    def __enter__(self):
+        import sim.io.dataset as D
+
+        self._D = D
+        self._real = D.DatasetWriter.write_frame
+        clock = self
+
+        def write_frame(w, index, record, files):
+            r = clock._real(w, index, record, files)
+            clock.stamps.append(time.perf_counter())
+            return r
+
+        D.DatasetWriter.write_frame = write_frame
+        return self
+
+    def __exit__(self, *exc):
+        self._D.DatasetWriter.write_frame = self._real
+
+
+def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int) -> dict:
+    from sim.generate import generate
+
+    out = tmp / f"{mode}"
+    shutil.rmtree(out, ignore_errors=True)
+    kw = dict(capture={"mode": "time", "interval": 1.0}) if mode == "drive" else {}
+    t0 = time.perf_counter()
+    with _Clock() as c:
+        generate(scene, mode, _rig(), frames=frames, out=out, seed=0, backend=backend, progress=False,
+                 batch=batch, **kw)
+    t1 = time.perf_counter()
+    st = np.array(c.stamps)
+    first = min(batch, len(st)) - 1
+    steady = (len(st) - 1 - first) / (st[-1] - st[first]) if len(st) > first + 1 else float("nan")
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    return {"mode": mode, "frames": len(st), "total_s": t1 - t0, "fps": len(st) / (t1 - t0), "steady_fps": steady,
+            "first_s": st[0] - t0 if len(st) else float("nan"),
+            "mb_per_frame": size / 1e6 / max(len(st), 1), "out": out}
+
+
+def breakdown(scene, out: Path, backend: str, n: int = 8) -> dict:
+    """Per-frame cost of each stage on poses of the written dataset."""
+    import sim.dataset
+    from sim.backends import get_raycaster
+    from sim.backends.mujoco_render import MujocoRenderer
+    from sim.generate import _camera_files
+    from sim.io.atomic import atomic_dir
+    from sim.io.lidar_export import scan_files
+
+    rig = _rig()
+    ds = sim.dataset.open(out)
+    P = ds.poses()[:n]
+    lid, cam = rig["lidar"], rig["camera"]
+    t = time.perf_counter()
+    caster = get_raycaster(scene, backend)
+    t_bvh = time.perf_counter() - t
+    caster.cast(lid.spec, P[:1] @ lid.rig_from_sensor, seed=0)  # warm-up
+    t = time.perf_counter()
+    scans = caster.cast(lid.spec, P @ lid.rig_from_sensor, seed=0)
+    t_cast = (time.perf_counter() - t) / n
+    t = time.perf_counter()
+    r = MujocoRenderer(scene, cam.spec)
+    t_compile = time.perf_counter() - t
+    r.render(P[:1] @ cam.rig_from_sensor, depth=True)
+    t = time.perf_counter()
+    fr = r.render(P @ cam.rig_from_sensor, rgb=True, segmentation=True, depth=True)
+    t_render = (time.perf_counter() - t) / n
+    r.close()
+    t = time.perf_counter()
+    files = []
+    for k in range(n):
+        f = {f"lidar/{a}": b for a, b in scan_files(scans[k], 0, scene=scene, seed=0).items()}
+        f.update({f"camera/{a}": b for a, b in _camera_files(fr[k], {"rgb", "semantic", "depth"}).items()})
+        files.append(f)
+    t_encode = (time.perf_counter() - t) / n
+    import hashlib
+    tmp = out / "_bench_write"
+    t = time.perf_counter()
+    for k, f in enumerate(files):
+        with atomic_dir(tmp / f"{k:06d}") as d:
+            for name, data in f.items():
+                hashlib.sha256(data).hexdigest()
+                (d / name).parent.mkdir(parents=True, exist_ok=True)
+                (d / name).write_bytes(data)
+    t_write = (time.perf_counter() - t) / n
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"bvh_s": t_bvh, "compile_s": t_compile, "cast_ms": 1e3 * t_cast, "render_ms": 1e3 * t_render,
+            "encode_ms": 1e3 * t_encode, "write_ms": 1e3 * t_write, "caster": repr(caster),
+            "gl": getattr(r, "gl_renderer", "?")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", default="town")
+    ap.add_argument("--frames", type=int, default=24, help="frames per mode")
+    ap.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
+    ap.add_argument("--modes", default="drive,random")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--out", default=None, help="work folder (default: a temp folder, deleted)")
+    args = ap.parse_args(argv)
+
+    import sim
+
+    t = time.perf_counter()
+    scene = sim.load_scene(args.scene, 0)
+    n_tri = scene.world_mesh().n_faces
+    t_scene = time.perf_counter() - t
+    tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="simgen-bench-"))
+    try:
+        rows = [run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch) for m in args.modes.split(",")]
+        bd = breakdown(scene, rows[0]["out"], args.backend)
+    finally:
+        if not args.out:
+            shutil.rmtree(tmp, ignore_errors=True)
+    cpu = f"{os.cpu_count()} CPU threads ({platform.processor() or platform.machine()})"
+    print("\n### simgen generate: OS1-64 (64x1024) + 640x480 RGB/semantic/depth camera, written to disk\n")
+    print(f"scene `{args.scene}` ({n_tri:,} triangles, loaded in {t_scene:.1f} s); {cpu}; caster {bd['caster']}; "
+          f"GL `{bd['gl']}`; batch {args.batch}\n")
+    print("| mode | frames | end-to-end frames/s | steady frames/s | first frame after (s) | MB/frame |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for r in rows:
+        print(f"| {r['mode']} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | {r['first_s']:.1f} | "
+              f"{r['mb_per_frame']:.2f} |")
+    print("\n(end-to-end: from the generate() call to the finished dataset, setup included; the first mode "
+          "also pays the one-off imports of the ray caster and MuJoCo. steady: after the first batch.)")
+    print("\n| stage (per frame) | ms |")
+    print("| --- | ---: |")
+    for k, label in (("cast_ms", "LiDAR cast (64 x 1024 rays)"), ("render_ms", "camera render (RGB + segmentation/depth pass)"),
+                     ("encode_ms", "encode (npy/PNG/KITTI bytes, meta)"), ("write_ms", "write + sha256 (atomic folder)")):
+        print(f"| {label} | {bd[k]:.1f} |")
+    print(f"\none-off setup: ray-caster build {bd['bvh_s']:.2f} s, MuJoCo compile + GL context {bd['compile_s']:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
