@@ -145,6 +145,22 @@ def _camera_files(frames, outputs) -> dict[str, bytes]:
         return fn(frames, 0)
 
 
+def encode_workers() -> int:
+    """Threads that encode and write frames: ``SIMGEN_ENCODE_WORKERS`` or min(8, CPUs)."""
+    import os
+
+    v = os.environ.get("SIMGEN_ENCODE_WORKERS")
+    if v:
+        try:
+            n = int(v)
+        except ValueError:
+            raise ConfigError(None, "SIMGEN_ENCODE_WORKERS", f"expected a positive integer, got '{v}'") from None
+        if n < 1:
+            raise ConfigError(None, "SIMGEN_ENCODE_WORKERS", f"expected a positive integer, got '{v}'")
+        return n
+    return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
+
+
 def _run(out, header: dict, jobs: list[_Job], *, seed: int, backend: str, overwrite: bool, progress: bool,
          sampler_for: Callable | None, motion: dict | None, batch: int, finish_extra: Callable[[list], dict]) -> Path:
     """Write every job's frame (skipping finished ones) and finish the dataset."""
@@ -171,36 +187,39 @@ def _run(out, header: dict, jobs: list[_Job], *, seed: int, backend: str, overwr
     for n in todo:
         left[id(jobs[n].ctx)] = left.get(id(jobs[n].ctx), 0) + 1
 
-    def encode_write(chunk: list[int], ctx: _Context, raw: dict) -> None:
-        """Bytes of every file of the chunk's frames, then the atomic frame folders (worker thread)."""
-        for j, n in enumerate(chunk):
-            job = jobs[n]
-            files: dict[str, bytes] = {}
-            sens: dict[str, dict] = {}
-            for s in ctx.rig.sensors:
-                d = f"frames/{job.frame:06d}/{s.name}"
-                if s.kind == "lidar":
-                    scan = raw[s.name][j]
-                    fl = scan_files(scan, 0, scene=ctx.scene, seed=ctx.sensor_seeds[s.name],
-                                    extra_meta={"frame": job.frame, "sequence": ctx.name})
-                    sens[s.name] = {"kind": "lidar", "dir": d, "world_from_sensor": np.asarray(scan.poses[0]).tolist(),
-                                    "returns": int(np.count_nonzero(scan.hit[0]))}
-                else:
-                    fr = raw[s.name][j]
-                    fl = _camera_files(fr, set(s.outputs))
-                    sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
-                files.update({f"{s.name}/{name}": data for name, data in fl.items()})
-            rec = {"sequence": ctx.name, "sequence_index": job.seq_index, "timestamp_s": float(job.t),
-                   "pose": job.pose.tolist(),
-                   "pose_noisy": None if job.pose_noisy is None else job.pose_noisy.tolist(),
-                   "sensors": sens, "state": job.state}
-            records[n] = writer.write_frame(job.frame, rec, files)
-            if bar is not None:
-                bar.update(1)
+    def encode_write(n: int, j: int, ctx: _Context, raw: dict) -> None:
+        """Bytes of every file of frame ``n`` (``j``-th of its batch), then its atomic frame folder.
+
+        Runs in a worker thread: PNG/zlib encoding and sha256 release the GIL, so frames encode
+        in parallel; each frame has its own folder and the index is rebuilt in frame order."""
+        job = jobs[n]
+        files: dict[str, bytes] = {}
+        sens: dict[str, dict] = {}
+        for s in ctx.rig.sensors:
+            d = f"frames/{job.frame:06d}/{s.name}"
+            if s.kind == "lidar":
+                scan = raw[s.name][j]
+                fl = scan_files(scan, 0, scene=ctx.scene, seed=ctx.sensor_seeds[s.name],
+                                extra_meta={"frame": job.frame, "sequence": ctx.name})
+                sens[s.name] = {"kind": "lidar", "dir": d, "world_from_sensor": np.asarray(scan.poses[0]).tolist(),
+                                "returns": int(np.count_nonzero(scan.hit[0]))}
+            else:
+                fr = raw[s.name][j]
+                fl = _camera_files(fr, set(s.outputs))
+                sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
+            files.update({f"{s.name}/{name}": data for name, data in fl.items()})
+        rec = {"sequence": ctx.name, "sequence_index": job.seq_index, "timestamp_s": float(job.t),
+               "pose": job.pose.tolist(),
+               "pose_noisy": None if job.pose_noisy is None else job.pose_noisy.tolist(),
+               "sensors": sens, "state": job.state}
+        records[n] = writer.write_frame(job.frame, rec, files)
+        if bar is not None:
+            bar.update(1)
 
     from concurrent.futures import ThreadPoolExecutor
 
-    pool = ThreadPoolExecutor(1, thread_name_prefix="simgen-write")  # encoding + writing overlap the next batch
+    workers = encode_workers()
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="simgen-write")  # encoding + writing overlap the next batch
     pending: list = []
     try:
         k = 0
@@ -247,9 +266,9 @@ def _run(out, header: dict, jobs: list[_Job], *, seed: int, backend: str, overwr
                         for j, n in enumerate(chunk):
                             rend.set_appearance(ctx.appearance_for(jobs[n].frame))
                             raw[s.name].append(rend.render(P[j:j + 1], **kw))
-            while len(pending) >= 2:
+            while len(pending) > 2 * max(workers, batch):
                 pending.pop(0).result()
-            pending.append(pool.submit(encode_write, chunk, ctx, raw))
+            pending.extend(pool.submit(encode_write, n, j, ctx, raw) for j, n in enumerate(chunk))
             left[id(ctx)] -= len(chunk)
             if left[id(ctx)] == 0 and ctx is not jobs[-1].ctx:
                 ctx.close()  # a finished traversal: free its BVH and GL context

@@ -115,10 +115,23 @@ KILLER = textwrap.dedent("""
 """)
 
 
+def test_resume_after_kill_with_parallel_writers(tmp_path, drive_ds):
+    out = tmp_path / "ds"
+    script = KILLER.format(here=str(HERE), k=5, out=str(out))
+    env = {**os.environ, "SIMGEN_ENCODE_WORKERS": "3"}
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == -9, r.stderr[-2000:]
+    done = [p for p in (out / "frames").iterdir() if ".tmp-" not in p.name]
+    assert 1 <= len(done) <= 5  # frames in flight in other writer threads die with the process
+    gen_drive(out)
+    assert tree_bytes(out) == tree_bytes(drive_ds)
+
+
 def test_resume_after_kill_is_byte_identical(tmp_path, drive_ds):
     out = tmp_path / "ds"
     script = KILLER.format(here=str(HERE), k=5, out=str(out))
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    env = {**os.environ, "SIMGEN_ENCODE_WORKERS": "1"}  # one writer: exactly k frames finish
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == -9, r.stderr[-2000:]
     info = json.loads((out / "dataset.json").read_text())
     assert info["complete"] is False and not (out / "frames.jsonl").exists()
