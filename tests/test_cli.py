@@ -79,3 +79,46 @@ def test_unknown_scene_and_sensor():
 def test_scenes_and_sensors_list():
     r = simgen("sensors", "--sources")
     assert r.returncode == 0 and "os1-128" in r.stdout and "OUSTER128" in r.stdout
+
+
+def tree_bytes(root):
+    from pathlib import Path
+
+    root = Path(root)
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_lidar_export_byte_identical_twice(tmp_path):
+    args = ["lidar", "--scene", "yard", "--sensor", "os1-64", "--columns", "512", "--noise", "--seed", "3"]
+    for name in ("a", "b"):
+        r = simgen(*args, "--out", tmp_path / name)
+        assert r.returncode == 0, r.stderr
+    a, b = tree_bytes(tmp_path / "a"), tree_bytes(tmp_path / "b")
+    assert {"range.npy", "depth.png", "points.bin", "points.label", "meta.json", "label.npy"} <= set(a)
+    assert a == b
+    r = simgen(*args[:-1], "4", "--out", tmp_path / "c")
+    assert r.returncode == 0 and tree_bytes(tmp_path / "c")["range.npy"] != a["range.npy"]
+
+
+def test_scene_show_and_export(tmp_path):
+    r = simgen("scene", "show", "yard")
+    assert r.returncode == 0 and "triangles" in r.stdout and "prefabs:" in r.stdout
+    out = tmp_path / "yard.ply"
+    r = simgen("scene", "export", "yard", "--out", out)
+    assert r.returncode == 0, r.stderr
+    import trimesh
+
+    m = trimesh.load(out, process=False)
+    assert len(m.faces) > 1000
+    assert_one_line_error(simgen("scene", "export", "yard", "--out", tmp_path / "x.fbx"), "x.fbx")
+
+
+def test_demo_runs_end_to_end(tmp_path):
+    r = simgen("demo", "--out", tmp_path / "demo", "--frames", "2", "--columns", "512", "--camera", "rgb-320x240")
+    assert r.returncode == 0, r.stderr[-3000:]
+    d = tmp_path / "demo"
+    assert (d / "preview.png").stat().st_size > 10000
+    for i in range(2):
+        f = d / "frames" / f"{i:06d}"
+        assert (f / "lidar" / "depth.png").is_file() and (f / "camera" / "rgb.png").is_file()
+        assert (f / "camera" / "semantic.png").is_file()
