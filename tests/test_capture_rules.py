@@ -215,23 +215,9 @@ def test_rule_config_errors():
 
 
 def run_cli(argv: list[str]) -> int:
-    """``sim.cli.main`` once it registers the capture commands, else the same wiring locally."""
     import sim.cli
-    from sim.capture.cli_commands import register
-    from sim.errors import SimgenError
 
-    ap = sim.cli.build_parser()
-    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
-    if "generate" in sub.choices:
-        return sim.cli.main(argv)
-    register(sub)
-    args = ap.parse_args(argv)
-    try:
-        return int(args.fn(args) or 0)
-    except SimgenError as e:
-        import sys
-        print(f"simgen: error: {e}", file=sys.stderr)
-        return 2
+    return sim.cli.main(argv)
 
 
 def test_cli_impossible_rules_one_line(tmp_path, capsys):

@@ -6,7 +6,7 @@ import pytest
 
 import sim
 from sim.errors import ConfigError
-from sim.scene import Instance, Material, MeshData, Part, Prefab, Scene
+from sim.scene import Instance, Material, Part, Prefab, Scene
 from sim.scenefile import load_scene_file
 from sim.procedural.primitives import box_mesh
 

@@ -1,11 +1,9 @@
 """LiDAR presets and specs: numbers match their sources, ray patterns follow the conventions."""
 import json
-import math
 
 import numpy as np
 import pytest
 
-import sim
 from sim.errors import ConfigError
 from sim.sensors import LidarSpec, NoiseModel, lidar_preset, list_lidar_presets, load_lidar_yaml
 

@@ -119,6 +119,19 @@ class RaycasterBase:
                             for inst in scene.instances]
         self._inst_dynamic = np.array([bool(i.dynamic) for i in scene.instances], bool)
 
+    _pool = None  # a ThreadPoolExecutor of the backend's CPU threads, if it uses one
+
+    def close(self) -> None:
+        """Stop the CPU thread pool (the caster stays usable; a backend restarts it on demand)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self):
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
     # -- geometry ------------------------------------------------------------------------
     @property
     def n_faces(self) -> int:
@@ -223,9 +236,6 @@ class RaycasterBase:
         """Distance (m, float32; inf if none within ``max_dist``) from each world point (M, 3)
         to the mesh, and the closest face (int32, -1 = none)."""
         raise NotImplementedError
-
-    def close(self) -> None:
-        """Release helper threads / processes (the caster stays usable and restarts them)."""
 
     def __enter__(self):
         return self

@@ -228,14 +228,3 @@ class EmbreeRaycaster(RaycasterBase):
                       inputs=[self._wmesh.id, 0, float(min(max_dist, FLOAT32_MAX)),
                               wp.array(x, dtype=wp.vec3, device=self._cpu), dist, face])
         return dist.numpy(), face.numpy()
-
-    def close(self) -> None:
-        """Stop the thread pool (the caster stays usable; the pool restarts on demand)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-    def __del__(self):
-        pool = getattr(self, "_pool", None)
-        if pool is not None:
-            pool.shutdown(wait=False)

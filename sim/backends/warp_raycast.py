@@ -217,16 +217,6 @@ class WarpRaycaster(RaycasterBase):
         self._launch(closest_kernel, M, lambda s: [self.mesh.id, s, md, xa, dist, face])
         return dist.numpy(), face.numpy()
 
-    def close(self) -> None:
-        """Stop the CPU thread pool (the caster stays usable single-threaded)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-    def __del__(self):
-        pool = getattr(self, "_pool", None)
-        if pool is not None:
-            pool.shutdown(wait=False)
 
 
 def _empty_faces(device) -> FaceData:
