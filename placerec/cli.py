@@ -1,0 +1,134 @@
+"""``simgen placerec train | eval | embed``: a short YAML config plus a few arguments.
+
+    simgen placerec train --data DIR --config cfg.yaml [--out DIR] [--device cuda]
+    simgen placerec eval --checkpoint OUT/model.pt --gallery DIR --query DIR [--query DIR2 ...]
+    simgen placerec embed --checkpoint OUT/model.pt --data DIR --out emb.npy [--sequence NAME]
+
+``--gallery`` / ``--query`` take a dataset folder, optionally ``DIR:SEQUENCE`` to pick one
+traversal of it (e.g. ``out/town:gallery``). Errors are :class:`sim.errors.ConfigError` lines.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+__all__ = ["register", "parse_set"]
+
+
+def parse_set(spec: str):
+    """``DIR`` or ``DIR:SEQUENCE`` -> (dir, sequence or None)."""
+    p = Path(spec)
+    if p.is_dir() or ":" not in spec:
+        return spec, None
+    d, s = spec.rsplit(":", 1)
+    return d, s or None
+
+
+def _log():
+    logging.basicConfig(level=logging.INFO, format="placerec: %(message)s")
+
+
+def cmd_train(a):
+    from .config import load_config
+    from .train import train
+
+    _log()
+    cfg = load_config(a.config)
+    if a.weights:
+        cfg.model.weights = a.weights
+    if a.epochs:
+        cfg.train.epochs = a.epochs
+    s = train(a.data, cfg, a.out, device=a.device, progress=not a.quiet, eval_figures=True)
+    if "table" in s:
+        print(s["table"])
+    print(f"model: {Path(a.out) / 'model.pt'}")
+    return 0
+
+
+def _load(spec, cfg, progress):
+    from .data import load_panoramas
+    d, s = parse_set(spec)
+    c = cfg.data
+    return load_panoramas(d, s, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height, width=c.width,
+                          progress=progress)
+
+
+def cmd_eval(a):
+    from .evaluate import evaluate_sets, recall_table
+    from .train import load_model, pick_device
+
+    _log()
+    dev = pick_device(a.device)
+    model, cfg = load_model(a.checkpoint, dev)
+    thr = [float(t) for t in a.thresholds.split(",")] if a.thresholds else cfg.test_thresholds()
+    ns = [int(n) for n in a.n.split(",")] if a.n else cfg.eval.recall_n
+    gal = _load(a.gallery, cfg, not a.quiet)
+    qs = {}
+    for q in a.query:
+        d, s = parse_set(q)
+        qs[s or Path(d).name] = _load(q, cfg, not a.quiet)
+    res = evaluate_sets(model, gal, qs, ns=ns, thresholds=thr, device=dev, approximate=a.approximate,
+                        out=a.out, figures=a.out is not None, progress=not a.quiet,
+                        min_gap_s=a.min_gap_s, loop_radius=a.loop_radius)
+    for b, n in enumerate(ns):
+        rows = [(q, Path(a.checkpoint).parent.name or "model", e["recall"][:, b]) for q, e in res["queries"].items()]
+        print(recall_table(rows, thr, n))
+    for q, e in res["queries"].items():
+        L = e["loop"]
+        print(f"{q}: loop closure AP {L['ap']:.3f}, F1max {L['f1max']:.3f} at feature distance "
+              f"{L['f1max_threshold']:.3f} ({L['loops']} loop queries of {len(e['top1_distance'])})")
+    return 0
+
+
+def cmd_embed(a):
+    import numpy as np
+
+    from .evaluate import embed
+    from .train import load_model, pick_device
+
+    dev = pick_device(a.device)
+    model, cfg = load_model(a.checkpoint, dev)
+    ps = _load(a.data if a.sequence is None else f"{a.data}:{a.sequence}", cfg, not a.quiet)
+    e = embed(model, ps, device=dev, progress=not a.quiet)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.save(out, e)
+    np.save(out.with_name(out.stem + "_positions.npy"), ps.positions)
+    print(f"{out}: {e.shape[0]} x {e.shape[1]} embeddings")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``placerec`` (train / eval / embed) to simgen's subparsers."""
+    p = sub.add_parser("placerec", help="LiDAR place recognition: train, evaluate (recall@N, loop closure), embed")
+    ps = p.add_subparsers(dest="placerec_cmd", required=True, metavar="ACTION")
+    q = ps.add_parser("train", help="train on a traversal dataset (YAML config)")
+    q.add_argument("--data", required=True, help="dataset folder (generate-placerec output)")
+    q.add_argument("--config", default=None, help="YAML config (default: all defaults)")
+    q.add_argument("--out", default="out/placerec", help="run folder: checkpoints, log.csv, model.pt, eval/")
+    q.add_argument("--device", default="auto")
+    q.add_argument("--weights", default=None, help="local pretrained backbone weights (nothing is downloaded)")
+    q.add_argument("--epochs", type=int, default=None, help="override train.epochs")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(fn=cmd_train)
+    q = ps.add_parser("eval", help="recall@N table and loop-closure metrics of a trained model")
+    q.add_argument("--checkpoint", required=True)
+    q.add_argument("--gallery", required=True, help="DIR or DIR:SEQUENCE")
+    q.add_argument("--query", required=True, action="append", help="DIR or DIR:SEQUENCE (repeatable)")
+    q.add_argument("--n", default=None, help="comma-separated N values (default: the config's)")
+    q.add_argument("--thresholds", default=None, help="comma-separated test distances in m (default: the config's)")
+    q.add_argument("--approximate", action="store_true", help="approximate search (faiss HNSW)")
+    q.add_argument("--loop-radius", type=float, default=None, help="loop-zone radius (m; default the smallest threshold)")
+    q.add_argument("--min-gap-s", type=float, default=None, help="loop zones: revisits at least this much later")
+    q.add_argument("--out", default=None, help="write embeddings (.npy), recall.csv and figures here")
+    q.add_argument("--device", default="auto")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(fn=cmd_eval)
+    q = ps.add_parser("embed", help="export embeddings of a dataset (.npy)")
+    q.add_argument("--checkpoint", required=True)
+    q.add_argument("--data", required=True)
+    q.add_argument("--sequence", default=None)
+    q.add_argument("--out", required=True, help="output .npy")
+    q.add_argument("--device", default="auto")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(fn=cmd_embed)

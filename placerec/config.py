@@ -1,0 +1,277 @@
+"""The YAML training config: short, dataclass-validated, errors name the file and field.
+
+Example (every section and field optional; these are the defaults)::
+
+    data:
+      sensor: null            # the dataset's first LiDAR
+      channels: depth         # depth | intensity | both
+      bits: 8                 # 8: the reference's 8-bit images; 32: float range / max_range
+      height: null            # resize panoramas (null = as stored); 2D scanners: rows to expand to
+      width: null
+      environment: outdoor    # outdoor: 5 m train / 25,10,5,2 m test thresholds; indoor: 1 m / 1,.5,.25,.1 m
+      train: [train]          # sequences (traversals) to train on
+      gallery: gallery
+      queries: []             # empty: every other sequence
+      pos_threshold_m: null   # null: the environment's default
+      neg_threshold_m: null   # null: = pos_threshold_m
+    model: {backbone: resnet50, pool: gem, gem_p: 3.0, gem_learnable: true, gem_per_channel: false,
+            netvlad_clusters: 64, whitening: none, whitening_dim: null, weights: null, tiny_width: 8}
+    loss: {name: triplet, margin: 0.1}      # contrastive | triplet | hermans | hermans_lg | lifted
+    batch: {P: 8, K: 4, hard_negatives: 0, refresh_every: 100}
+    augment: {roll: true, flip180: false, erase: false, crop: false, hflip: false}
+    train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
+            eval_every: 1, batch_size_eval: 32}
+    eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sim.errors import ConfigError
+
+__all__ = ["DataConfig", "ModelConfig", "LossConfig", "BatchConfig", "AugmentConfig", "TrainConfig",
+           "EvalConfig", "Config", "load_config", "config_from_dict", "DEFAULT_THRESHOLDS"]
+
+DEFAULT_THRESHOLDS = {"outdoor": {"train": 5.0, "test": (25.0, 10.0, 5.0, 2.0)},
+                      "indoor": {"train": 1.0, "test": (1.0, 0.5, 0.25, 0.1)}}
+
+
+@dataclass
+class DataConfig:
+    sensor: str | None = None
+    channels: str = "depth"
+    bits: int = 8
+    height: int | None = None
+    width: int | None = None
+    environment: str = "outdoor"
+    train: list[str] = field(default_factory=lambda: ["train"])
+    gallery: str | None = "gallery"
+    queries: list[str] = field(default_factory=list)
+    pos_threshold_m: float | None = None
+    neg_threshold_m: float | None = None
+
+    def check(self, src):
+        _choice(src, "data.channels", self.channels, ("depth", "intensity", "both"))
+        _choice(src, "data.bits", self.bits, (8, 32))
+        _choice(src, "data.environment", self.environment, ("outdoor", "indoor"))
+        for n in ("height", "width"):
+            v = getattr(self, n)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ConfigError(src, f"data.{n}", f"expected a positive integer or null, got {v!r}")
+        if self.pos_threshold_m is None:
+            self.pos_threshold_m = DEFAULT_THRESHOLDS[self.environment]["train"]
+        if self.neg_threshold_m is None:
+            self.neg_threshold_m = self.pos_threshold_m
+        _pos(src, "data.pos_threshold_m", self.pos_threshold_m)
+        if self.neg_threshold_m < self.pos_threshold_m:
+            raise ConfigError(src, "data.neg_threshold_m", f"must be >= pos_threshold_m ({self.pos_threshold_m}), "
+                              f"got {self.neg_threshold_m}")
+        if not self.train:
+            raise ConfigError(src, "data.train", "expected at least one training sequence")
+
+    @property
+    def in_chans(self) -> int:
+        return 2 if self.channels == "both" else 1
+
+
+@dataclass
+class ModelConfig:
+    backbone: str = "resnet50"
+    pool: str = "gem"
+    gem_p: float = 3.0
+    gem_learnable: bool = True
+    gem_per_channel: bool = False
+    netvlad_clusters: int = 64
+    whitening: str = "none"
+    whitening_dim: int | None = None
+    weights: str | None = None
+    tiny_width: int = 8
+
+    def check(self, src):
+        from .backbones import BACKBONES
+        from .pooling import POOLS
+        _choice(src, "model.backbone", self.backbone, tuple(BACKBONES))
+        _choice(src, "model.pool", self.pool, POOLS)
+        _choice(src, "model.whitening", self.whitening, ("none", "learned", "pca"))
+        _pos(src, "model.gem_p", self.gem_p)
+        if self.weights is not None and src and not os.path.isabs(self.weights):
+            self.weights = str(Path(src).parent / self.weights)
+
+
+@dataclass
+class LossConfig:
+    name: str = "triplet"
+    margin: float = 0.1
+
+    def check(self, src):
+        from .losses import LOSSES
+        _choice(src, "loss.name", self.name, LOSSES)
+        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 0):
+            raise ConfigError(src, "loss.margin", f"expected a number >= 0, got {self.margin!r}")
+
+
+@dataclass
+class BatchConfig:
+    P: int = 8
+    K: int = 4
+    hard_negatives: int = 0
+    refresh_every: int = 100
+
+    def check(self, src):
+        for n, lo in (("P", 1), ("K", 2), ("hard_negatives", 0), ("refresh_every", 1)):
+            v = getattr(self, n)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise ConfigError(src, f"batch.{n}", f"expected an integer >= {lo}, got {v!r}")
+
+
+@dataclass
+class AugmentConfig:
+    roll: bool = True
+    flip180: bool = False
+    erase: bool = False
+    crop: bool = False
+    hflip: bool = False
+
+    def check(self, src):
+        pass
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 10
+    steps_per_epoch: int = 100
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    seed: int = 0
+    amp: bool = True
+    eval_every: int = 1
+    batch_size_eval: int = 32
+
+    def check(self, src):
+        for n in ("epochs", "steps_per_epoch", "batch_size_eval"):
+            v = getattr(self, n)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(src, f"train.{n}", f"expected an integer >= 1, got {v!r}")
+        _pos(src, "train.lr", self.lr)
+
+
+@dataclass
+class EvalConfig:
+    recall_n: list[int] = field(default_factory=lambda: [1, 5, 10])
+    thresholds_m: list[float] | None = None
+    approximate: bool = False
+
+    def check(self, src):
+        if not self.recall_n or any(not isinstance(n, int) or n < 1 for n in self.recall_n):
+            raise ConfigError(src, "eval.recall_n", f"expected a list of integers >= 1, got {self.recall_n!r}")
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    batch: BatchConfig = field(default_factory=BatchConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    source: str | None = None
+
+    def test_thresholds(self) -> list[float]:
+        return list(self.eval.thresholds_m or DEFAULT_THRESHOLDS[self.data.environment]["test"])
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+
+def _choice(src, name, v, allowed):
+    if v not in allowed:
+        raise ConfigError(src, name, f"expected one of {', '.join(map(str, allowed))}, got {v!r}")
+
+
+def _pos(src, name, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ConfigError(src, name, f"expected a number > 0, got {v!r}")
+
+
+def _typecheck(src, name, v, tp):
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if v is None and type(None) in args:
+            return v
+        tp = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list:
+        if isinstance(v, (str, int, float)) and not isinstance(v, bool):
+            v = [v]
+        if not isinstance(v, list):
+            raise ConfigError(src, name, f"expected a list, got {v!r}")
+        return [_typecheck(src, f"{name}[{i}]", x, args[0]) for i, x in enumerate(v)]
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(src, name, f"expected a number, got {v!r}")
+        return float(v)
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(src, name, f"expected an integer, got {v!r}")
+        return v
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(src, name, f"expected true or false, got {v!r}")
+        return v
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(src, name, f"expected a string, got {v!r}")
+        return v
+    return v
+
+
+def config_from_dict(d: dict | None, source: str | None = None) -> Config:
+    d = d or {}
+    if not isinstance(d, dict):
+        raise ConfigError(source, None, "expected a mapping of sections (data, model, loss, batch, augment, train, eval)")
+    sections = {f.name: f for f in dataclasses.fields(Config) if f.name != "source"}
+    out = {}
+    hints_cache = {}
+    for k, v in d.items():
+        if k not in sections:
+            raise ConfigError(source, k, f"unknown section (expected one of: {', '.join(sections)})")
+        cls = sections[k].default_factory
+        if v is None:
+            v = {}
+        if not isinstance(v, dict):
+            raise ConfigError(source, k, "expected a mapping")
+        hints = hints_cache.setdefault(cls, typing.get_type_hints(cls))
+        known = {f.name for f in dataclasses.fields(cls)}
+        kw = {}
+        for fk, fv in v.items():
+            if fk not in known:
+                raise ConfigError(source, f"{k}.{fk}", f"unknown field (expected one of: {', '.join(sorted(known))})")
+            kw[fk] = _typecheck(source, f"{k}.{fk}", fv, hints[fk])
+        out[k] = cls(**kw)
+    cfg = Config(**out, source=source)
+    for k in sections:
+        getattr(cfg, k).check(source)
+    return cfg
+
+
+def load_config(path: str | os.PathLike | None) -> Config:
+    if path is None:
+        return config_from_dict({})
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(str(p), None, "config file not found")
+    import yaml
+    try:
+        d = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ConfigError(str(p), None, f"invalid YAML ({str(e).splitlines()[0]})") from None
+    return config_from_dict(d, str(p))

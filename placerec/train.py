@@ -1,0 +1,227 @@
+"""Training loop: P x K batches from pose distances, augmentation, PML loss, Adam; AMP on GPU;
+an atomic checkpoint per epoch (``checkpoint_last.pt``; a re-run resumes from it and, on CPU,
+ends bit-identical to an uninterrupted run: model, optimiser, sampler and augmentation RNG
+states are all saved); ``log.csv`` (one row per epoch: loss, recall@1 per query and threshold);
+evaluation every ``eval_every`` epochs; optional whitening/PCA learned on the training
+descriptors at the end; ``model.pt`` = the final model with its config.
+"""
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sim.errors import ConfigError
+
+from .augment import Augment
+from .config import Config, config_from_dict
+from .data import PKSampler, load_panoramas, positive_lists
+from .evaluate import embed, evaluate_sets, recall_table
+from .losses import make_loss
+from .mining import HardNegativeCache
+from .model import PlaceRecNet, build_model, learn_pca, learn_whitening
+
+__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening"]
+
+log = logging.getLogger("placerec")
+
+
+def pick_device(device) -> torch.device:
+    if isinstance(device, torch.device):
+        return device
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(None, "--device", f"{device} requested but CUDA is not available")
+    return torch.device(device)
+
+
+def _data_kw(cfg: Config) -> dict:
+    d = cfg.data
+    return {"sensor": d.sensor, "channels": d.channels, "bits": d.bits, "height": d.height, "width": d.width}
+
+
+def load_sets(data_dir, cfg: Config, progress: bool = True):
+    """(train set, gallery set or None, {query name: set}) of a traversal dataset."""
+    import sim.dataset
+
+    ds = sim.dataset.open(data_dir)
+    kw = _data_kw(cfg)
+    tr = load_panoramas(ds, cfg.data.train, progress=progress, **kw)
+    gal, qs = None, {}
+    if cfg.data.gallery and cfg.data.gallery in ds.sequences:
+        gal = load_panoramas(ds, cfg.data.gallery, progress=progress, **kw)
+        names = cfg.data.queries or [s for s in ds.sequences if s not in (*cfg.data.train, cfg.data.gallery)]
+        for n in names:
+            qs[n] = load_panoramas(ds, n, progress=progress, **kw)
+    return tr, gal, qs
+
+
+def _pairs_for_whitening(positions, pos_thr, neg_thr, rng, max_pairs=20000):
+    pl = positive_lists(positions, pos_thr)
+    pos = np.array([(i, j) for i, v in enumerate(pl) for j in v if j > i], np.int64).reshape(-1, 2)
+    if len(pos) > max_pairs:
+        pos = pos[rng.choice(len(pos), max_pairs, replace=False)]
+    n = len(positions)
+    a = rng.integers(0, n, 4 * max(len(pos), 1000))
+    b = rng.integers(0, n, len(a))
+    keep = np.linalg.norm(positions[a] - positions[b], axis=1) > neg_thr
+    neg = np.stack([a[keep], b[keep]], 1)[:max_pairs]
+    return pos, neg
+
+
+def fit_whitening(model: PlaceRecNet, desc: np.ndarray, positions: np.ndarray, kind: str, dim=None,
+                  pos_thr=5.0, neg_thr=5.0, seed=0) -> None:
+    if kind == "pca":
+        mu, P = learn_pca(desc, dim)
+    else:
+        pos, neg = _pairs_for_whitening(positions, pos_thr, neg_thr, np.random.default_rng(seed))
+        if len(pos) == 0 or len(neg) == 0:
+            raise ConfigError(None, "model.whitening", "no matching or non-matching training pairs to learn whitening")
+        mu, P = learn_whitening(desc, pos, neg, dim, eps=1e-6 if len(pos) > desc.shape[1] else 1e-2)
+    model.whiten.set(mu, P, kind)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
+    """A trained model (``model.pt`` or a ``checkpoint_*.pt``) and its config."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(str(p), None, "checkpoint not found")
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=False)
+        cfg = config_from_dict(ck["config"], str(p))
+        model = build_model(cfg.model, cfg.data.in_chans, seed=cfg.train.seed, weights=None)
+        model.load_state_dict(ck["model"])
+    except ConfigError:
+        raise
+    except Exception as e:  # noqa: BLE001
+        raise ConfigError(str(p), None, f"not a placerec checkpoint ({type(e).__name__}: {e})") from None
+    return model.to(device).eval(), cfg
+
+
+def _init_netvlad(model, tr, dev, seed, n_images=64):
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(tr), min(n_images, len(tr)), replace=False)
+    with torch.no_grad():
+        model.eval()
+        f = model.forward_features(tr.batch(idx, dev))
+        local = f.permute(0, 2, 3, 1).reshape(-1, f.shape[1]).float().cpu().numpy()
+        model.train()
+    if len(local) > 50000:
+        local = local[rng.choice(len(local), 50000, replace=False)]
+    model.pool.init_from_features(local, seed=seed)
+
+
+def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
+          stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False) -> dict:
+    """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
+
+    ``stop_after_epoch`` stops after that epoch (as if interrupted; a re-run resumes).
+    ``sets``: pre-loaded (train, gallery, queries) to skip reading the dataset.
+    """
+    cfg = cfg if isinstance(cfg, Config) else config_from_dict(cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = pick_device(device)
+    tc = cfg.train
+    tr, gal, qs = sets if sets is not None else load_sets(data, cfg, progress)
+    pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
+    model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
+    if cfg.model.weights is None:
+        log.info("training from random initialisation")
+    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    amp = bool(tc.amp and dev.type == "cuda")
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    loss_fn = make_loss(cfg.loss, pos_thr, neg_thr)
+    cache = HardNegativeCache(tr.positions, neg_thr, cfg.batch.refresh_every) if cfg.batch.hard_negatives else None
+    sampler = PKSampler(positive_lists(tr.positions, pos_thr), cfg.batch.P, cfg.batch.K, seed=tc.seed,
+                        hard_negatives=cfg.batch.hard_negatives, cache=cache)
+    aug = Augment(cfg.augment, torch.Generator().manual_seed(tc.seed + 1))
+    ck_path = out / "checkpoint_last.pt"
+    start_epoch, step, history = 0, 0, []
+    if ck_path.is_file():
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        if ck["config"] != cfg.to_dict():
+            raise ConfigError(str(ck_path), None, "this folder holds a run with another config; use another --out")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        scaler.load_state_dict(ck["scaler"])
+        sampler.load_state_dict(ck["sampler"])
+        aug.g.set_state(ck["augment_rng"])
+        if cache is not None and ck.get("cache"):
+            cache.load_state_dict(ck["cache"])
+        start_epoch, step, history = ck["epoch"], ck["step"], ck["history"]
+        log.info("resumed from %s at epoch %d", ck_path, start_epoch)
+    elif cfg.model.pool == "netvlad":
+        _init_netvlad(model, tr, dev, tc.seed)
+    thresholds = cfg.test_thresholds()
+    fields = ["epoch", "step", "loss", "seconds"] + [f"{q}_r@1_{t:g}m" for q in qs for t in thresholds]
+    for epoch in range(start_epoch, tc.epochs):
+        t0 = time.time()
+        model.train()
+        losses = []
+        it = range(tc.steps_per_epoch)
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", leave=False)
+        for _ in it:
+            if cache is not None and cache.due(step):
+                cache.refresh(embed(model, tr, tc.batch_size_eval, dev, amp=amp), step)
+                model.train()
+            idx = sampler.sample()
+            x = aug(tr.batch(idx, dev))
+            with torch.autocast(dev.type, enabled=amp):
+                emb = model(x, whiten=False)
+            loss = loss_fn(emb.float(), torch.from_numpy(tr.positions[idx]))
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+            losses.append(float(loss.detach()))
+            step += 1
+            if progress:
+                it.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+        row = {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses)), "seconds": round(time.time() - t0, 2)}
+        if gal is not None and qs and ((epoch + 1) % tc.eval_every == 0 or epoch + 1 == tc.epochs):
+            res = evaluate_sets(model, gal, qs, ns=[1], thresholds=thresholds, batch_size=tc.batch_size_eval,
+                                device=dev)
+            for q, e in res["queries"].items():
+                for a, t in enumerate(thresholds):
+                    row[f"{q}_r@1_{t:g}m"] = round(float(e["recall"][a, 0]), 4)
+            model.train()
+        history.append(row)
+        with open(out / "log.csv", "w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(history)
+        _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
+                      "sampler": sampler.state_dict(), "augment_rng": aug.g.get_state(),
+                      "cache": cache.state_dict() if cache is not None else None, "epoch": epoch + 1, "step": step,
+                      "history": history, "config": cfg.to_dict()}, ck_path)
+        log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
+        if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
+            return {"stopped": epoch + 1, "history": history, "out": out}
+    if cfg.model.whitening != "none":
+        desc = embed(model, tr, tc.batch_size_eval, dev, amp=amp)
+        fit_whitening(model, desc, tr.positions, cfg.model.whitening, cfg.model.whitening_dim, pos_thr, neg_thr, tc.seed)
+    _save_atomic({"model": model.state_dict(), "config": cfg.to_dict(), "history": history}, out / "model.pt")
+    summary = {"history": history, "out": out, "model": model}
+    if gal is not None and qs:
+        res = evaluate_sets(model, gal, qs, ns=cfg.eval.recall_n, thresholds=thresholds,
+                            batch_size=tc.batch_size_eval, device=dev, approximate=cfg.eval.approximate,
+                            out=out / "eval", figures=eval_figures)
+        summary["eval"] = res
+        rows = [(q, "trained", e["recall"][:, 0]) for q, e in res["queries"].items()]
+        summary["table"] = recall_table(rows, thresholds)
+    return summary

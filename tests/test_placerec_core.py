@@ -1,0 +1,357 @@
+"""placerec building blocks against independent references (direct loops, brute force, numpy)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sim.errors import ConfigError
+
+
+def _rand_emb(n=14, d=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    e = torch.nn.functional.normalize(torch.randn(n, d, generator=g, dtype=torch.float64), dim=1)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * 20.0
+    return e, pos
+
+
+# --------------------------------------------------------------------------------------------- pooling
+def test_gem_between_avg_and_max():
+    from placerec.pooling import GeM, avg, gem, mac
+
+    x = torch.rand(3, 5, 4, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64) + 0.01
+    torch.testing.assert_close(gem(x, 1.0), avg(x))
+    torch.testing.assert_close(gem(x, 1.0), x.mean((-2, -1)))
+    g200 = gem(x, 200.0)
+    assert torch.all(g200 <= mac(x) + 1e-12)
+    assert torch.allclose(g200, x.amax((-2, -1)), rtol=0.02)
+    assert torch.all(gem(x, 3.0) >= avg(x)) and torch.all(gem(x, 3.0) <= mac(x))
+    # per-channel p: each channel its own generalised mean
+    m = GeM(5, p=2.0, per_channel=True)
+    with torch.no_grad():
+        m.p.copy_(torch.tensor([1.0, 2.0, 3.0, 50.0, 1.0]))
+    y = m(x.float())
+    for c, p in enumerate([1.0, 2.0, 3.0, 50.0, 1.0]):
+        ref = (x[:, c].float() ** p).mean((-2, -1)) ** (1 / p)
+        torch.testing.assert_close(y[:, c], ref, rtol=1e-4, atol=1e-5)
+    assert m.p.requires_grad
+
+
+def test_netvlad_matches_formula_and_kmeans_init():
+    from placerec.pooling import NetVLAD
+
+    g = torch.Generator().manual_seed(0)
+    nv = NetVLAD(4, clusters=3, generator=g)
+    local = np.random.default_rng(0).normal(size=(300, 4)).astype(np.float32)
+    nv.init_from_features(local, seed=0)
+    x = torch.randn(2, 4, 3, 5, generator=g)
+    y = nv(x)
+    assert y.shape == (2, 12)
+    # direct eq. 3.3 loop
+    xn = torch.nn.functional.normalize(x, dim=1)
+    for b in range(2):
+        V = torch.zeros(3, 4)
+        feats = xn[b].reshape(4, -1).T
+        for xi in feats:
+            logits = nv.conv.weight[:, :, 0, 0] @ xi + nv.conv.bias
+            a = torch.softmax(logits, 0)
+            V += a[:, None] * (xi[None] - nv.centroids)
+        V = torch.nn.functional.normalize(V, dim=1).reshape(-1)
+        V = V / V.norm()
+        torch.testing.assert_close(y[b] / y[b].norm(), V, rtol=1e-4, atol=1e-5)
+
+
+# --------------------------------------------------------------------------------------------- losses
+def _masks(pos, thr):
+    d = torch.cdist(pos, pos)
+    n = len(pos)
+    P = [(i, j) for i in range(n) for j in range(n) if i != j and d[i, j] <= thr]
+    N = [(i, j) for i in range(n) for j in range(n) if d[i, j] > thr]
+    return P, N
+
+
+def _D(e, i, j):
+    return torch.linalg.norm(e[i] - e[j])
+
+
+@pytest.mark.parametrize("name", ["contrastive", "triplet", "hermans", "hermans_lg", "lifted"])
+def test_losses_equal_per_tuple_loops(name):
+    from placerec.losses import PlaceRecLoss
+
+    e, pos = _rand_emb()
+    thr, m = 6.0, 0.7
+    fn = PlaceRecLoss(name, m, thr)
+    got = fn(e, pos)
+    P, N = _masks(pos, thr)
+    n = len(e)
+    assert P and N
+    if name == "contrastive":
+        lp = [0.5 * _D(e, i, j) ** 2 for i, j in P]
+        ln = [0.5 * max(0.0, m - _D(e, i, j)) ** 2 for i, j in N]
+        ref = sum(lp) / len(lp) + sum(ln) / len(ln)
+    elif name == "triplet":
+        t = [max(0.0, _D(e, a, p) ** 2 - _D(e, a, q) ** 2 + m) for a, p in P for (a2, q) in N if a2 == a]
+        ref = sum(t) / len(t)
+    elif name == "hermans":
+        t = []
+        for a in range(n):
+            ps = [j for i, j in P if i == a]
+            ns = [j for i, j in N if i == a]
+            if ps and ns:
+                dp = max(_D(e, a, j) for j in ps)
+                dn = min(_D(e, a, j) for j in ns)
+                t.append(math.log1p(math.exp(dp - dn)))
+        ref = sum(t) / len(t)
+    elif name == "hermans_lg":
+        t = []
+        for a in range(n):
+            ps = [j for i, j in P if i == a]
+            ns = [j for i, j in N if i == a]
+            if ps and ns:
+                v = math.log(sum(math.exp(_D(e, a, j)) for j in ps)) + math.log(sum(math.exp(m - _D(e, a, j)) for j in ns))
+                t.append(max(0.0, v))
+            else:
+                t.append(0.0)
+        ref = sum(t) / n
+    else:  # lifted structured (eq. 3.7) over unordered positive pairs
+        up = [(i, j) for i, j in P if i < j]
+        J = []
+        for i, j in up:
+            s = sum(math.exp(m - _D(e, a, k)) for a, k in N if a in (i, j))
+            J.append(max(0.0, math.log(s) + _D(e, i, j)) ** 2)
+        ref = sum(J) / (2 * len(up))
+    assert float(got) == pytest.approx(float(ref), rel=1e-6, abs=1e-9)
+
+
+def test_loss_gradients_flow_and_pose_tuples():
+    from placerec.losses import PlaceRecLoss
+    from placerec.mining import all_triplets, pose_masks
+
+    e, pos = _rand_emb(10, 4, seed=3)
+    e = e.clone().requires_grad_(True)
+    PlaceRecLoss("triplet", 0.3, 6.0)(e, pos).backward()
+    assert torch.isfinite(e.grad).all() and e.grad.abs().sum() > 0
+    pm, nm = pose_masks(pos, 6.0, 9.0)   # a gap: pairs between 6 and 9 m are neither
+    a, p, n = all_triplets(pm, nm)
+    d = torch.cdist(pos, pos)
+    assert torch.all(d[a, p] <= 6.0) and torch.all(d[a, n] > 9.0) and torch.all(a != p)
+
+
+def test_hard_negative_cache():
+    from placerec.mining import HardNegativeCache
+
+    rng = np.random.default_rng(0)
+    pos = np.c_[np.arange(30.0) * 2, np.zeros(30)]
+    c = HardNegativeCache(pos, 5.0, every=10)
+    desc = rng.normal(size=(30, 8)).astype(np.float32)
+    c.refresh(desc, 0)
+    hn = c.hard_negatives([3, 20], 4)
+    for r, a in enumerate([3, 20]):
+        cand = [k for k in range(30) if abs(pos[k, 0] - pos[a, 0]) > 5.0]
+        dd = np.linalg.norm(desc[cand] - desc[a], axis=1)
+        assert list(hn[r]) == [cand[k] for k in np.argsort(dd, kind="stable")[:4]]
+    assert c.due(10) and not c.due(5)
+
+
+# --------------------------------------------------------------------------------------------- recall
+def test_recall_at_n_equals_brute_force():
+    from placerec.evaluate import recall_at_n, search
+
+    rng = np.random.default_rng(5)
+    g, q = rng.normal(size=(60, 8)).astype(np.float32), rng.normal(size=(25, 8)).astype(np.float32)
+    gp, qp = rng.uniform(0, 40, (60, 2)), rng.uniform(0, 40, (25, 2))
+    ns, taus = [1, 3, 10], [25.0, 10.0, 5.0, 2.0]
+    D, I = search(g, q, 10)
+    r = recall_at_n(I, qp, gp, ns, taus)
+    for a, tau in enumerate(taus):
+        for b, n in enumerate(ns):
+            hits = 0
+            for j in range(len(q)):
+                dist = [float(np.sum((q[j] - g[k]) ** 2)) for k in range(len(g))]
+                ranked = sorted(range(len(g)), key=lambda k: dist[k])
+                hits += int(sum(np.linalg.norm(qp[j] - gp[k]) <= tau for k in ranked[:n]) >= 1)
+            assert r[a, b] == pytest.approx(hits / len(q))
+    np.testing.assert_allclose(D[:, 0], np.linalg.norm(q - g[I[:, 0]], axis=1), rtol=1e-4)
+    Da, Ia = search(g, q, 10, approximate=True)
+    assert (Ia[:, 0] == I[:, 0]).mean() > 0.9
+
+
+def test_loop_closure_metrics_brute_force():
+    from placerec.evaluate import loop_closure_metrics, loop_zones, route_split
+
+    rng = np.random.default_rng(2)
+    s = rng.uniform(0, 1, 40)
+    loop = rng.uniform(size=40) < 0.4
+    correct = rng.uniform(size=40) < 0.7
+    m = loop_closure_metrics(s, correct, loop)
+    ap, best = 0.0, 0.0
+    prev_r = 0.0
+    for t in np.sort(np.unique(s)):
+        det = s <= t
+        tp = np.sum(det & loop & correct)
+        p, r = tp / det.sum(), tp / loop.sum()
+        ap += (r - prev_r) * p
+        prev_r = r
+        best = max(best, 0 if p + r == 0 else 2 * p * r / (p + r))
+    assert m["ap"] == pytest.approx(ap) and m["f1max"] == pytest.approx(best)
+    # loop zones: revisits after a time gap
+    P = np.array([[0, 0], [10, 0], [20, 0], [10, 0.5], [0, 0.2]], float)
+    t = np.arange(5.0) * 10
+    z = loop_zones(P, t, P, t, radius=1.0, min_gap_s=15.0)
+    assert z.tolist() == [False, False, False, True, True]
+    sp = route_split(100)
+    assert len(sp["gallery"]) == 70 and sp["buffer"][0] == 70 and sp["query"][0] == 73 and set(sp["train"]) <= set(sp["gallery"])
+
+
+# --------------------------------------------------------------------------------------------- whitening
+def test_learned_whitening_identity_on_training_pairs():
+    from placerec.model import learn_pca, learn_whitening
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 6)) @ rng.normal(size=(6, 6))
+    pos = rng.integers(0, 200, (150, 2))
+    neg = rng.integers(0, 200, (300, 2))
+    mu, P = learn_whitening(X, pos, neg)
+    d = (X[pos[:, 0]] - X[pos[:, 1]]) @ P
+    np.testing.assert_allclose(d.T @ d / len(d), np.eye(6), atol=1e-9)
+    np.testing.assert_allclose(mu, X.mean(0))
+    # the rotation diagonalises the whitened non-matching covariance, eigenvalues descending
+    dn = (X[neg[:, 0]] - X[neg[:, 1]]) @ P
+    CD = dn.T @ dn / len(dn)
+    np.testing.assert_allclose(CD, np.diag(np.diag(CD)), atol=1e-8)
+    assert np.all(np.diff(np.diag(CD)) <= 1e-9)
+    mu2, P2 = learn_pca(X, 3)
+    Y = (X - mu2) @ P2
+    assert P2.shape == (6, 3) and np.allclose(Y.T @ Y / len(Y), np.diag(np.diag(Y.T @ Y / len(Y))), atol=1e-8)
+
+
+def test_model_whitening_in_head_and_state_roundtrip():
+    from placerec.config import ModelConfig
+    from placerec.model import build_model
+
+    m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=0)
+    x = torch.rand(5, 1, 16, 64, generator=torch.Generator().manual_seed(0))
+    v = m(x)
+    assert v.shape == (5, 32) and torch.allclose(v.norm(dim=1), torch.ones(5))
+    rng = np.random.default_rng(0)
+    m.whiten.set(rng.normal(size=32), rng.normal(size=(32, 8)), "learned")
+    w = m(x)
+    assert w.shape == (5, 8) and torch.allclose(w.norm(dim=1), torch.ones(5))
+    m2 = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=1)
+    m2.load_state_dict(m.state_dict())
+    assert m2.whiten.kind == "learned" and torch.allclose(m2(x), w)
+    # same seed -> same init, and the global RNG is untouched
+    s = torch.random.get_rng_state()
+    a = build_model(ModelConfig(backbone="tiny"), 1, seed=3)
+    assert torch.equal(torch.random.get_rng_state(), s)
+    b = build_model(ModelConfig(backbone="tiny"), 1, seed=3)
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()) if torch.is_tensor(p))
+
+
+@pytest.mark.parametrize("name,chans", [("vgg16", 512), ("resnet50", 2048), ("mobilenet_v2", 1280),
+                                        ("efficientnet_b0", 1280), ("efficientnet_b3", 1536), ("densenet121", 1024)])
+def test_backbone_registry(name, chans, tmp_path):
+    from placerec.backbones import create_backbone
+
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        bb = create_backbone(name, in_chans=1)
+    assert bb.out_channels == chans
+    if name in ("resnet50", "mobilenet_v2"):
+        with torch.no_grad():
+            y = bb.eval()(torch.rand(1, 1, 32, 64))
+        assert y.shape[1] == chans
+        # local weights: a 3-channel state dict adapted to 1 channel; a foreign file is refused
+        with torch.random.fork_rng():
+            torch.manual_seed(1)
+            sd = create_backbone(name, in_chans=3).net.state_dict()
+        p = tmp_path / "w.pth"
+        torch.save(sd, p)
+        bb1 = create_backbone(name, in_chans=1, weights=p)
+        k = next(k for k, v in sd.items() if v.ndim == 4)
+        torch.testing.assert_close(bb1.net.state_dict()[k], sd[k].sum(1, keepdim=True))
+        torch.save({"foo": torch.zeros(3)}, tmp_path / "bad.pth")
+        with pytest.raises(ConfigError, match="no tensor matches"):
+            create_backbone(name, in_chans=1, weights=tmp_path / "bad.pth")
+
+
+# --------------------------------------------------------------------------------------------- config
+def test_config_errors_name_file_and_field(tmp_path):
+    from placerec.config import load_config
+
+    p = tmp_path / "c.yaml"
+    for text, field in [("model: {backbone: resnet5}", "model.backbone"), ("loss: {name: arcface}", "loss.name"),
+                        ("train: {lr: -1}", "train.lr"), ("batch: {K: 1}", "batch.K"), ("foo: {}", "foo"),
+                        ("data: {bits: 16}", "data.bits"), ("augment: {roll: 3}", "augment.roll"),
+                        ("data: {environment: indoor, pos_threshold_m: 1, neg_threshold_m: 0.5}", "data.neg_threshold_m")]:
+        p.write_text(text)
+        with pytest.raises(ConfigError) as e:
+            load_config(p)
+        assert str(p) in str(e.value) and f"field '{field}'" in str(e.value)
+    p.write_text("data: {environment: indoor}\n")
+    c = load_config(p)
+    assert c.data.pos_threshold_m == 1.0 and c.test_thresholds() == [1.0, 0.5, 0.25, 0.1]
+    assert load_config(None).test_thresholds() == [25.0, 10.0, 5.0, 2.0]
+
+
+# --------------------------------------------------------------------------------------------- augmentation
+def test_roll_augmentation_equals_yawed_ray_cast():
+    """A panorama rolled by yaw * W / 360 columns equals a scan with the sensor yawed by yaw."""
+    import trimesh
+
+    import sim
+    from placerec.augment import roll_panorama, yaw_to_columns
+    from sim.procedural.primitives import box_mesh
+    from sim.scene import Instance, MeshData, Part, Prefab, Scene
+    from sim.transforms import pose_matrix
+
+    sc = Scene("roll", 0)
+    sc.add_prefab(Prefab("ground", [Part("m", box_mesh((60, 60, 0.2), (0, 0, -0.1)))], layer="ground"))
+    sc.add_prefab(Prefab("box", [Part("m", box_mesh((2, 3, 4), (0, 0, 2)))], layer="building"))
+    cyl = trimesh.creation.cylinder(radius=0.5, height=3, sections=12)
+    cyl.apply_translation([0, 0, 1.5])
+    sc.add_prefab(Prefab("pole", [Part("m", MeshData(cyl.vertices, cyl.faces))], layer="pole"))
+    sc.add_instance(Instance("ground"))
+    for x, y, yaw in [(8, 2, 10), (-5, 7, 30), (3, -9, 0), (-12, -4, 60), (15, 12, 0)]:
+        sc.add_instance(Instance("box", pose_matrix((x, y, 0), (0, 0, yaw))))
+    sc.add_instance(Instance("pole", pose_matrix((4, 5, 0))))
+    spec = sim.lidar_preset("os1-64").with_(columns=360, name="small", column_shift=None, azimuth_offset_deg=None,
+                                            azimuth_start_deg=180.0, azimuth_step_deg=-1.0, beam_origin_offset_m=0.0,
+                                            lidar_to_sensor=tuple(np.eye(4).ravel()))
+    spec = spec.with_(elevation_deg=tuple(np.linspace(10, -20, 12)))
+    W = spec.columns
+    assert yaw_to_columns(90.0, W) == W / 4
+    yaws = [0.0, 37.0, 90.0, 180.0, 271.0]
+    poses = np.stack([pose_matrix((0.3, -0.2, 1.8), (0, 0, y)) for y in yaws])
+    scans = spec.cast(sc, poses, backend="embree")
+    base = torch.from_numpy(scans.range[0])
+    for k, yaw in enumerate(yaws[1:], 1):
+        rolled = roll_panorama(base, yaw).numpy()
+        cast = scans.range[k]
+        # equal within one column: each pixel matches the cast at the same or a neighbouring column
+        err = np.min([np.abs(rolled - np.roll(cast, s, axis=1)) for s in (-1, 0, 1)], axis=0)
+        valid = (rolled > 0) & (cast > 0)
+        assert valid.mean() > 0.5
+        assert np.mean(err[valid] < 0.05) > 0.99, yaw
+        # and the opposite direction is clearly wrong (not a symmetric scene)
+        if yaw == 180.0:
+            continue
+        wrong = roll_panorama(base, -yaw).numpy()
+        assert np.mean(np.abs(wrong - cast)[valid] < 0.05) < 0.9
+
+
+def test_augment_flags_and_determinism():
+    from placerec.augment import Augment
+    from placerec.config import AugmentConfig
+
+    x = torch.rand(4, 1, 8, 32, generator=torch.Generator().manual_seed(0))
+    assert Augment(AugmentConfig(roll=False))(x) is x
+    cfg = AugmentConfig(roll=True, flip180=True, erase=True, crop=True, hflip=True)
+    a = Augment(cfg, torch.Generator().manual_seed(7), p=1.0)(x)
+    b = Augment(cfg, torch.Generator().manual_seed(7), p=1.0)(x)
+    assert a.shape == x.shape and torch.equal(a, b)
+    r = Augment(AugmentConfig(roll=True), torch.Generator().manual_seed(1))(x)
+    for i in range(4):  # a pure roll keeps each row's multiset of values
+        assert any(torch.equal(torch.roll(x[i], s, -1), r[i]) for s in range(32))
+    f = Augment(AugmentConfig(roll=False, flip180=True), torch.Generator().manual_seed(1), p=1.0)(x)
+    assert torch.equal(f, torch.roll(x, 16, -1))
