@@ -233,12 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .capture.cli_commands import register as register_capture
 
     register_capture(sub)
-    try:  # the trainers need the optional "train" extra (torch); their commands appear with it
-        from placerec.cli import register as register_placerec
-    except ImportError:
-        register_placerec = None
-    if register_placerec is not None:
-        register_placerec(sub)
+    from placerec.cli import register as register_placerec
+
+    register_placerec(sub)  # the trainers import torch (the "train" extra) only when they run
+    from segmentation.cli import register as register_segmentation
+
+    register_segmentation(sub)
 
     p = sub.add_parser("golden", help="golden panoramas for the regression tests")
     p.add_argument("action", choices=["update"])

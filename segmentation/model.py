@@ -1,0 +1,96 @@
+"""DeepLabV3+ (segmentation-models-pytorch) with a ResNet-50, MobileNetV2 or timm Xception encoder.
+
+Nothing is downloaded: the encoder starts from scratch (smp ``encoder_weights=None``) unless a
+local ``weights`` file is given (a torchvision/timm/smp state dict of the encoder, or of a whole
+smp model, optionally under a ``state_dict``/``model`` key). Names: ``resnet50``, ``mobilenet_v2``,
+``xception65`` / ``xception41`` (timm's, ``tu-xception65`` in smp 0.6: smp's own ``xception``
+cannot be dilated, which DeepLabV3+'s output stride 16 needs); any other smp encoder name
+(e.g. ``tu-...``) is passed through.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from sim.errors import ConfigError
+
+__all__ = ["ENCODERS", "encoder_name", "build_model", "load_encoder_weights"]
+
+ENCODERS = {"resnet50": "resnet50", "mobilenet_v2": "mobilenet_v2", "xception": "tu-xception65",
+            "xception65": "tu-xception65", "xception41": "tu-xception41"}
+
+
+def encoder_name(name: str) -> str:
+    import segmentation_models_pytorch as smp
+
+    n = ENCODERS.get(name, name)
+    if n.startswith("tu-"):
+        import timm
+        if n[3:] not in timm.list_models():
+            raise ConfigError(None, "model.encoder", f"unknown timm encoder {n[3:]!r}")
+        return n
+    if n not in smp.encoders.get_encoder_names():
+        raise ConfigError(None, "model.encoder", f"unknown encoder {name!r} (expected one of: {', '.join(ENCODERS)} "
+                          "or an smp encoder name)")
+    return n
+
+
+def build_model(encoder: str, num_classes: int, *, weights: str | os.PathLike | None = None, seed: int = 0,
+                log=print):
+    """A DeepLabV3+ whose random initialisation depends only on ``seed`` (drawn inside a forked
+    torch RNG, so the global generator is left alone); then the local encoder ``weights``."""
+    import segmentation_models_pytorch as smp
+    import torch
+
+    name = encoder_name(encoder)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        model = smp.DeepLabV3Plus(encoder_name=name, encoder_weights=None, classes=int(num_classes))
+    if weights:
+        n, total = load_encoder_weights(model, weights)
+        log(f"encoder {name}: {n}/{total} tensors loaded from {weights}")
+    else:
+        log(f"encoder {name}: trained from scratch (no --weights given; nothing is downloaded)")
+    return model
+
+
+def _unwrap(sd):
+    for k in ("state_dict", "model", "model_state"):
+        if isinstance(sd, dict) and k in sd and isinstance(sd[k], dict):
+            sd = sd[k]
+    return sd
+
+
+def load_encoder_weights(model, path: str | os.PathLike) -> tuple[int, int]:
+    """Load a local state dict into ``model.encoder``, matching keys with or without ``encoder.``,
+    ``module.`` or ``model.`` prefixes; returns (tensors loaded, encoder tensors). Refuses a file
+    that matches fewer than half of the encoder's tensors."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(None, "--weights", f"{p}: file not found")
+    try:
+        sd = _unwrap(torch.load(p, map_location="cpu", weights_only=True))
+    except Exception as e:  # noqa: BLE001  (any unpickling/format error is a bad file)
+        raise ConfigError(None, "--weights", f"{p}: not a readable torch state dict ({e.__class__.__name__})") from None
+    if not isinstance(sd, dict):
+        raise ConfigError(None, "--weights", f"{p}: expected a state dict, got {type(sd).__name__}")
+    target = model.encoder.state_dict()
+    best = {}
+    for strip in ("", "module.", "encoder.", "module.encoder.", "model."):
+        for add in ("", "model."):
+            cand = {}
+            for k, v in sd.items():
+                if not isinstance(v, torch.Tensor) or not k.startswith(strip):
+                    continue
+                kk = add + k[len(strip):]
+                if kk in target and target[kk].shape == v.shape:
+                    cand[kk] = v
+            if len(cand) > len(best):
+                best = cand
+    if len(best) < len(target) / 2:
+        raise ConfigError(None, "--weights", f"{p}: only {len(best)} of the encoder's {len(target)} tensors match "
+                          "(wrong encoder?)")
+    model.encoder.load_state_dict(best, strict=False)
+    return len(best), len(target)

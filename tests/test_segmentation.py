@@ -1,0 +1,322 @@
+"""Segmentation: IoU against independent computations, dataset adapters on tiny synthetic folders
+(ADE20K, Cityscapes, generic, simgen), corrupt files reported and skipped, a tiny training run that
+learns, and resume == uninterrupted."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("segmentation_models_pytorch")
+
+from sim.errors import ConfigError  # noqa: E402
+from segmentation.data import (ClassMap, FolderSource, ade20k_decode, open_source, scan,  # noqa: E402
+                               write_prepared)
+from segmentation.train import (RunConfig, confusion_matrix, evaluate, iou_from_confusion,  # noqa: E402
+                                train_run)
+
+
+# ---------------------------------------------------------------------------------------------
+# synthetic data
+# ---------------------------------------------------------------------------------------------
+def _scene(rng, h=48, w=64):
+    """An image with a 'tree' blob (greenish, textured) on a varied background; its mask."""
+    yy, xx = np.mgrid[:h, :w]
+    cy, cx, r = rng.uniform(10, h - 10), rng.uniform(10, w - 10), rng.uniform(6, 14)
+    tree = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
+    bg = rng.uniform(60, 200, 3)
+    img = np.empty((h, w, 3), np.float64)
+    img[:] = bg + rng.normal(0, 12, (h, w, 3))
+    img[tree] = np.array([40, 150, 50]) + rng.normal(0, 15, (int(tree.sum()), 3))
+    return np.clip(img, 0, 255).astype(np.uint8), tree
+
+
+def make_folder(root, n, seed=0, tree_id=7, other_id=3, corrupt=False, empty=1):
+    rng = np.random.default_rng(seed)
+    (root / "images").mkdir(parents=True)
+    (root / "masks").mkdir()
+    for i in range(n):
+        img, tree = _scene(rng)
+        m = np.full(tree.shape, other_id, np.uint8)
+        if i >= empty:
+            m[tree] = tree_id
+        else:  # no tree visible: dropped by the post-processing
+            img, _ = _scene(rng)
+        Image.fromarray(img).save(root / "images" / f"im{i:03d}.png")
+        Image.fromarray(m).save(root / "masks" / f"im{i:03d}.png")
+    if corrupt:
+        (root / "images" / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
+        Image.fromarray(np.zeros((48, 64), np.uint8)).save(root / "masks" / "bad.png")
+    (root / "classes.yaml").write_text(f"classes: {{tree: [{tree_id}]}}\nignore: [255]\n")
+    return root
+
+
+def test_iou_against_numpy_and_torchmetrics():
+    from torchmetrics.classification import MulticlassJaccardIndex
+
+    rng = np.random.default_rng(0)
+    C = 4
+    pred = rng.integers(0, C, (3, 20, 30))
+    gt = rng.integers(0, C, (3, 20, 30))
+    gt[0, :5] = 255  # ignored
+    cm = confusion_matrix(torch.from_numpy(pred), torch.from_numpy(gt), C).numpy()
+    iou = iou_from_confusion(cm)
+    ok = gt != 255
+    ref = []  # independent: set counting per class
+    for c in range(C):
+        p, g = (pred == c) & ok, (gt == c) & ok
+        ref.append((p & g).sum() / (p | g).sum())
+    np.testing.assert_allclose(iou, ref, rtol=1e-12)
+    tm = MulticlassJaccardIndex(num_classes=C, average=None, ignore_index=255)
+    np.testing.assert_allclose(iou, tm(torch.from_numpy(pred), torch.from_numpy(gt)).numpy(), rtol=1e-6)
+    # a class absent from truth and prediction is NaN, not 0 or 1
+    assert np.isnan(iou_from_confusion(np.array([[5, 0], [0, 0]]))[1])
+
+
+def test_ade20k_decode_and_adapter(tmp_path):
+    ids = np.array([[0, 1, 255, 256], [2978, 3687, 12, 300]])
+    rgb = np.zeros(ids.shape + (3,), np.uint8)
+    rgb[..., 0] = (ids // 256) * 10
+    rgb[..., 1] = ids % 256
+    np.testing.assert_array_equal(ade20k_decode(rgb), ids)
+    rng = np.random.default_rng(1)
+    d = tmp_path / "ade" / "images" / "training" / "a" / "forest"
+    d.mkdir(parents=True)
+    for i in range(3):
+        img, tree = _scene(rng)
+        cls = np.where(tree, 2978, 12) if i else np.full(tree.shape, 12)
+        seg = np.zeros(tree.shape + (3,), np.uint8)
+        seg[..., 0], seg[..., 1] = (cls // 256) * 10, cls % 256
+        Image.fromarray(img).save(d / f"ADE_train_{i:08d}.jpg")
+        Image.fromarray(seg).save(d / f"ADE_train_{i:08d}_seg.png")
+        Image.fromarray(seg).save(d / f"ADE_train_{i:08d}_parts_1.png")  # ignored
+    (tmp_path / "ade" / "objects.txt").write_text("Idx\tName\n2978\ttree\n12\tperson, individual\n")
+    src = open_source(str(tmp_path / "ade"))
+    assert src.kind == "ade20k" and len(src.samples()) == 3
+    cm = ClassMap.for_source(src, ["tree"])
+    assert cm.ids == [[2978]] and cm.names == ["not-tree", "tree"]
+    rep = scan(src, cm)
+    assert len(rep.kept) == 2 and len(rep.no_target) == 1 and not rep.problems
+    with pytest.raises(ConfigError, match="no class 'car'"):
+        ClassMap.for_source(src, ["car"])
+
+
+def test_cityscapes_adapter(tmp_path):
+    rng = np.random.default_rng(2)
+    for split, n in (("train", 3), ("val", 2)):
+        for i in range(n):
+            img, tree = _scene(rng)
+            a = tmp_path / "leftImg8bit" / split / "aachen"
+            g = tmp_path / "gtFine" / split / "aachen"
+            a.mkdir(parents=True, exist_ok=True)
+            g.mkdir(parents=True, exist_ok=True)
+            Image.fromarray(img).save(a / f"aachen_{i:06d}_000019_leftImg8bit.png")
+            Image.fromarray(np.where(tree, 21, 7).astype(np.uint8)).save(g / f"aachen_{i:06d}_000019_gtFine_labelIds.png")
+    src = open_source({"path": str(tmp_path), "split": "val"})
+    assert src.kind == "cityscapes" and len(src.samples()) == 2
+    cm = ClassMap.for_source(src, ["tree"])  # tree = vegetation (21)
+    rgb, lab = src.read(src.samples()[0])
+    assert rgb.shape == (48, 64, 3) and set(np.unique(cm.apply(lab))) <= {0, 1}
+    assert len(scan(src, cm).kept) == 2
+    with pytest.raises(ConfigError, match="data.split"):
+        open_source({"path": str(tmp_path), "split": "test"})
+
+
+def test_folder_adapter_corrupt_file_reported_and_prepared(tmp_path):
+    root = make_folder(tmp_path / "f", 5, corrupt=True)
+    src = open_source(str(root))
+    assert isinstance(src, FolderSource) and len(src.samples()) == 6
+    cm = ClassMap.for_source(src, ["tree"])
+    logged = []
+    rep = scan(src, cm, log=logged.append)
+    assert len(rep.kept) == 4 and rep.no_target == ["im000"]
+    assert len(rep.problems) == 1 and str(root / "images" / "bad.png") in rep.problems[0]
+    assert logged and "bad.png" in logged[0]
+    # the reference's format: binary 8-bit greyscale masks at the training size
+    out = write_prepared(src, rep.kept, cm, tmp_path / "prep", size=(32, 40))
+    m = np.asarray(Image.open(out / "masks" / "im001.png"))
+    assert m.dtype == np.uint8 and m.shape == (32, 40) and set(np.unique(m)) <= {0, 255}
+    again = open_source(str(out))
+    assert len(scan(again, ClassMap.for_source(again, ["tree"])).kept) == 4
+
+
+def test_bad_source_config_is_one_line(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        open_source(str(tmp_path / "nope"))
+    (tmp_path / "x").mkdir()
+    with pytest.raises(ConfigError, match="cannot tell the dataset kind"):
+        open_source(str(tmp_path / "x"))
+    root = make_folder(tmp_path / "f", 2)
+    with pytest.raises(ConfigError, match="unknown field"):
+        open_source({"path": str(root), "colour": 1})
+    with pytest.raises(ConfigError, match="train.batch"):
+        RunConfig.from_dict({"data": {"real": str(root)}, "mix": {"real": 2}, "train": {"batch": 1}})
+
+
+def test_simgen_adapter(tmp_path):
+    """A simgen camera dataset through sim.dataset (layer groups as targets)."""
+    from sim.io.dataset import DatasetWriter
+    from sim.io.atomic import png_bytes
+    from sim.layers import LayerTable
+
+    lt = LayerTable.builtin()
+    tree_ids = lt.group_ids("tree")
+    w = DatasetWriter(tmp_path / "ds", {"scene": {"name": "t"}, "layers": lt.to_json(),
+                                         "rig": {"sensors": [{"name": "camera", "type": "camera"}]}})
+    rng = np.random.default_rng(3)
+    for k in range(3):
+        img, tree = _scene(rng)
+        sem = np.where(tree, tree_ids[k % len(tree_ids)], 0).astype(np.uint8) if k else np.zeros(tree.shape, np.uint8)
+        w.write_frame(k, {"pose": np.eye(4).tolist(), "sensors": {"camera": {"kind": "camera", "dir": f"frames/{k:06d}/camera",
+                                                                              "world_from_sensor": np.eye(4).tolist()}}},
+                      {"camera/rgb.png": png_bytes(img), "camera/semantic.png": png_bytes(sem)})
+    w.finish(3)
+    src = open_source(str(tmp_path / "ds"))
+    assert src.kind == "simgen" and [s.key for s in src.samples()] == ["000000", "000001", "000002"]
+    cm = ClassMap.for_source(src, ["tree"])
+    assert cm.ids == [sorted(tree_ids)]
+    assert scan(src, cm).kept == ["000001", "000002"]
+
+
+# ---------------------------------------------------------------------------------------------
+# training
+# ---------------------------------------------------------------------------------------------
+def _cfg(root, sim_root=None, steps=40, **train):
+    d = {"data": {"real": str(root), "size": [48, 64], "test_count": 4},
+         "mix": {"real": 16, "val_fraction": 0.25},
+         "model": {"encoder": "mobilenet_v2"},
+         "train": {"steps": steps, "batch": 4, "lr": 0.003, "checkpoint_every": 0, "log_every": 5, **train},
+         "seed": 0}
+    if sim_root is not None:
+        d["data"]["sim"] = str(sim_root)
+        d["mix"]["sim"] = 4
+    return RunConfig.from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    return make_folder(tmp_path_factory.mktemp("seg") / "real", 26, seed=5, corrupt=True)
+
+
+def test_tiny_training_learns(data_root, tmp_path):
+    cfg = _cfg(data_root)
+    res = train_run(cfg, tmp_path / "run", progress=False, echo=False)
+    rows = [json.loads(json.dumps(r)) for r in _rows(tmp_path / "run" / "train_log.csv")]
+    assert float(rows[-1]["loss"]) < 0.7 * float(rows[0]["loss"])
+    # IoU on its own training images beats the best trivial predictor (everything "tree")
+    from segmentation.train import Pools, prepare_pools
+    from sim.io.mixing import Selection
+
+    pools = prepare_pools(cfg.data, log=lambda s: None, progress=False)
+    sel = Selection.load(tmp_path / "run")
+    ds = pools.dataset_for(sel.train, cfg.data.size)
+    from segmentation.model import build_model
+    model = build_model("mobilenet_v2", 2, log=lambda s: None)
+    model.load_state_dict(torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["model"])
+    m = evaluate(model, ds, 2)
+    labels = np.stack([ds.arrays(i)[1] for i in range(len(ds))])
+    trivial = (labels == 1).mean()  # IoU of predicting "tree" everywhere
+    assert m["iou"][1] > trivial + 0.15, (m["iou"], trivial)
+    assert res.metrics["test"]["images"] == 4 and res.metrics["selection"]["train"]["real"] == 16
+    log = (tmp_path / "run" / "train.log").read_text()
+    assert "from scratch" in log and "bad.png" in log
+    # a finished run is not retrained
+    assert train_run(cfg, tmp_path / "run", progress=False, echo=False).metrics == res.metrics
+    # another config in the same folder is refused
+    with pytest.raises(ConfigError, match="another config"):
+        train_run(_cfg(data_root, steps=41), tmp_path / "run", progress=False, echo=False)
+
+
+def _rows(path):
+    import csv
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_resume_equals_uninterrupted(data_root, tmp_path):
+    cfg = _cfg(data_root, steps=8, flip=True, log_every=1)
+    full = train_run(cfg, tmp_path / "a", progress=False, echo=False)
+    part = train_run(cfg, tmp_path / "b", progress=False, echo=False, stop_at=5)
+    assert part.metrics is None and part.step == 5
+    done = train_run(cfg, tmp_path / "b", progress=False, echo=False)
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert full.metrics["test"] == done.metrics["test"]
+    la, lb = _rows(tmp_path / "a" / "train_log.csv"), _rows(tmp_path / "b" / "train_log.csv")
+    assert [r["loss"] for r in la] == [r["loss"] for r in lb]
+    assert (tmp_path / "a" / "selection.json").read_bytes() == (tmp_path / "b" / "selection.json").read_bytes()
+
+
+def test_local_weights_only(data_root, tmp_path):
+    from segmentation.model import build_model
+
+    m = build_model("mobilenet_v2", 2, seed=1, log=lambda s: None)
+    torch.save(m.encoder.state_dict(), tmp_path / "enc.pt")
+    msgs = []
+    m2 = build_model("mobilenet_v2", 2, weights=tmp_path / "enc.pt", seed=2, log=msgs.append)
+    assert "loaded from" in msgs[0]
+    for k, v in m.encoder.state_dict().items():
+        assert torch.equal(v, m2.encoder.state_dict()[k])
+    torch.save({"x": torch.zeros(3)}, tmp_path / "junk.pt")
+    with pytest.raises(ConfigError, match="tensors match"):
+        build_model("mobilenet_v2", 2, weights=tmp_path / "junk.pt", log=lambda s: None)
+    with pytest.raises(ConfigError, match="file not found"):
+        build_model("mobilenet_v2", 2, weights=tmp_path / "none.pt", log=lambda s: None)
+
+
+# ---------------------------------------------------------------------------------------------
+# sweep + CLI
+# ---------------------------------------------------------------------------------------------
+def test_parse_counts():
+    from segmentation.sweep import parse_counts
+
+    assert parse_counts("0,20,...,100") == [0, 20, 40, 60, 80, 100]
+    assert parse_counts("100,1000") == [100, 1000]
+    for bad in ("0,20,...,90", "a,b", "", "-1"):
+        with pytest.raises(ConfigError):
+            parse_counts(bad)
+
+
+def test_sweep_resumable(data_root, tmp_path):
+    from segmentation.sweep import run_sweep
+
+    sim_root = make_folder(tmp_path / "simf", 10, seed=9)
+    cfg = _cfg(data_root, sim_root, steps=2, precise_bn=1, batch=2)
+    rows = run_sweep(cfg, tmp_path / "sw", [6], [0, 3], 1, progress=False, log=lambda s: None)
+    assert [(r["real"], r["sim"], r["seed"]) for r in rows] == [(6, 0, 0), (6, 3, 0)]
+    assert (tmp_path / "sw" / "results.png").read_bytes()[:4] == b"\x89PNG"
+    csv_rows = _rows(tmp_path / "sw" / "results.csv")
+    assert len(csv_rows) == 2 and csv_rows[1]["sim_share"] == "0.333333" and "test_iou_tree" in csv_rows[0]
+    # nested: the sim-3 run trains on the sim-0 run's real images
+    from sim.io.mixing import Selection
+    a = Selection.load(tmp_path / "sw" / "runs" / "real6_sim0_seed0")
+    b = Selection.load(tmp_path / "sw" / "runs" / "real6_sim3_seed0")
+    assert a.keys("train", "real") == b.keys("train", "real") and a.test == b.test
+    # a second call does no work
+    mtime = (tmp_path / "sw" / "runs" / "real6_sim3_seed0" / "metrics.json").stat().st_mtime_ns
+    run_sweep(cfg, tmp_path / "sw", [6], [0, 3], 1, progress=False, log=lambda s: None)
+    assert (tmp_path / "sw" / "runs" / "real6_sim3_seed0" / "metrics.json").stat().st_mtime_ns == mtime
+    with pytest.raises(ConfigError, match="pool has"):
+        run_sweep(cfg, tmp_path / "sw2", [6], [100], 1, progress=False, log=lambda s: None)
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    import argparse
+
+    from segmentation.cli import register
+    from sim.errors import SimgenError
+
+    ap = argparse.ArgumentParser(prog="simgen")
+    register(ap.add_subparsers(dest="cmd", required=True))
+    for argv in (["sweep-mix", "--real", str(tmp_path / "none"), "--real-counts", "1", "--sim-counts", "0"],
+                 ["sweep-mix", "--real", str(tmp_path), "--real-counts", "1", "--sim-counts", "0,5,...,7"],
+                 ["seg", "eval", "--run", str(tmp_path)]):
+        args = ap.parse_args(argv)
+        with pytest.raises(SimgenError) as e:
+            args.fn(args)
+        assert "\n" not in str(e.value)
