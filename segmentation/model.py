@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sim.errors import ConfigError
 
-__all__ = ["ENCODERS", "encoder_name", "build_model", "load_encoder_weights"]
+__all__ = ["ENCODERS", "encoder_name", "build_model", "load_encoder_weights", "padded_deeplab_class"]
 
 ENCODERS = {"resnet50": "resnet50", "mobilenet_v2": "mobilenet_v2", "xception": "tu-xception65",
             "xception65": "tu-xception65", "xception41": "tu-xception41"}
@@ -35,17 +35,43 @@ def encoder_name(name: str) -> str:
     return n
 
 
+_PADDED_CLASS = None
+
+
+def padded_deeplab_class():
+    """``PaddedDeepLabV3Plus``: smp's DeepLabV3+ taking any input size, such as the reference's
+    513 x 513 (smp itself needs a multiple of the output stride, 16): the input is padded at the
+    right and bottom (reflect) to the next multiple of 16 and the logits are cropped back."""
+    global _PADDED_CLASS
+    if _PADDED_CLASS is None:
+        import segmentation_models_pytorch as smp
+        import torch.nn.functional as F
+
+        class PaddedDeepLabV3Plus(smp.DeepLabV3Plus):
+            multiple = 16
+
+            def forward(self, x):
+                h, w = x.shape[-2:]
+                ph, pw = (-h) % self.multiple, (-w) % self.multiple
+                if not (ph or pw):
+                    return super().forward(x)
+                mode = "reflect" if min(h, w) > max(ph, pw) else "replicate"
+                return super().forward(F.pad(x, (0, pw, 0, ph), mode=mode))[..., :h, :w]
+
+        _PADDED_CLASS = PaddedDeepLabV3Plus
+    return _PADDED_CLASS
+
+
 def build_model(encoder: str, num_classes: int, *, weights: str | os.PathLike | None = None, seed: int = 0,
                 log=print):
     """A DeepLabV3+ whose random initialisation depends only on ``seed`` (drawn inside a forked
     torch RNG, so the global generator is left alone); then the local encoder ``weights``."""
-    import segmentation_models_pytorch as smp
     import torch
 
     name = encoder_name(encoder)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed))
-        model = smp.DeepLabV3Plus(encoder_name=name, encoder_weights=None, classes=int(num_classes))
+        model = padded_deeplab_class()(encoder_name=name, encoder_weights=None, classes=int(num_classes))
     if weights:
         n, total = load_encoder_weights(model, weights)
         log(f"encoder {name}: {n}/{total} tensors loaded from {weights}")

@@ -320,3 +320,21 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
         with pytest.raises(SimgenError) as e:
             args.fn(args)
         assert "\n" not in str(e.value)
+
+
+def test_model_takes_the_reference_513_size():
+    """The reference trained at 513 x 513; smp needs multiples of 16, our model pads and crops."""
+    import torch
+
+    from segmentation.model import build_model
+
+    m = build_model("mobilenet_v2", 2, log=lambda s: None).eval()
+    x = torch.rand(1, 3, 49, 37)
+    with torch.no_grad():
+        y = m(x)
+        assert y.shape == (1, 2, 49, 37)
+        # the padded part does not leak into the kept part more than through the receptive field:
+        # an input already a multiple of 16 runs unpadded and gives exactly smp's output
+        x16 = torch.rand(1, 3, 48, 32)
+        import segmentation_models_pytorch as smp
+        assert torch.equal(m(x16), smp.DeepLabV3Plus.forward(m, x16))

@@ -70,17 +70,17 @@ def bench_trainer(data: Path, out: Path, a) -> float:
 
 
 def bench_reference(a) -> float:
-    import segmentation_models_pytorch as smp
     import torch
     import torch.nn.functional as F
 
-    from segmentation.model import encoder_name
+    from segmentation.model import encoder_name, padded_deeplab_class
 
     dev = torch.device(a.device if a.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu"))
     g = torch.Generator().manual_seed(0)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
-        model = smp.DeepLabV3Plus(encoder_name=encoder_name(a.encoder), encoder_weights=None, classes=2).to(dev)
+        # the same model class as the trainer's (smp's DeepLabV3+, padded to a multiple of 16)
+        model = padded_deeplab_class()(encoder_name=encoder_name(a.encoder), encoder_weights=None, classes=2).to(dev)
     cl = dev.type == "cuda"
     if cl:
         model = model.to(memory_format=torch.channels_last)
