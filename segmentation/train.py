@@ -496,13 +496,14 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         opt.step()
         sched.step()
         step += 1
-        acc_loss += float(loss.detach())
+        acc_loss = acc_loss + loss.detach()  # stays on the device: no host sync per step
         acc_n += 1
         n_img += x.shape[0]
         if bar is not None:
             bar.update(1)
         if cfg.train.log_every and (step % cfg.train.log_every == 0 or step == total):
             dt = time.perf_counter() - t0
+            acc_loss = float(acc_loss)
             rows.append({"step": step, "epoch": (step - 1) // per_epoch, "loss": acc_loss / acc_n,
                          "lr": sched.get_last_lr()[0], "images_per_s": n_img / dt if dt > 0 else None})
             if writer:
