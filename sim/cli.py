@@ -256,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_OPTIONAL_MODULES = {"torch": "train", "torchvision": "train", "timm": "train", "segmentation_models_pytorch": "train",
+                     "pytorch_metric_learning": "train", "faiss": "train", "torchmetrics": "train",
+                     "ouster": "ouster", "open3d": "bench"}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -263,6 +268,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.fn(args) or 0)
     except SimgenError as e:
         print(f"simgen: error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:
+        extra = _OPTIONAL_MODULES.get((e.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"simgen: error: this command needs the optional '{extra}' extra (missing module '{e.name}'): "
+              f"pip install 'simgen[{extra}]'", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("simgen: interrupted", file=sys.stderr)
