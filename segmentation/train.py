@@ -467,7 +467,11 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         batches = iter(DataLoader(train_ds, batch_sampler=list(plan), num_workers=cfg.train.workers,
                                   pin_memory=device.type == "cuda", persistent_workers=False))
     else:
-        batches = ([train_ds.get(i, f) for i, f in b] for b in plan)
+        def _stacked(b):
+            pairs = [train_ds.get(i, f) for i, f in b]
+            return torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs])
+
+        batches = (_stacked(b) for b in plan)
     end = total if stop_at is None else min(total, stop_at)
     bar = None
     if progress:
@@ -476,12 +480,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     model.train()
     acc_loss, acc_n, t0, n_img = 0.0, 0, time.perf_counter(), 0
     while step < end:
-        b = next(batches)
-        if isinstance(b, list):
-            x = torch.stack([p[0] for p in b])
-            y = torch.stack([p[1] for p in b])
-        else:
-            x, y = b
+        x, y = next(batches)  # both paths give collated (images, masks)
         x = x.to(device, non_blocking=True)
         y = y.to(device, non_blocking=True)
         if device.type == "cuda":
