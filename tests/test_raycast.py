@@ -258,6 +258,7 @@ def test_noise_deterministic(rscene, casters):
     assert np.array_equal(r.cast(clean, P, seed=1).range, r.cast(clean, P, seed=2).range)
 
 
+@pytest.mark.needs_embree
 def test_results_independent_of_threads_and_chunks(rscene):
     spec = sim.lidar_preset("os1-64", columns=512, noise=True)
     P = np.stack([pose_from_xyzyaw(0.5, 0.5, 1.8, 10.0), pose_from_xyzyaw(2.0, -3.0, 1.5, 90.0)])
@@ -409,6 +410,7 @@ def test_beam_origin_offset_convention(backend):
 
 
 # -- API ------------------------------------------------------------------------------------------------
+@pytest.mark.needs_embree
 def test_lidarspec_cast_caches_per_scene():
     scene = random_scene(5, n_objects=4)
     spec = custom_spec()
@@ -431,6 +433,7 @@ def test_lidarspec_cast_caches_per_scene():
         spec.cast(scene, np.eye(3))
 
 
+@pytest.mark.needs_embree
 def test_cache_is_dropped_with_the_scene():
     import gc
 
@@ -445,6 +448,7 @@ def test_cache_is_dropped_with_the_scene():
     assert len(backends._cache) == n - 1
 
 
+@pytest.mark.needs_embree
 def test_closest_point_and_empty_scene(casters):
     pts = np.array([[20.0, 20.0, 3.0], [20.0, -20.0, 0.5]])
     for rc in casters.values():
