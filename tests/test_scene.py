@@ -183,3 +183,18 @@ def test_pure_modules_do_not_import_backends():
             "print(','.join(bad)); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, f"heavy backends imported at import time: {r.stdout} {r.stderr}"
+
+
+def test_trainers_never_import_the_ray_caster_or_renderer():
+    """segmentation/ and placerec/ read data through sim.dataset only (one direction of imports)."""
+    import subprocess
+    import sys
+
+    code = ("import importlib, pkgutil, sys, segmentation, placerec\n"
+            "for pkg in (segmentation, placerec):\n"
+            "    for m in pkgutil.iter_modules(pkg.__path__):\n"
+            "        importlib.import_module(pkg.__name__ + '.' + m.name)\n"
+            "bad = [m for m in sys.modules if m.startswith('sim.backends') or m in ('warp', 'mujoco', 'embreex')]\n"
+            "print(','.join(bad)); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, f"trainer modules import backends: {r.stdout} {r.stderr[-2000:]}"
