@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from sim.procedural.primitives import box_mesh as box  # noqa: E402
 from sim.scene import Instance, Material, MeshData, Part, Prefab, Scene  # noqa: E402
 from sim.transforms import pose_matrix  # noqa: E402
 
@@ -36,14 +37,6 @@ TARGETS = {"cpu": {"rgb+seg@640x480": 20.0}, "gpu": {"rgb+seg@640x480": 500.0}}
 
 
 # -- a synthetic town (numpy only) ------------------------------------------------------------
-def box(size, center=(0, 0, 0)) -> MeshData:
-    s = np.asarray(size, float) / 2
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * s + center
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    return MeshData(v, f)
-
-
 def uv_sphere(radius, n=10, center=(0, 0, 0)) -> MeshData:
     th = np.linspace(0, np.pi, n + 1)[1:-1]
     ph = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
