@@ -1,4 +1,5 @@
-"""Poses along a route polyline (a minimal drive; the vehicle model builds on this)."""
+"""Poses along a route polyline at a fixed spacing (the demo's short drive; the vehicle model in
+:mod:`sim.capture.vehicle` drives the same :class:`~sim.capture.vehicle.Route` with dynamics)."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,30 +8,16 @@ from ..errors import ConfigError
 
 
 def resample_route(points: np.ndarray, spacing: float, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Points every ``spacing`` metres along a polyline and the unit tangent at each.
+    """Points every ``spacing`` metres of horizontal arc length along a polyline and the unit
+    horizontal tangent at each: ((M, 3) positions, (M, 3) tangents). ``closed`` joins the last
+    point to the first."""
+    from .vehicle import Route
 
-    Returns ((M, 3) positions, (M, 3) tangents). ``closed`` joins the last point to the first.
-    """
-    p = np.asarray(points, float)
-    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
-        raise ConfigError(None, "route", "expected an (N, 3) polyline with N >= 2")
     if not spacing > 0:
         raise ConfigError(None, "spacing", f"expected > 0, got {spacing}")
-    if closed:
-        p = np.vstack([p, p[:1]])
-    seg = np.diff(p, axis=0)
-    L = np.linalg.norm(seg, axis=1)
-    keep = L > 1e-9
-    p = np.vstack([p[:1], p[1:][keep]])
-    seg, L = seg[keep], L[keep]
-    s = np.concatenate([[0.0], np.cumsum(L)])
-    total = s[-1]
-    q = np.arange(0.0, total - (1e-9 if closed else -1e-9), spacing)
-    k = np.clip(np.searchsorted(s, q, side="right") - 1, 0, len(seg) - 1)
-    f = ((q - s[k]) / L[k])[:, None]
-    pos = p[k] + f * seg[k]
-    tan = seg[k] / L[k][:, None]
-    return pos, tan
+    route = Route(points, closed=closed)
+    s = np.arange(0.0, route.length - (1e-9 if closed else -1e-9), spacing)
+    return route.position(s), route.tangent(s)
 
 
 def poses_along_route(points: np.ndarray, spacing: float, height: float, *, closed: bool = True,
