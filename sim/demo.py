@@ -31,6 +31,7 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     from .io.camera_export import write_frame
     from .io.lidar_export import write_scan
     from .registry import load_scene
+    from .scene import route_length
     from .sensors import lidar_preset
     from .sensors.camera import camera_preset
 
@@ -47,7 +48,7 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     cam_poses = base.copy()
     cam_poses[:, 2, 3] += camera_height
     print(f"scene town (seed {seed}): {len(scene.instances)} objects, {scene.world_mesh().n_faces} triangles; "
-          f"{frames} stops every {spacing:g} m on the {scene.summary()['routes'].get('loop', 0):.0f} m loop")
+          f"{frames} stops every {spacing:g} m on the {route_length(scene.routes['loop'], closed=True):.0f} m loop")
 
     t1 = time.perf_counter()
     scans = spec.cast(scene, lidar_poses, seed=seed)
