@@ -43,29 +43,25 @@ class Augment:
     def _u(self, n=1):
         return torch.rand(n, generator=self.g)
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Augment a (B, C, H, W) float batch (on any device; random draws on the CPU generator)."""
-        if not self.enabled:
-            return x
+    def draw(self, B: int, H: int, W: int) -> list[dict]:
+        """The random parameters of ``B`` samples of an (H, W) batch, in the generator's order
+        (so a rank of a distributed run can draw the global batch's and apply only its share)."""
         c = self.cfg
-        B, _, H, W = x.shape
         out = []
-        for b in range(B):
-            xi = x[b]
+        for _ in range(B):
+            p: dict = {}
             if c.roll:
-                s = int(torch.randint(0, W, (1,), generator=self.g))
-                xi = torch.roll(xi, s, dims=-1)
+                p["roll"] = int(torch.randint(0, W, (1,), generator=self.g))
             if c.flip180 and self._u() < self.p:
-                xi = torch.roll(xi, W // 2, dims=-1)
+                p["flip180"] = True
             if c.hflip and self._u() < self.p:
-                xi = torch.flip(xi, dims=(-1,))
+                p["hflip"] = True
             if c.crop and self._u() < self.p:
                 s = float(0.8 + 0.2 * self._u())
                 h, w = max(1, int(round(H * s))), max(1, int(round(W * s)))
                 i0 = int(torch.randint(0, H - h + 1, (1,), generator=self.g))
                 j0 = int(torch.randint(0, W - w + 1, (1,), generator=self.g))
-                xi = F.interpolate(xi[None, :, i0:i0 + h, j0:j0 + w], size=(H, W), mode="bilinear",
-                                   align_corners=False)[0]
+                p["crop"] = (i0, j0, h, w)
             if c.erase and self._u() < self.p:
                 area = float(0.02 + 0.2 * self._u()) * H * W
                 ar = float(torch.exp(torch.empty(1).uniform_(-1.2, 1.2, generator=self.g)))
@@ -73,7 +69,39 @@ class Augment:
                 w = max(1, min(W, int(round((area / ar) ** 0.5))))
                 i0 = int(torch.randint(0, H - h + 1, (1,), generator=self.g))
                 j0 = int(torch.randint(0, W - w + 1, (1,), generator=self.g))
+                p["erase"] = (i0, j0, h, w)
+            out.append(p)
+        return out
+
+    @staticmethod
+    def apply(x: torch.Tensor, params: list[dict]) -> torch.Tensor:
+        """Apply drawn parameters (one dict per sample) to a (B, C, H, W) batch."""
+        B, _, H, W = x.shape
+        if len(params) != B:
+            raise ValueError(f"{len(params)} parameter sets for a batch of {B}")
+        out = []
+        for b, p in enumerate(params):
+            xi = x[b]
+            if "roll" in p:
+                xi = torch.roll(xi, p["roll"], dims=-1)
+            if p.get("flip180"):
+                xi = torch.roll(xi, W // 2, dims=-1)
+            if p.get("hflip"):
+                xi = torch.flip(xi, dims=(-1,))
+            if "crop" in p:
+                i0, j0, h, w = p["crop"]
+                xi = F.interpolate(xi[None, :, i0:i0 + h, j0:j0 + w], size=(H, W), mode="bilinear",
+                                   align_corners=False)[0]
+            if "erase" in p:
+                i0, j0, h, w = p["erase"]
                 xi = xi.clone()
                 xi[:, i0:i0 + h, j0:j0 + w] = 0
             out.append(xi)
         return torch.stack(out)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Augment a (B, C, H, W) float batch (on any device; random draws on the CPU generator)."""
+        if not self.enabled:
+            return x
+        B, _, H, W = x.shape
+        return self.apply(x, self.draw(B, H, W))

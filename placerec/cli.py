@@ -3,6 +3,8 @@
     simgen placerec train --data DIR --config cfg.yaml [--out DIR] [--device cuda]
     simgen placerec eval --checkpoint OUT/model.pt --gallery DIR --query DIR [--query DIR2 ...]
     simgen placerec embed --checkpoint OUT/model.pt --data DIR --out emb.npy [--sequence NAME]
+    simgen placerec sweep-mix --real DIR --sim DIR --sim-share 0,0.25,0.5,0.75 --seeds 3 [--config cfg.yaml]
+    simgen placerec demo-mix                 # the sweep on a stand-in real domain, CPU, minutes
 
 ``--gallery`` / ``--query`` take a dataset folder, optionally ``DIR:SEQUENCE`` to pick one
 traversal of it (e.g. ``out/town:gallery``). Errors are :class:`sim.errors.ConfigError` lines.
@@ -26,6 +28,7 @@ def parse_set(spec: str):
 
 def _log():
     logging.basicConfig(level=logging.INFO, format="placerec: %(message)s")
+    logging.getLogger("faiss").setLevel(logging.WARNING)  # its "Loading faiss with AVX2" lines
 
 
 def cmd_train(a):
@@ -39,6 +42,8 @@ def cmd_train(a):
     if a.epochs:
         cfg.train.epochs = a.epochs
     s = train(a.data, cfg, a.out, device=a.device, progress=not a.quiet, eval_figures=True)
+    if s.get("rank", 0) != 0:  # torchrun: rank 0 reports
+        return 0
     if "table" in s:
         print(s["table"])
     print(f"model: {Path(a.out) / 'model.pt'}")
@@ -98,6 +103,35 @@ def cmd_embed(a):
     return 0
 
 
+def cmd_sweep_mix(a):
+    from .config import load_config
+    from .sweep import parse_shares, run_sweep, summary_table
+
+    _log()
+    cfg = load_config(a.config)
+    if a.epochs:
+        cfg.train.epochs = a.epochs
+    if a.real_count is not None and a.total is not None:
+        from sim.errors import ConfigError
+        raise ConfigError(None, "--total", "give --real-count or --total, not both")
+    sims = [s.strip() for s in a.sim_sequences.split(",") if s.strip()] if a.sim_sequences else None
+    rows = run_sweep(a.real, a.sim, cfg, a.out, parse_shares(a.sim_share), a.seeds, real=a.real_count,
+                     total=a.total, sim_sequences=sims, device=a.device, workers=a.workers, progress=not a.quiet)
+    print(summary_table(rows, cfg.test_thresholds()))
+    return 0
+
+
+def cmd_demo_mix(a):
+    from .demo import run_demo_mix
+    from .sweep import parse_shares
+
+    _log()
+    out = run_demo_mix(a.out, shares=parse_shares(a.sim_share), seeds=a.seeds, columns=a.columns, frames=a.frames,
+                       epochs=a.epochs, steps=a.steps, device=a.device, progress=not a.quiet)
+    print(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")
+    return 0
+
+
 def register(sub) -> None:
     """Add ``placerec`` (train / eval / embed) to simgen's subparsers."""
     p = sub.add_parser("placerec", help="LiDAR place recognition: train, evaluate (recall@N, loop closure), embed")
@@ -132,3 +166,29 @@ def register(sub) -> None:
     q.add_argument("--device", default="auto")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(fn=cmd_embed)
+    q = ps.add_parser("sweep-mix", help="sim:real mix sweep: recall@1 on real queries against the sim share")
+    q.add_argument("--real", required=True, help="real traversal dataset (train + gallery + query sequences)")
+    q.add_argument("--sim", required=True, help="simulated traversal dataset (all sequences are the sim pool)")
+    q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1)")
+    q.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (selection, initialisation, batches)")
+    q.add_argument("--real-count", type=int, default=None, help="real training frames (default: all; sim is added)")
+    q.add_argument("--total", type=int, default=None, help="fixed total instead: sim replaces real")
+    q.add_argument("--sim-sequences", default=None, help="comma-separated sim sequences (default: all)")
+    q.add_argument("--config", default=None, help="YAML config (data.train / gallery / queries name the real ones)")
+    q.add_argument("--epochs", type=int, default=None, help="override train.epochs")
+    q.add_argument("--out", default="out/placerec-sweep")
+    q.add_argument("--workers", type=int, default=1, help="parallel processes (GPUs round-robin)")
+    q.add_argument("--device", default="auto")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(fn=cmd_sweep_mix)
+    q = ps.add_parser("demo-mix", help="the mix sweep end to end on a stand-in real domain (CPU, minutes)")
+    q.add_argument("--out", default="out/demo-placerec-mix")
+    q.add_argument("--sim-share", default="0,0.25,0.5,0.75")
+    q.add_argument("--seeds", type=int, default=2)
+    q.add_argument("--columns", type=int, default=512, help="OS1-64 columns")
+    q.add_argument("--frames", type=int, default=60, help="frames per traversal (every 2 m)")
+    q.add_argument("--epochs", type=int, default=2)
+    q.add_argument("--steps", type=int, default=30, help="steps per epoch")
+    q.add_argument("--device", default="auto")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(fn=cmd_demo_mix)

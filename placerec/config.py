@@ -20,7 +20,7 @@ Example (every section and field optional; these are the defaults)::
     batch: {P: 8, K: 4, hard_negatives: 0, refresh_every: 100}
     augment: {roll: true, flip180: false, erase: false, crop: false, hflip: false}
     train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
-            eval_every: 1, batch_size_eval: 32}
+            eval_every: 1, batch_size_eval: 32, optimizer: adam}   # optimizer: adam | sgd (momentum 0.9)
     eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
 """
 from __future__ import annotations
@@ -151,8 +151,10 @@ class TrainConfig:
     amp: bool = True
     eval_every: int = 1
     batch_size_eval: int = 32
+    optimizer: str = "adam"
 
     def check(self, src):
+        _choice(src, "train.optimizer", self.optimizer, ("adam", "sgd"))
         for n in ("epochs", "steps_per_epoch", "batch_size_eval"):
             v = getattr(self, n)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:

@@ -68,8 +68,8 @@ class PlaceRecLoss:
                                                    reducer=mean)
             self.miner = "all_pairs"
 
-    def tuples(self, emb: torch.Tensor, positions: torch.Tensor):
-        pos, neg = pose_masks(positions, self.pos_threshold, self.neg_threshold)
+    def tuples(self, emb: torch.Tensor, positions: torch.Tensor, domains: torch.Tensor | None = None):
+        pos, neg = pose_masks(positions, self.pos_threshold, self.neg_threshold, domains)
         pos, neg = pos.to(emb.device), neg.to(emb.device)
         if self.miner == "all_pairs":
             return all_pairs(pos, neg)
@@ -77,8 +77,10 @@ class PlaceRecLoss:
             return all_triplets(pos, neg)
         return batch_hard_triplets(emb, pos, neg)
 
-    def __call__(self, emb: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
-        t = self.tuples(emb, positions)
+    def __call__(self, emb: torch.Tensor, positions: torch.Tensor, domains: torch.Tensor | None = None) -> torch.Tensor:
+        """Loss of (B, D) embeddings with (B, 3) positions; ``domains`` (B,) ids keep positives
+        within one domain (:func:`~placerec.mining.pose_masks`)."""
+        t = self.tuples(emb, positions, domains)
         if len(t[0]) == 0:
             return emb.sum() * 0.0
         if self.name == "hermans_lg":  # mat-based: anchors with both kinds of pairs only

@@ -20,13 +20,24 @@ import torch
 __all__ = ["pose_masks", "all_pairs", "all_triplets", "batch_hard_triplets", "HardNegativeCache"]
 
 
-def pose_masks(positions: torch.Tensor, pos_threshold: float, neg_threshold: float | None = None):
-    """(pos, neg) boolean (B, B) masks from (B, D) positions (metres)."""
+def pose_masks(positions: torch.Tensor, pos_threshold: float, neg_threshold: float | None = None,
+               domains: torch.Tensor | None = None):
+    """(pos, neg) boolean (B, B) masks from (B, D) positions (metres).
+
+    ``domains`` (B,) integer ids (e.g. 0 real, 1 sim): positions of different domains are in
+    different worlds, so a cross-domain pair is never a positive and always a negative."""
     neg_threshold = pos_threshold if neg_threshold is None else neg_threshold
     x = torch.as_tensor(positions, dtype=torch.float64)
     d = torch.cdist(x, x)
     eye = torch.eye(len(x), dtype=torch.bool, device=x.device)
-    return (d <= pos_threshold) & ~eye, d > neg_threshold
+    pos, neg = (d <= pos_threshold) & ~eye, d > neg_threshold
+    if domains is not None:
+        dm = torch.as_tensor(domains).reshape(-1)
+        if len(dm) != len(x):
+            raise ValueError(f"{len(dm)} domain ids for {len(x)} positions")
+        same = dm[:, None] == dm[None, :]
+        pos, neg = pos & same, neg | ~same
+    return pos, neg
 
 
 def all_pairs(pos: torch.Tensor, neg: torch.Tensor):

@@ -4,6 +4,13 @@ ends bit-identical to an uninterrupted run: model, optimiser, sampler and augmen
 states are all saved); ``log.csv`` (one row per epoch: loss, recall@1 per query and threshold);
 evaluation every ``eval_every`` epochs; optional whitening/PCA learned on the training
 descriptors at the end; ``model.pt`` = the final model with its config.
+
+Distributed (``torchrun --nproc_per_node K simgen placerec train ...``, :mod:`sim.ddp`): every
+rank draws the same global P x K batch (and augmentation parameters) and embeds its contiguous
+share; the embeddings of all ranks are gathered with autograd and the loss is computed on the
+whole global batch on every rank, so the all-reduced gradient is the single-process one (batch
+norm is synchronised). The global batch must split evenly over the ranks. Rank 0 evaluates,
+writes the log, checkpoints and ``model.pt``.
 """
 from __future__ import annotations
 
@@ -124,29 +131,45 @@ def _init_netvlad(model, tr, dev, seed, n_images=64):
 
 
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
-          stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False) -> dict:
+          stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
 
     ``stop_after_epoch`` stops after that epoch (as if interrupted; a re-run resumes).
     ``sets``: pre-loaded (train, gallery, queries) to skip reading the dataset.
+    ``batch_fn``: a callable ``() -> (indices, domain ids or None)`` drawing each global batch
+    instead of the P x K sampler (sim:real mixing, :mod:`placerec.mix`); it must have
+    ``state_dict`` / ``load_state_dict``. Under torchrun the run is distributed (module docstring).
     """
+    from sim.ddp import init_distributed, wrap_model
+
     cfg = cfg if isinstance(cfg, Config) else config_from_dict(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    dev = pick_device(device)
+    ctx, dev = init_distributed("auto" if device is None else str(device))
+    if not ctx.enabled:
+        dev = pick_device(device)
+    main = ctx.is_main
+    progress = progress and main
     tc = cfg.train
     tr, gal, qs = sets if sets is not None else load_sets(data, cfg, progress)
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
     model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
     if cfg.model.weights is None:
         log.info("training from random initialisation")
-    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    if tc.optimizer == "sgd":
+        opt = torch.optim.SGD(model.parameters(), lr=tc.lr, momentum=0.9, weight_decay=tc.weight_decay)
+    else:
+        opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     amp = bool(tc.amp and dev.type == "cuda")
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     loss_fn = make_loss(cfg.loss, pos_thr, neg_thr)
     cache = HardNegativeCache(tr.positions, neg_thr, cfg.batch.refresh_every) if cfg.batch.hard_negatives else None
-    sampler = PKSampler(positive_lists(tr.positions, pos_thr), cfg.batch.P, cfg.batch.K, seed=tc.seed,
-                        hard_negatives=cfg.batch.hard_negatives, cache=cache)
+    if batch_fn is None:
+        sampler = PKSampler(positive_lists(tr.positions, pos_thr), cfg.batch.P, cfg.batch.K, seed=tc.seed,
+                            hard_negatives=cfg.batch.hard_negatives, cache=cache)
+        draw = lambda: (sampler.sample(), None)  # noqa: E731
+    else:
+        sampler, draw = batch_fn, batch_fn
     aug = Augment(cfg.augment, torch.Generator().manual_seed(tc.seed + 1))
     ck_path = out / "checkpoint_last.pt"
     start_epoch, step, history = 0, 0, []
@@ -165,11 +188,13 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("resumed from %s at epoch %d", ck_path, start_epoch)
     elif cfg.model.pool == "netvlad":
         _init_netvlad(model, tr, dev, tc.seed)
+    # = model in one process; DDP with SyncBN under torchrun (same Parameter objects: opt still holds them)
+    net = wrap_model(model, ctx, dev)
     thresholds = cfg.test_thresholds()
     fields = ["epoch", "step", "loss", "seconds"] + [f"{q}_r@1_{t:g}m" for q in qs for t in thresholds]
     for epoch in range(start_epoch, tc.epochs):
         t0 = time.time()
-        model.train()
+        net.train()
         losses = []
         it = range(tc.steps_per_epoch)
         if progress:
@@ -179,11 +204,15 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
             if cache is not None and cache.due(step):
                 cache.refresh(embed(model, tr, tc.batch_size_eval, dev, amp=amp), step)
                 model.train()
-            idx = sampler.sample()
-            x = aug(tr.batch(idx, dev))
+            idx, dom = draw()
+            sl = ctx.shard(len(idx), "batch (P x K + hard negatives)") if ctx.enabled else slice(None)
+            x = tr.batch(idx[sl], dev)
+            if aug.enabled:
+                x = aug.apply(x, aug.draw(len(idx), *x.shape[-2:])[sl])
             with torch.autocast(dev.type, enabled=amp):
-                emb = model(x, whiten=False)
-            loss = loss_fn(emb.float(), torch.from_numpy(tr.positions[idx]))
+                emb = ctx.gather_cat(net(x, whiten=False).float())
+            pos_t = torch.from_numpy(tr.positions[idx])
+            loss = loss_fn(emb, pos_t) if dom is None else loss_fn(emb, pos_t, domains=torch.as_tensor(dom))
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)
@@ -193,6 +222,11 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
             if progress:
                 it.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
         row = {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses)), "seconds": round(time.time() - t0, 2)}
+        if not main:  # rank 0 evaluates, logs and checkpoints
+            history.append(row)
+            if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
+                return {"stopped": epoch + 1, "history": history, "out": out, "rank": ctx.rank}
+            continue
         if gal is not None and qs and ((epoch + 1) % tc.eval_every == 0 or epoch + 1 == tc.epochs):
             res = evaluate_sets(model, gal, qs, ns=[1], thresholds=thresholds, batch_size=tc.batch_size_eval,
                                 device=dev)
@@ -212,11 +246,15 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}
+    if not main:
+        ctx.barrier()  # rank 0 has written model.pt
+        return {"history": history, "out": out, "model": model, "rank": ctx.rank}
     if cfg.model.whitening != "none":
         desc = embed(model, tr, tc.batch_size_eval, dev, amp=amp)
         fit_whitening(model, desc, tr.positions, cfg.model.whitening, cfg.model.whitening_dim, pos_thr, neg_thr, tc.seed)
     _save_atomic({"model": model.state_dict(), "config": cfg.to_dict(), "history": history}, out / "model.pt")
     summary = {"history": history, "out": out, "model": model}
+    ctx.barrier()
     if gal is not None and qs:
         res = evaluate_sets(model, gal, qs, ns=cfg.eval.recall_n, thresholds=thresholds,
                             batch_size=tc.batch_size_eval, device=dev, approximate=cfg.eval.approximate,

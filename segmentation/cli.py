@@ -82,7 +82,10 @@ def cmd_train(args) -> int:
         from dataclasses import replace
         cfg = replace(cfg, mix=MixSpec(**mix, source="<command line>"))
     out = Path(args.out or "out/seg-run")
-    res = train_run(cfg, out)
+    res = train_run(cfg, out, progress=not args.quiet, echo=not args.quiet)
+    from sim.ddp import world_from_env
+    if world_from_env()[0] != 0:  # torchrun: rank 0 reports
+        return 0
     if res.metrics:
         for split in ("val", "test"):
             m = res.metrics.get(split)
@@ -150,6 +153,7 @@ def register(sub) -> None:
     q.add_argument("--sim-share", type=float, help="sim share of the training total (0..1)")
     q.add_argument("--sim-per-real", type=float, help="sim images per real image")
     q.add_argument("--seed", type=int, help="selection/initialisation seed (overrides seed)")
+    q.add_argument("--quiet", action="store_true", help="no progress bars or log echo")
     q.set_defaults(fn=cmd_train)
     q = ss.add_parser("eval", help="evaluate a run's checkpoint on its saved selection")
     q.add_argument("--run", required=True, help="a run folder (seg train --out)")

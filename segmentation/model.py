@@ -63,7 +63,7 @@ def padded_deeplab_class():
 
 
 def build_model(encoder: str, num_classes: int, *, weights: str | os.PathLike | None = None, seed: int = 0,
-                log=print):
+                log=print, dropout: float = 0.5):
     """A DeepLabV3+ whose random initialisation depends only on ``seed`` (drawn inside a forked
     torch RNG, so the global generator is left alone); then the local encoder ``weights``."""
     import torch
@@ -72,6 +72,10 @@ def build_model(encoder: str, num_classes: int, *, weights: str | os.PathLike | 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed))
         model = padded_deeplab_class()(encoder_name=name, encoder_weights=None, classes=int(num_classes))
+    if dropout != 0.5:  # smp's ASPP projection dropout is fixed at 0.5
+        for m in model.modules():
+            if isinstance(m, torch.nn.Dropout):
+                m.p = float(dropout)
     if weights:
         n, total = load_encoder_weights(model, weights)
         log(f"encoder {name}: {n}/{total} tensors loaded from {weights}")

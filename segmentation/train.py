@@ -30,6 +30,14 @@ Determinism: the initial weights depend on ``seed``; the batch order and flips o
 ``(seed, e)`` (:func:`sim.io.mixing.mixed_batches`, so every batch keeps the mix ratio); dropout on
 ``(seed, step)`` through a forked torch RNG (the global generator is never seeded). On CPU a
 resumed run ends with the same weights and metrics as an uninterrupted one.
+
+Distributed (``torchrun --nproc_per_node K simgen seg train ...``, :mod:`sim.ddp`): every rank
+builds the same global batches and loads its contiguous share of each (``train.batch`` is the
+global batch and must split evenly); DDP with synchronised batch norm; the loss is the pixel sum
+over the rank's share divided by the global count of labelled pixels (times K, undoing DDP's
+gradient average), so the gradient is the single-process one on the global batch. Dropout masks
+are drawn per rank (seeded by seed, step and rank): with ``model.dropout: 0`` K processes reach the
+weights of one process (to float tolerance). Rank 0 writes every file and evaluates.
 """
 from __future__ import annotations
 
@@ -52,7 +60,7 @@ from sim.io.mixing import REAL, SIM, MixSpec, Selection, mixed_batches, select
 from .data import IGNORE, ClassMap, ImageReadError, ScanReport, SegDataset, Source, open_source, scan
 
 __all__ = ["DataConfig", "ModelConfig", "TrainConfig", "RunConfig", "load_config", "Pools", "prepare_pools",
-           "train_run", "evaluate", "confusion_matrix", "iou_from_confusion", "RunResult"]
+           "train_run", "evaluate", "confusion_matrix", "iou_from_confusion", "RunResult", "pixel_loss"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -105,10 +113,13 @@ class DataConfig:
 class ModelConfig:
     encoder: str = "resnet50"
     weights: str | None = None
+    dropout: float = 0.5           # the ASPP projection's dropout (smp's DeepLabV3+ default)
 
     def validate(self, source=None) -> "ModelConfig":
         if not isinstance(self.encoder, str):
             raise ConfigError(source, "model.encoder", f"expected a name, got {self.encoder!r}")
+        if isinstance(self.dropout, bool) or not isinstance(self.dropout, (int, float)) or not 0 <= self.dropout < 1:
+            raise ConfigError(source, "model.dropout", f"expected a number in [0, 1), got {self.dropout!r}")
         if self.weights is not None and not isinstance(self.weights, str):
             raise ConfigError(source, "model.weights", f"expected a file path, got {self.weights!r}")
         return self
@@ -122,6 +133,7 @@ class TrainConfig:
     lr: float = 1e-4
     weight_decay: float = 1e-4
     lr_power: float = 0.9          # poly schedule (DeepLab): lr * (1 - step/steps) ** power
+    optimizer: str = "adamw"       # adamw | sgd (momentum 0.9, the DeepLab papers' choice)
     eval_every: int = 0            # 0: validation at the end only
     checkpoint_every: int = 500
     log_every: int = 10
@@ -152,6 +164,8 @@ class TrainConfig:
         for n in ("flip", "amp", "tensorboard"):
             if not isinstance(getattr(self, n), bool):
                 raise ConfigError(source, f"train.{n}", f"expected true or false, got {getattr(self, n)!r}")
+        if self.optimizer not in ("adamw", "sgd"):
+            raise ConfigError(source, "train.optimizer", f"expected adamw or sgd, got {self.optimizer!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
             raise ConfigError(source, "train.device", f"expected auto, cpu, cuda or cuda:N, got {self.device!r}")
         return self
@@ -319,6 +333,22 @@ class RunResult:
     step: int
 
 
+def pixel_loss(logits, y, ctx=None):
+    """Cross-entropy over labelled pixels (``IGNORE`` skipped), the mean over the global batch.
+
+    One process: ``F.cross_entropy``'s mean. Distributed (``ctx.enabled``): this rank's pixel sum
+    divided by the labelled-pixel count of all ranks, times the world size, so that DDP's gradient
+    average gives the single-process gradient on the global batch."""
+    import torch
+    import torch.nn.functional as F
+
+    if ctx is None or not ctx.enabled:
+        return F.cross_entropy(logits.float() if logits.dtype != torch.float64 else logits, y, ignore_index=IGNORE)
+    n_lab = ctx.all_reduce_sum((y != IGNORE).sum().to(logits.dtype if logits.dtype == torch.float64 else torch.float32))
+    return F.cross_entropy(logits if logits.dtype == torch.float64 else logits.float(), y, ignore_index=IGNORE,
+                           reduction="sum") / n_lab.clamp_min(1.0) * ctx.world
+
+
 def _seed_state(*parts: int) -> int:
     return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
 
@@ -382,13 +412,18 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     """Train (or resume, or skip when finished) one run in ``out``; see the module docstring.
     ``stop_at``: stop after this many steps as if interrupted (tests, time-sliced jobs)."""
     import torch
-    import torch.nn.functional as F
 
     from .model import build_model
 
+    from sim.ddp import init_distributed, unwrap, wrap_model
+
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    log = _Log(out / "train.log", echo)
+    ctx, dist_dev = init_distributed(cfg.train.device)
+    main = ctx.is_main
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+    log = _Log(out / "train.log", echo) if main else (lambda line: None)
+    progress = progress and main
     cfg_json = cfg.to_json()
     cj = out / "config.json"
     if cj.is_file():
@@ -410,8 +445,9 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     if len(selection.train) < cfg.train.batch:
         raise ConfigError(cfg.source, "train.batch", f"batch {cfg.train.batch} is larger than the training set "
                           f"({len(selection.train)} items)")
-    selection.save(out)
-    atomic_write_json(cj, cfg_json)  # only once the run can start: a refused config leaves no trace
+    if main:
+        selection.save(out)
+        atomic_write_json(cj, cfg_json)  # only once the run can start: a refused config leaves no trace
     srcs = dict(pools.sources)
     cmaps = dict(pools.cmaps)
     test_dom = "test" if "test" in pools.sources else REAL
@@ -422,18 +458,24 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     names = ClassMap(cfg.data.target, [[0]] * len(cfg.data.target)).names
     C = len(names)
 
-    device = _device(cfg.train.device)
+    device = dist_dev if ctx.enabled else _device(cfg.train.device)
+    shard = ctx.shard(cfg.train.batch, "train.batch") if ctx.enabled else slice(None)
     amp = cfg.train.amp and device.type == "cuda"
     per_epoch = len(selection.train) // cfg.train.batch
     total = cfg.train.steps if cfg.train.steps is not None else cfg.train.epochs * per_epoch
     log(f"run {out}: {selection.count('train', REAL)} real + {selection.count('train', SIM)} sim training, "
         f"{selection.count('val', REAL)} + {selection.count('val', SIM)} validation, {len(selection.test)} test "
         f"images; {total} steps of batch {cfg.train.batch} at {size[0]}x{size[1]} on {device}"
+        f"{f' x {ctx.world} processes ({ctx.backend})' if ctx.enabled else ''}"
         f"{' (bf16 autocast)' if amp else ''}")
-    model = build_model(cfg.model.encoder, C, weights=cfg.model.weights, seed=cfg.seed, log=log).to(device)
+    model = build_model(cfg.model.encoder, C, weights=cfg.model.weights, seed=cfg.seed, log=log,
+                        dropout=cfg.model.dropout).to(device)
     if device.type == "cuda":
         model = model.to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    if cfg.train.optimizer == "sgd":
+        opt = torch.optim.SGD(model.parameters(), lr=cfg.train.lr, momentum=0.9, weight_decay=cfg.train.weight_decay)
+    else:
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: max(0.0, 1.0 - s / total) ** cfg.train.lr_power)
     step, rows, eval_rows = 0, [], []
     ck = out / "checkpoint.pt"
@@ -444,8 +486,9 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         sched.load_state_dict(state["scheduler"])
         step, rows, eval_rows = state["step"], state["rows"], state["eval_rows"]
         log(f"resumed from {ck} at step {step}")
+    net = wrap_model(model, ctx, device)  # DDP + SyncBN under torchrun; the same Parameter objects
     writer = None
-    if cfg.train.tensorboard:
+    if cfg.train.tensorboard and main:
         try:
             from torch.utils.tensorboard import SummaryWriter
             writer = SummaryWriter(str(out / "tb"))
@@ -453,6 +496,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
             log("tensorboard is not installed: CSV logs only")
 
     def save_checkpoint():
+        if not main:
+            return
         buf = io.BytesIO()
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "step": step, "rows": rows, "eval_rows": eval_rows}, buf)
@@ -462,6 +507,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         atomic_write_bytes(out / "eval.csv", _csv_bytes(eval_rows, cols))
 
     plan = _plan(len(selection.train), selection, cfg.train.batch, cfg.seed, cfg.train.flip, step, total)
+    if ctx.enabled:
+        plan = (b[shard] for b in plan)
     if cfg.train.workers:
         from torch.utils.data import DataLoader
         batches = iter(DataLoader(train_ds, batch_sampler=list(plan), num_workers=cfg.train.workers,
@@ -477,7 +524,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=end, initial=step, desc="training", unit="step", leave=False)
-    model.train()
+    net.train()
     acc_loss, acc_n, t0, n_img = 0.0, 0, time.perf_counter(), 0
     while step < end:
         x, y = next(batches)  # both paths give collated (images, masks)
@@ -486,29 +533,32 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         if device.type == "cuda":
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            torch.manual_seed(_seed_state(cfg.seed, step, 0x64726F70))
+            torch.manual_seed(_seed_state(cfg.seed, step, 0x64726F70, *((ctx.rank,) if ctx.enabled else ())))
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-                logits = model(x)
-                loss = F.cross_entropy(logits.float(), y, ignore_index=IGNORE)
+                logits = net(x)
+                loss = pixel_loss(logits, y, ctx)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         step += 1
-        acc_loss = acc_loss + loss.detach()  # stays on the device: no host sync per step
+        # stays on the device: no host sync per step (under DDP: this rank's part of the global mean)
+        acc_loss = acc_loss + (loss.detach() / ctx.world if ctx.enabled else loss.detach())
         acc_n += 1
-        n_img += x.shape[0]
+        n_img += x.shape[0] * ctx.world
         if bar is not None:
             bar.update(1)
         if cfg.train.log_every and (step % cfg.train.log_every == 0 or step == total):
             dt = time.perf_counter() - t0
+            if ctx.enabled:
+                acc_loss = ctx.all_reduce_sum(torch.as_tensor(acc_loss, dtype=torch.float32, device=device))
             acc_loss = float(acc_loss)
             rows.append({"step": step, "epoch": (step - 1) // per_epoch, "loss": acc_loss / acc_n,
                          "lr": sched.get_last_lr()[0], "images_per_s": n_img / dt if dt > 0 else None})
             if writer:
                 writer.add_scalar("train/loss", acc_loss / acc_n, step)
             acc_loss, acc_n, t0, n_img = 0.0, 0, time.perf_counter(), 0
-        if cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < total and len(val_ds):
+        if main and cfg.train.eval_every and step % cfg.train.eval_every == 0 and step < total and len(val_ds):
             m = evaluate(model, val_ds, C, batch=cfg.train.batch, device=device, amp=amp)
             eval_rows.append(_eval_row(step, "val", m, names))
             log(f"step {step}: validation mIoU {m['miou']:.4f}")
@@ -521,10 +571,14 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     if step < total:
         save_checkpoint()
         log(f"stopped at step {step} of {total}; run again to resume")
+        ctx.barrier()
         return RunResult(out, None, step)
-    if cfg.train.precise_bn:
-        _precise_bn(model, train_ds, selection, cfg, device, amp)
+    if cfg.train.precise_bn:  # every rank: the same batches through SyncBN
+        _precise_bn(unwrap(net), train_ds, selection, cfg, device, amp)
         log(f"batch-norm statistics recomputed over {cfg.train.precise_bn} training batches (precise BN)")
+    if not main:
+        metrics = ctx.broadcast_object(None)
+        return RunResult(out, metrics, step)
     metrics = {"step": step, "classes": names, "selection": {s: {d: selection.count(s, d) for d in (REAL, SIM)}
                                                              for s in ("train", "val", "test")},
                "sim_share": selection.sim_share, "seed": cfg.seed, "encoder": cfg.model.encoder,
@@ -541,6 +595,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     if writer:
         writer.close()
     atomic_write_json(out / "metrics.json", _plain(metrics))
+    ctx.broadcast_object(_plain(metrics))
     return RunResult(out, metrics, step)
 
 

@@ -258,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 _OPTIONAL_MODULES = {"torch": "train", "torchvision": "train", "timm": "train", "segmentation_models_pytorch": "train",
                      "pytorch_metric_learning": "train", "faiss": "train", "torchmetrics": "train",
-                     "ouster": "ouster", "open3d": "bench"}
+                     "ouster": "ouster", "open3d": "bench", "ray": "distributed"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -281,6 +281,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    finally:
+        _close_process_group()
+
+
+def _close_process_group() -> None:
+    """Leave a torch.distributed group a trainer joined under torchrun (:mod:`sim.ddp`)."""
+    dist = sys.modules.get("torch.distributed")
+    if dist is not None and dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":

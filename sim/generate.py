@@ -11,6 +11,13 @@ finished frames). Randomness: each frame's pose sample and sensor noise depend o
 ``(seed, frame index)`` (LiDAR noise is keyed by the sensor seed and the frame index through the
 caster's ``pose_offset``), so frames may be produced in any order or in shards, and a resumed
 run is byte-identical to an uninterrupted one.
+
+A run is a :class:`Plan` (header, one job per frame, pose sampler, motion distortion, the
+statistics function; built deterministically from the arguments) and an executor: in this
+process (casting/rendering a chunk of frames while a thread pool encodes and writes the last
+one), or, with ``workers > 1``, Ray actors (:mod:`sim.distributed`) that each build the same
+plan, make chunks with the same :func:`run_chunk` and send the encoded bytes back to this
+process, the one writer. Both give the same bytes.
 """
 from __future__ import annotations
 
@@ -161,15 +168,232 @@ def encode_workers() -> int:
     return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
 
 
-def _run(out, header: dict, jobs: list[_Job], *, seed: int, backend: str, overwrite: bool, progress: bool,
-         sampler_for: Callable | None, motion: dict | None, batch: int, finish_extra: Callable[[list], dict]) -> Path:
-    """Write every job's frame (skipping finished ones) and finish the dataset."""
-    from .io.dataset import DatasetWriter
+@dataclass
+class Plan:
+    """A run before any frame is made, built deterministically from the generate arguments.
+
+    header: the ``dataset.json`` content; jobs: one per frame, in frame order; seed: the capture
+    seed; backend: the ray-casting backend; batch: frames cast/rendered together; sampler_for:
+    context -> random-mode pose sampler (None in drive modes); motion: LiDAR motion distortion
+    (``{"enabled", "groups"}`` or None); finish: index records -> dataset.json ``stats``.
+    recipe: ``(builder, kwargs)`` with every input already loaded (no file paths), so that
+    :func:`build_plan` makes the same plan in another process or on another machine.
+    """
+
+    header: dict
+    jobs: list[_Job]
+    seed: int
+    backend: str
+    batch: int
+    sampler_for: Callable | None
+    motion: dict | None
+    finish: Callable[[list], dict]
+    recipe: tuple[str, dict] | None = None
+
+    def fingerprint(self) -> str:
+        """sha256 of the header and of every job (frame, sequence, time, poses, state, seeds):
+        two plans with the same fingerprint make the same frames."""
+        import hashlib
+
+        from .io.dataset import jsonl_line
+
+        h = hashlib.sha256(jsonl_line(self.header))
+        for j in self.jobs:
+            h.update(jsonl_line({"frame": j.frame, "sequence": j.ctx.name, "index": j.seq_index, "t": j.t,
+                                 "state": j.state, "seeds": j.ctx.sensor_seeds}))
+            for P in (j.pose, j.pose_noisy):
+                h.update(b"-" if P is None else np.ascontiguousarray(P, np.float64).tobytes())
+        return h.hexdigest()
+
+    def chunks(self, todo: list[int]) -> list[list[int]]:
+        """``todo`` (job indices, ascending) cut into chunks: consecutive frames of one context,
+        at most ``batch`` each."""
+        out: list[list[int]] = []
+        for n in todo:
+            c = out[-1] if out else None
+            if c is not None and len(c) < self.batch and n == c[-1] + 1 and self.jobs[n].ctx is self.jobs[c[-1]].ctx:
+                c.append(n)
+            else:
+                out.append([n])
+        return out
+
+    def contexts(self) -> list[_Context]:
+        return list({id(j.ctx): j.ctx for j in self.jobs}.values())
+
+    def close(self) -> None:
+        """Free every context's caster and renderers."""
+        for c in self.contexts():
+            c.close()
+
+
+def build_plan(recipe: tuple[str, dict]) -> Plan:
+    """The plan a :attr:`Plan.recipe` describes (what a Ray worker calls)."""
+    kind, kw = recipe
+    if kind == "generate":
+        return _plan_generate(**kw)
+    if kind == "placerec":
+        return _plan_placerec(**kw)
+    raise ValueError(f"unknown plan kind {kind!r}")
+
+
+def _cast_chunk(plan: Plan, chunk: list[int]) -> dict[str, list]:
+    """Cast/render the frames of ``chunk`` (job indices: consecutive frames of one context):
+    sensor name -> one scan/frame per job. Random mode samples the poses first."""
+    jobs = plan.jobs
+    ctx = jobs[chunk[0]].ctx
+    _prepare(ctx, plan.backend)
+    for n in chunk:
+        job = jobs[n]
+        if job.pose is None:
+            smp = plan.sampler_for(ctx).sample(plan.seed, job.frame)
+            job.pose = smp.pose
+            job.state = {"attempts": smp.attempts, "rejected": smp.rejected}
+    poses = np.stack([jobs[n].pose for n in chunk])
+    motion = plan.motion
+    raw: dict[str, list] = {}
+    for s in ctx.rig.sensors:
+        P = poses @ s.rig_from_sensor
+        if s.kind == "lidar":
+            sseed = ctx.sensor_seeds[s.name]
+            if motion and motion.get("enabled") and ctx.traj is not None:
+                from .capture.vehicle import cast_with_motion
+                raw[s.name] = [
+                    cast_with_motion(ctx.caster, s.spec, lambda tt, T=s.rig_from_sensor: ctx.traj.poses(tt) @ T,
+                                     jobs[n].t, groups=motion.get("groups", 64),
+                                     seed=int(np.random.SeedSequence([sseed, jobs[n].frame]).generate_state(1)[0]))
+                    for n in chunk]
+            else:  # noise is keyed by (sensor seed, frame index): batching does not change it
+                sb = ctx.caster.cast(s.spec, P, seed=sseed, pose_offset=jobs[chunk[0]].frame)
+                raw[s.name] = [sb[j] for j in range(len(chunk))]  # one-scan batches: meta "index" 0
+        else:
+            want = set(s.outputs)
+            kw = dict(rgb="rgb" in want, depth="depth" in want, segmentation=bool(want & {"semantic", "instance"}))
+            rend = ctx.renderers[s.name]
+            if ctx.appearance_for is None:
+                fr = rend.render(P, **kw)
+                raw[s.name] = [fr[j] for j in range(len(chunk))]
+            else:  # a new look every frame: lighting, sky, colours (labels unaffected)
+                raw[s.name] = []
+                for j, n in enumerate(chunk):
+                    rend.set_appearance(ctx.appearance_for(jobs[n].frame))
+                    raw[s.name].append(rend.render(P[j:j + 1], **kw))
+    return raw
+
+
+def encode_frame(plan: Plan, n: int, j: int, raw: dict[str, list]) -> tuple[dict, dict[str, bytes]]:
+    """Job ``n`` (the ``j``-th of its chunk, cast/rendered in ``raw``) as its index record and
+    the bytes of every file (paths relative to the frame folder), ready for
+    :meth:`~sim.io.dataset.DatasetWriter.write_frame`. Thread-safe: PNG/zlib encoding releases
+    the GIL, so frames encode in parallel."""
     from .io.lidar_export import scan_files
 
+    job = plan.jobs[n]
+    ctx = job.ctx
+    files: dict[str, bytes] = {}
+    sens: dict[str, dict] = {}
+    for s in ctx.rig.sensors:
+        d = f"frames/{job.frame:06d}/{s.name}"
+        if s.kind == "lidar":
+            scan = raw[s.name][j]
+            fl = scan_files(scan, 0, scene=ctx.scene, seed=ctx.sensor_seeds[s.name],
+                            extra_meta={"frame": job.frame, "sequence": ctx.name})
+            sens[s.name] = {"kind": "lidar", "dir": d, "world_from_sensor": np.asarray(scan.poses[0]).tolist(),
+                            "returns": int(np.count_nonzero(scan.hit[0]))}
+        else:
+            fr = raw[s.name][j]
+            fl = _camera_files(fr, set(s.outputs))
+            sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
+        files.update({f"{s.name}/{name}": data for name, data in fl.items()})
+    rec = {"sequence": ctx.name, "sequence_index": job.seq_index, "timestamp_s": float(job.t),
+           "pose": job.pose.tolist(),
+           "pose_noisy": None if job.pose_noisy is None else job.pose_noisy.tolist(),
+           "sensors": sens, "state": job.state}
+    return rec, files
+
+
+def run_chunk(plan: Plan, chunk: list[int], submit: Callable | None = None) -> list:
+    """Make the frames of one chunk (job indices: consecutive frames of one context): cast and
+    render them together, then encode each with :func:`encode_frame`, called as
+    ``submit(encode_frame, plan, n, j, raw)`` (e.g. a thread pool's ``submit``; default: called
+    at once). Returns what ``submit`` returned, one per frame. The serial path and the Ray
+    workers (:mod:`sim.distributed`) both make frames with this."""
+    raw = _cast_chunk(plan, chunk)
+    if submit is None:
+        return [encode_frame(plan, n, j, raw) for j, n in enumerate(chunk)]
+    return [submit(encode_frame, plan, n, j, raw) for j, n in enumerate(chunk)]
+
+
+def _run_serial(plan: Plan, chunks: list[list[int]], write: Callable[[int, dict, dict], None]) -> None:
+    """Make ``chunks`` in this process; ``write(n, record, files)`` runs in the encoding threads,
+    which overlap casting/rendering of the next chunk."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = plan.jobs
+    left: dict[int, int] = {}  # frames still to do per context: free its caster/renderers after the last
+    for c in chunks:
+        left[id(jobs[c[0]].ctx)] = left.get(id(jobs[c[0]].ctx), 0) + len(c)
+    workers = encode_workers()
+    limit = 2 * max(workers, plan.batch)
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="simgen-write")  # encoding + writing overlap the next batch
+    pending: list = []
+
+    def encode_write(fn, plan: Plan, n: int, j: int, raw: dict) -> None:
+        write(n, *fn(plan, n, j, raw))
+
+    def submit(fn, plan: Plan, n: int, j: int, raw: dict):
+        if j == 0:  # bound the frames waiting to be encoded
+            while len(pending) > limit:
+                pending.pop(0).result()
+        f = pool.submit(encode_write, fn, plan, n, j, raw)
+        pending.append(f)
+        return f
+
+    try:
+        for chunk in chunks:
+            ctx = jobs[chunk[0]].ctx
+            run_chunk(plan, chunk, submit)
+            left[id(ctx)] -= len(chunk)
+            if left[id(ctx)] == 0 and ctx is not jobs[-1].ctx:
+                ctx.close()  # a finished traversal: free its BVH and GL context
+        for f in pending:
+            f.result()
+    finally:
+        for f in pending:
+            f.cancel()
+        pool.shutdown(wait=True)
+
+
+def _check_workers(workers, ray_address, gpus_per_worker) -> bool:
+    """Validate the executor arguments; True if the run goes through Ray (then ``ray`` must import:
+    ModuleNotFoundError without the ``distributed`` extra, which the CLI reports in one line)."""
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
+    if ray_address is not None and (not isinstance(ray_address, str) or not ray_address.strip()):
+        raise ConfigError(None, "--ray-address", f"expected a Ray address such as 'auto' or 'HOST:6379', got {ray_address!r}")
+    if (isinstance(gpus_per_worker, bool) or not isinstance(gpus_per_worker, (int, float, np.integer, np.floating))
+            or not np.isfinite(gpus_per_worker) or gpus_per_worker < 0):
+        raise ConfigError(None, "--gpus-per-worker", f"expected a number >= 0, got {gpus_per_worker!r}")
+    use_ray = workers > 1 or ray_address is not None or gpus_per_worker > 0
+    if use_ray:  # before anything is loaded or written: a missing extra or a dead address is a one-line error
+        from .distributed import check_address, require_ray
+        require_ray()
+        check_address(ray_address)
+    return use_ray
+
+
+def _execute(plan: Plan, out, *, overwrite: bool, progress: bool, workers: int = 1, ray_address: str | None = None,
+             gpus_per_worker: float = 0.0) -> Path:
+    """Write every job's frame (skipping finished ones) and finish the dataset: in this process,
+    or on Ray workers (:mod:`sim.distributed`) as :func:`_check_workers` (called before the plan
+    was built) decided. Either way this process is the one writer."""
+    from .io.dataset import DatasetWriter
+
+    use_ray = workers > 1 or ray_address is not None or gpus_per_worker > 0  # checked by _check_workers
+    header = plan.header
     cfg = dict(header["config"])
     cfg.pop("frames", None)
     writer = DatasetWriter(out, header, fingerprint_of={**header, "config": cfg}, overwrite=overwrite)
+    jobs = plan.jobs
     records: list[dict | None] = [None] * len(jobs)
     todo = []
     for n, job in enumerate(jobs):
@@ -183,106 +407,27 @@ def _run(out, header: dict, jobs: list[_Job], *, seed: int, backend: str, overwr
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="generating", unit="frame")
-    left: dict[int, int] = {}  # frames still to do per context: free its caster/renderers after the last
-    for n in todo:
-        left[id(jobs[n].ctx)] = left.get(id(jobs[n].ctx), 0) + 1
 
-    def encode_write(n: int, j: int, ctx: _Context, raw: dict) -> None:
-        """Bytes of every file of frame ``n`` (``j``-th of its batch), then its atomic frame folder.
-
-        Runs in a worker thread: PNG/zlib encoding and sha256 release the GIL, so frames encode
-        in parallel; each frame has its own folder and the index is rebuilt in frame order."""
-        job = jobs[n]
-        files: dict[str, bytes] = {}
-        sens: dict[str, dict] = {}
-        for s in ctx.rig.sensors:
-            d = f"frames/{job.frame:06d}/{s.name}"
-            if s.kind == "lidar":
-                scan = raw[s.name][j]
-                fl = scan_files(scan, 0, scene=ctx.scene, seed=ctx.sensor_seeds[s.name],
-                                extra_meta={"frame": job.frame, "sequence": ctx.name})
-                sens[s.name] = {"kind": "lidar", "dir": d, "world_from_sensor": np.asarray(scan.poses[0]).tolist(),
-                                "returns": int(np.count_nonzero(scan.hit[0]))}
-            else:
-                fr = raw[s.name][j]
-                fl = _camera_files(fr, set(s.outputs))
-                sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
-            files.update({f"{s.name}/{name}": data for name, data in fl.items()})
-        rec = {"sequence": ctx.name, "sequence_index": job.seq_index, "timestamp_s": float(job.t),
-               "pose": job.pose.tolist(),
-               "pose_noisy": None if job.pose_noisy is None else job.pose_noisy.tolist(),
-               "sensors": sens, "state": job.state}
-        records[n] = writer.write_frame(job.frame, rec, files)
+    def write(n: int, rec: dict, files: dict[str, bytes]) -> None:
+        if records[n] is not None:  # pragma: no cover  (a bug, never a user error)
+            raise RuntimeError(f"frame {jobs[n].frame} would be written twice")
+        records[n] = writer.write_frame(jobs[n].frame, rec, files)
         if bar is not None:
             bar.update(1)
 
-    from concurrent.futures import ThreadPoolExecutor
-
-    workers = encode_workers()
-    pool = ThreadPoolExecutor(workers, thread_name_prefix="simgen-write")  # encoding + writing overlap the next batch
-    pending: list = []
+    chunks = plan.chunks(todo)
     try:
-        k = 0
-        while k < len(todo):
-            # a batch: consecutive frames of one context
-            ctx = jobs[todo[k]].ctx
-            chunk = [todo[k]]
-            while (len(chunk) < batch and k + len(chunk) < len(todo) and jobs[todo[k + len(chunk)]].ctx is ctx
-                   and todo[k + len(chunk)] == chunk[-1] + 1):
-                chunk.append(todo[k + len(chunk)])
-            k += len(chunk)
-            _prepare(ctx, backend)
-            for n in chunk:  # random mode: sample the poses now
-                job = jobs[n]
-                if job.pose is None:
-                    smp = sampler_for(ctx).sample(seed, job.frame)
-                    job.pose = smp.pose
-                    job.state = {"attempts": smp.attempts, "rejected": smp.rejected}
-            poses = np.stack([jobs[n].pose for n in chunk])
-            raw: dict[str, list] = {}
-            for s in ctx.rig.sensors:
-                P = poses @ s.rig_from_sensor
-                if s.kind == "lidar":
-                    sseed = ctx.sensor_seeds[s.name]
-                    if motion and motion.get("enabled") and ctx.traj is not None:
-                        from .capture.vehicle import cast_with_motion
-                        raw[s.name] = [
-                            cast_with_motion(ctx.caster, s.spec, lambda tt, T=s.rig_from_sensor: ctx.traj.poses(tt) @ T,
-                                             jobs[n].t, groups=motion.get("groups", 64),
-                                             seed=int(np.random.SeedSequence([sseed, jobs[n].frame]).generate_state(1)[0]))
-                            for n in chunk]
-                    else:  # noise is keyed by (sensor seed, frame index): batching does not change it
-                        sb = ctx.caster.cast(s.spec, P, seed=sseed, pose_offset=jobs[chunk[0]].frame)
-                        raw[s.name] = [sb[j] for j in range(len(chunk))]  # one-scan batches: meta "index" 0
-                else:
-                    want = set(s.outputs)
-                    kw = dict(rgb="rgb" in want, depth="depth" in want, segmentation=bool(want & {"semantic", "instance"}))
-                    rend = ctx.renderers[s.name]
-                    if ctx.appearance_for is None:
-                        fr = rend.render(P, **kw)
-                        raw[s.name] = [fr[j] for j in range(len(chunk))]
-                    else:  # a new look every frame: lighting, sky, colours (labels unaffected)
-                        raw[s.name] = []
-                        for j, n in enumerate(chunk):
-                            rend.set_appearance(ctx.appearance_for(jobs[n].frame))
-                            raw[s.name].append(rend.render(P[j:j + 1], **kw))
-            while len(pending) > 2 * max(workers, batch):
-                pending.pop(0).result()
-            pending.extend(pool.submit(encode_write, n, j, ctx, raw) for j, n in enumerate(chunk))
-            left[id(ctx)] -= len(chunk)
-            if left[id(ctx)] == 0 and ctx is not jobs[-1].ctx:
-                ctx.close()  # a finished traversal: free its BVH and GL context
-        for f in pending:
-            f.result()
+        if use_ray:
+            from .distributed import run_distributed
+            run_distributed(plan, chunks, write, workers=int(workers), address=ray_address,
+                            gpus_per_worker=float(gpus_per_worker))
+        else:
+            _run_serial(plan, chunks, write)
     finally:
-        for f in pending:
-            f.cancel()
-        pool.shutdown(wait=True)
         if bar is not None:
             bar.close()
-        for c in {id(j.ctx): j.ctx for j in jobs}.values():
-            c.close()
-    writer.finish(len(jobs), stats=finish_extra(records))
+        plan.close()
+    writer.finish(len(jobs), stats=plan.finish(records))
     return Path(out)
 
 
@@ -310,13 +455,13 @@ def _check_frames(frames, field="--frames") -> int | None:
 
 
 def _drive_setup(scene, rig: Rig, route, vehicle, capture):
-    from .capture.vehicle import CaptureSchedule, VehicleParams, load_route
+    from .capture.vehicle import CaptureSchedule, Route, VehicleParams, load_route
 
     if route is None:
         if not scene.routes:
             raise ConfigError(None, "--route", f"scene '{scene.name}' has no routes; give --route FILE")
         route = "loop" if "loop" in scene.routes else sorted(scene.routes)[0]
-    r = load_route(route, scene)
+    r = route if isinstance(route, Route) else load_route(route, scene)  # a Route: a plan's recipe
     vp = {**(rig.vehicle or {}), **(vehicle or {})} if not isinstance(vehicle, VehicleParams) else vehicle.to_json()
     params = VehicleParams.from_dict(vp)
     if capture is None:
@@ -352,6 +497,13 @@ def _drive_jobs(ctx: _Context, route, params, capture, frames, *, first_frame: i
     return jobs
 
 
+def _portable_scene(arg, scene):
+    """What a worker needs to rebuild ``scene``: a built-in scene's name, else the loaded Scene."""
+    if isinstance(arg, str) and not (arg.endswith((".yaml", ".yml")) or "/" in arg or Path(arg).is_file()):
+        return arg
+    return scene
+
+
 def _drive_stats(records: list[dict]) -> dict:
     per: dict[str, dict] = {}
     for r in records:
@@ -369,7 +521,8 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
              seed: int = 0, *, scene_seed: int = 0, rules=None, route=None, vehicle: dict | None = None,
              capture=None, laps: float = 1.0, motion_distortion: bool = False, distortion_groups: int = 64,
              appearance=None, backend: str = "auto", overwrite: bool = False, progress: bool = True,
-             kitti: bool = False, batch: int = 8) -> Path:
+             kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
+             gpus_per_worker: float = 0.0) -> Path:
     """Generate a dataset (see the module docstring) and return its folder.
 
     scene: a :class:`~sim.scene.Scene`, a built-in scene name or a scene YAML (loaded with
@@ -385,9 +538,30 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
     :class:`~sim.sensors.camera.Appearance` (default neutral), or ``"random"``: a new seeded look
     every frame (time of day, sun, colours; from ``(seed, frame)``). ``kitti``: also write the KITTI
     odometry layout into ``out/kitti``. ``batch``: frames cast/rendered together.
+    ``workers``: Ray worker processes (more than 1, or any ``ray_address`` / ``gpus_per_worker``:
+    the run goes through :mod:`sim.distributed`, the ``distributed`` extra; the files are the
+    same bytes as a serial run's). ``ray_address``: an existing Ray cluster (default: a local one
+    started for the run; ``"local"`` likewise). ``gpus_per_worker``: GPUs Ray gives each worker.
     """
+    _check_workers(workers, ray_address, gpus_per_worker)
+    plan = _plan_generate(scene, mode, rig, frames, seed, scene_seed=scene_seed, rules=rules, route=route,
+                          vehicle=vehicle, capture=capture, laps=laps, motion_distortion=motion_distortion,
+                          distortion_groups=distortion_groups, appearance=appearance, backend=backend, batch=batch)
+    out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
+                   gpus_per_worker=gpus_per_worker)
+    if kitti:
+        from .io.dataset import export_kitti
+        export_kitti(out)
+    return out
+
+
+def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scene_seed: int, rules, route,
+                   vehicle, capture, laps: float, motion_distortion: bool, distortion_groups: int, appearance,
+                   backend: str, batch: int) -> Plan:
+    """The :class:`Plan` of :func:`generate` (same arguments)."""
     from .sensors.camera import Appearance
 
+    scene_arg = scene
     if mode not in ("random", "drive"):
         raise ConfigError(None, "--mode", f"expected 'random' or 'drive', got {mode!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -441,12 +615,14 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
     header = {"scene": _scene_json(scene), "seed": int(seed), "mode": mode, "config": config,
               "rig": rig.to_json(), "layers": scene.layers.to_json()}
     ctx.needs_caster = mode == "random"
-    out = _run(out, header, jobs, seed=seed, backend=backend, overwrite=overwrite, progress=progress,
-               sampler_for=sampler_for, motion=config.get("motion_distortion"), batch=batch, finish_extra=finish)
-    if kitti:
-        from .io.dataset import export_kitti
-        export_kitti(out)
-    return out
+    recipe = ("generate", dict(scene=_portable_scene(scene_arg, scene), mode=mode, rig=rig, frames=frames, seed=seed,
+                               scene_seed=scene_seed, rules=rules if mode == "random" else None,
+                               route=r if mode == "drive" else None, vehicle=vehicle,
+                               capture=capture if mode == "drive" else None, laps=laps,
+                               motion_distortion=motion_distortion, distortion_groups=distortion_groups,
+                               appearance=appearance, backend=backend, batch=batch))
+    return Plan(header, jobs, int(seed), backend, int(batch), sampler_for, config.get("motion_distortion"), finish,
+                recipe)
 
 
 def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), out: str | Path = "out/placerec",
@@ -454,15 +630,34 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
                       frames: int | None = None, seed: int = 0, scene_seed: int = 0, laps: float = 1.0,
                       pose_error=None, motion_distortion: bool = False, distortion_groups: int = 64,
                       backend: str = "auto", overwrite: bool = False, progress: bool = True,
-                      kitti: bool = False, batch: int = 8) -> Path:
+                      kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
+                      gpus_per_worker: float = 0.0) -> Path:
     """A place-recognition dataset: one sequence per traversal of the same route.
 
     traversals: names (conditions from :func:`~sim.capture.traversals.default_traversals`), a list
     of :class:`~sim.capture.traversals.Traversal`, or mappings/a YAML path with ``traversals:``.
     frames: the most frames per traversal (None = the whole drive). pose_error: a
     :class:`~sim.capture.traversals.PoseErrorModel` (or mapping) applied to every traversal after
-    the first when traversals are given by name. Other arguments as :func:`generate` (drive mode).
+    the first when traversals are given by name. Other arguments as :func:`generate` (drive mode;
+    ``workers``, ``ray_address``, ``gpus_per_worker``: distributed generation).
     """
+    _check_workers(workers, ray_address, gpus_per_worker)
+    plan = _plan_placerec(scene, traversals, rig=rig, route=route, vehicle=vehicle, capture=capture, frames=frames,
+                          seed=seed, scene_seed=scene_seed, laps=laps, pose_error=pose_error,
+                          motion_distortion=motion_distortion, distortion_groups=distortion_groups, backend=backend,
+                          batch=batch)
+    out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
+                   gpus_per_worker=gpus_per_worker)
+    if kitti:
+        from .io.dataset import export_kitti
+        export_kitti(out)
+    return out
+
+
+def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: int | None, seed: int,
+                   scene_seed: int, laps: float, pose_error, motion_distortion: bool, distortion_groups: int,
+                   backend: str, batch: int) -> Plan:
+    """The :class:`Plan` of :func:`generate_placerec` (same arguments)."""
     from .capture.traversals import (PoseErrorModel, Traversal, apply_object_changes, default_traversals,
                                      traversal_seed, traversals_from_config)
     from .capture.vehicle import VehicleParams
@@ -485,6 +680,7 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
     else:
         travs = traversals_from_config(list(traversals))
     travs = [t if t.seed is not None else replace(t, seed=traversal_seed(seed, i)) for i, t in enumerate(travs)]
+    scene_arg = scene
     scene = _scene(scene, scene_seed)
     rig = _rig(rig, "drive")
     r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
@@ -512,9 +708,8 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
               "rig": rig.to_json(), "layers": scene.layers.to_json(),
               "traversals": [{**t.to_json(), "appearance": t.appearance().to_json(), "objects_changed": rep}
                              for t, rep in zip(travs, reports)]}
-    out = _run(out, header, jobs, seed=seed, backend=backend, overwrite=overwrite, progress=progress,
-               sampler_for=None, motion=config["motion_distortion"], batch=batch, finish_extra=_drive_stats)
-    if kitti:
-        from .io.dataset import export_kitti
-        export_kitti(out)
-    return out
+    recipe = ("placerec", dict(scene=_portable_scene(scene_arg, scene), traversals=travs, rig=rig, route=r,
+                               vehicle=vehicle, capture=capture, frames=frames, seed=seed, scene_seed=scene_seed,
+                               laps=laps, pose_error=None, motion_distortion=motion_distortion,
+                               distortion_groups=distortion_groups, backend=backend, batch=batch))
+    return Plan(header, jobs, int(seed), backend, int(batch), None, config["motion_distortion"], _drive_stats, recipe)

@@ -51,7 +51,9 @@ def test_share_is_nearest(n_real, share):
     s = float(share)
     n_sim = sim_count_for_share(n_real, s)
     exact = n_real * share / (1 - share)
-    assert abs(n_sim - exact) <= Fraction(1, 2)
+    assert abs(n_sim - exact) < 1  # one of the two integers around the exact count
+    if n_real == 0:
+        assert n_sim == 0
     if n_real + n_sim:
         got = n_sim / (n_real + n_sim)
         for alt in (n_sim - 1, n_sim + 1):

@@ -47,7 +47,8 @@ def cmd_generate(args) -> int:
                    scene_seed=args.scene_seed, rules=args.rules, route=args.route, vehicle=_vehicle(args),
                    capture=_capture(args), laps=args.laps, motion_distortion=args.motion_distortion,
                    distortion_groups=args.distortion_groups, backend=args.backend, overwrite=args.overwrite,
-                   progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args))
+                   progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args),
+                   workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker)
     _print_done(out)
     return 0
 
@@ -64,7 +65,8 @@ def cmd_generate_placerec(args) -> int:
                             scene_seed=args.scene_seed, laps=args.laps, pose_error=pe,
                             motion_distortion=args.motion_distortion, distortion_groups=args.distortion_groups,
                             backend=args.backend, overwrite=args.overwrite, progress=not args.quiet,
-                            kitti=args.kitti, batch=args.batch)
+                            kitti=args.kitti, batch=args.batch, workers=args.workers, ray_address=args.ray_address,
+                            gpus_per_worker=args.gpus_per_worker)
     _print_done(out)
     return 0
 
@@ -106,8 +108,15 @@ def cmd_export_kitti(args) -> int:
 def cmd_import_real(args) -> int:
     from ..io import real
 
-    if sum(x is not None for x in (args.kitti, args.ouster, args.folder)) != 1:
-        raise ConfigError(None, "import-real", "give exactly one of --kitti SEQ_DIR, --ouster RECORDING, --folder DIR")
+    if sum(x is not None for x in (args.kitti, args.ouster, args.folder, args.oxford)) != 1:
+        raise ConfigError(None, "import-real", "give exactly one of --kitti SEQ_DIR, --ouster RECORDING, --folder DIR, "
+                          "--oxford VELODYNE_DIR")
+    if args.ins is not None and args.oxford is None:
+        raise ConfigError(None, "--ins", "--ins goes with --oxford")
+    if args.extrinsics is not None and args.oxford is None:
+        raise ConfigError(None, "--extrinsics", "--extrinsics goes with --oxford")
+    if args.revisit_m is not None and args.split_revisit is None:
+        raise ConfigError(None, "--revisit-m", "--revisit-m goes with --split-revisit GAP_S")
     spec = None
     if args.sensor:
         from ..cli import _lidar_spec
@@ -116,12 +125,26 @@ def cmd_import_real(args) -> int:
         seq = real.read_kitti_sequence(args.kitti, spec)
     elif args.ouster:
         seq = real.read_ouster(args.ouster, args.meta, poses=args.poses, spec=spec)
+    elif args.oxford:
+        if spec is None and args.columns is not None:
+            from ..sensors import lidar_preset
+            spec = lidar_preset("hdl-32e", columns=args.columns)
+        seq = real.read_oxford_velodyne(args.oxford, args.ins, spec=spec, extrinsics=args.extrinsics)
     else:
         if spec is None:
             raise ConfigError(None, "--sensor", "a folder of clouds needs --sensor (preset or YAML) for the panorama")
         seq = real.read_folder(args.folder, spec, poses_csv=args.poses)
-    out = real.import_real(seq, args.out, overwrite=args.overwrite, progress=not args.quiet)
-    print(f"wrote {out}: {len(seq)} frames of {seq.spec.name} {seq.spec.rows}x{seq.spec.columns}")
+    split = None
+    if args.split_revisit is not None:
+        split = real.revisit_split(seq, gap_s=args.split_revisit,
+                                   revisit_m=args.revisit_m if args.revisit_m is not None else 5.0)
+    out = real.import_real(seq, args.out, overwrite=args.overwrite, progress=not args.quiet, split=split)
+    n = len(seq) if split is None else len(split.gallery) + len(split.query)
+    print(f"wrote {out}: {n} frames of {seq.spec.name} {seq.spec.rows}x{seq.spec.columns}")
+    if split is not None:
+        print(f"revisit split (gap {split.gap_s:g} s, {split.revisit_m:g} m): gallery {len(split.gallery)}, "
+              f"query {len(split.query)}, first revisit at {split.first_revisit_s:.1f} s, "
+              f"{split.left_out} later frames in neither")
     return 0
 
 
@@ -247,6 +270,11 @@ def _common(p, mode_default: str | None) -> None:
     p.add_argument("--distortion-groups", type=int, default=64, help="column groups per sweep for motion distortion")
     p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
     p.add_argument("--batch", type=int, default=8, help="frames cast/rendered together")
+    p.add_argument("--workers", type=int, default=1,
+                   help="Ray worker processes (more than 1: distributed generation; the 'distributed' extra)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: a local one for this run)")
+    p.add_argument("--gpus-per-worker", type=float, default=0.0,
+                   help="GPUs per Ray worker (1: one worker per GPU; each uses the GPU Ray assigns)")
     p.add_argument("--kitti", action="store_true", help="also write the KITTI odometry layout to OUT/kitti")
     p.add_argument("--overwrite", action="store_true", help="replace a dataset made with another config")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -294,14 +322,23 @@ def register(sub) -> None:
     q.add_argument("--camera", default=None)
     q.add_argument("--noisy-poses", action="store_true", help="write the noisy ground truth")
     q.set_defaults(fn=cmd_export_kitti)
-    q = ds.add_parser("import-real", help="real LiDAR scans (KITTI, Ouster, folder) as a simgen dataset")
+    q = ds.add_parser("import-real", help="real LiDAR scans (KITTI, Ouster, Oxford, folder) as a simgen dataset")
     q.add_argument("--kitti", default=None, help="KITTI odometry sequence folder")
     q.add_argument("--ouster", default=None, help="Ouster pcap/OSF (needs ouster-sdk)")
     q.add_argument("--meta", default=None, help="Ouster metadata JSON")
     q.add_argument("--folder", default=None, help="folder of .npy/.bin clouds")
+    q.add_argument("--oxford", default=None, metavar="DIR",
+                   help="Oxford Radar RobotCar velodyne_left/ or velodyne_right/ folder")
+    q.add_argument("--ins", default=None, metavar="FILE", help="Oxford INS CSV (default DIR/../gps/ins.csv)")
+    q.add_argument("--extrinsics", default=None,
+                   help="Oxford ins_from_velodyne: the SDK's extrinsics/ folder or a file 'x y z roll pitch yaw'")
     q.add_argument("--poses", default=None, help="poses: KITTI file (Ouster) or CSV (folder)")
     q.add_argument("--sensor", default=None, help="panorama spec: LiDAR preset or YAML")
     q.add_argument("--columns", type=int, default=None)
+    q.add_argument("--split-revisit", type=float, default=None, metavar="GAP_S",
+                   help="write sequences gallery (before the first revisit) and query (revisits): a revisit lies "
+                        "within --revisit-m of a frame at least GAP_S seconds earlier (30 is usual)")
+    q.add_argument("--revisit-m", type=float, default=None, help="revisit distance (m, default 5)")
     q.add_argument("--out", required=True)
     q.add_argument("--overwrite", action="store_true")
     q.add_argument("--quiet", action="store_true")

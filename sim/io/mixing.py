@@ -71,10 +71,17 @@ def _round(x: float) -> int:
 
 
 def sim_count_for_share(n_real: int, share: float) -> int:
-    """Sim items to add to ``n_real`` real ones so that sim is ``share`` of the total (nearest)."""
+    """Sim items to add to ``n_real`` real ones so that sim is ``share`` of the total: of the two
+    integers around ``n_real * share / (1 - share)``, the one whose share is nearest (ties: fewer)."""
     if not 0.0 <= share < 1.0:
         raise ConfigError(None, "sim_share", f"with a real count the sim share must be in [0, 1), got {share!r}")
-    return _round(n_real * share / (1.0 - share))
+    exact = n_real * share / (1.0 - share)
+    lo = int(math.floor(exact + 1e-9))
+    if n_real == 0 or abs(exact - lo) <= 1e-9:
+        return lo if n_real else 0
+    hi = lo + 1
+    err = lambda n: abs(n / (n_real + n) - share) if n_real + n else abs(share)  # noqa: E731
+    return hi if err(hi) < err(lo) - 1e-12 else lo
 
 
 def sim_count_for_per_real(n_real: int, per_real: float) -> int:

@@ -3,10 +3,17 @@ RGB + segmentation + depth camera, everything written to disk (dataset folder, h
 
     python tests/benchmarks/bench_generate.py                    # CPU here: town, 24 frames per mode
     python tests/benchmarks/bench_generate.py --frames 400 --backend warp   # the GPU machine
+    python tests/benchmarks/bench_generate.py --workers 1,2 --repeats 3      # serial vs Ray workers
 
 Prints a markdown table: per mode the end-to-end rate (setup included: caster/BVH build, MuJoCo
 model compile), the steady rate (after the first batch), and a per-frame breakdown measured on
 the same poses (LiDAR cast, camera render, encoding to file bytes, writing + hashing).
+
+``--workers 1,2`` (needs the ``distributed`` extra) adds a comparison on the same config: the
+serial path, then distributed generation (:mod:`sim.distributed`) with each worker count, timed
+round-robin ``--repeats`` times (median); a local Ray cluster is started once beforehand (its
+start-up is printed, not counted); a Ray run's end-to-end time includes starting its actors and
+building the plan in each. The table gives the ratio of the largest worker count to 1 worker.
 """
 from __future__ import annotations
 
@@ -55,19 +62,22 @@ class _Clock:
         self._D.DatasetWriter.write_frame = self._real
 
 
-def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int) -> dict:
+def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int, workers: int = 0) -> dict:
+    """One generate() run; ``workers`` 0: the serial path, N >= 1: N Ray workers."""
     from sim.generate import generate
 
     out = tmp / f"{mode}"
     shutil.rmtree(out, ignore_errors=True)
     kw = dict(capture={"mode": "time", "interval": 1.0}) if mode == "drive" else {}
+    if workers:
+        kw.update(workers=workers, ray_address="local")  # "local": Ray even with one worker
     t0 = time.perf_counter()
     with _Clock() as c:
         generate(scene, mode, _rig(), frames=frames, out=out, seed=0, backend=backend, progress=False,
                  batch=batch, **kw)
     t1 = time.perf_counter()
     st = np.array(c.stamps)
-    first = min(batch, len(st)) - 1
+    first = min(batch * max(workers, 1), len(st)) - 1  # steady: after every worker's first chunk
     steady = (len(st) - 1 - first) / (st[-1] - st[first]) if len(st) > first + 1 else float("nan")
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     return {"mode": mode, "frames": len(st), "total_s": t1 - t0, "fps": len(st) / (t1 - t0), "steady_fps": steady,
@@ -126,6 +136,33 @@ def breakdown(scene, out: Path, backend: str, n: int = 8) -> dict:
             "gl": getattr(r, "gl_renderer", "?")}
 
 
+def compare_workers(scene, modes: list[str], frames: int, backend: str, tmp: Path, batch: int,
+                    workers: list[int], repeats: int) -> tuple[list[dict], float]:
+    """Serial vs Ray with each worker count, round-robin, median of ``repeats``; Ray start-up (s)."""
+    import logging
+
+    import ray
+
+    t = time.perf_counter()
+    ray.init(num_cpus=max(max(workers), os.cpu_count() or 1), include_dashboard=False,
+             logging_level=logging.ERROR, log_to_driver=False)
+    t_ray = time.perf_counter() - t
+    try:
+        runs: dict[tuple[str, int], list[dict]] = {}
+        for _ in range(repeats):
+            for mode in modes:
+                for w in [0, *workers]:
+                    runs.setdefault((mode, w), []).append(run_mode(scene, mode, frames, backend, tmp, batch, w))
+    finally:
+        ray.shutdown()
+    rows = []
+    for (mode, w), rs in runs.items():
+        rows.append({"mode": mode, "workers": w, "frames": rs[0]["frames"],
+                     "fps": float(np.median([r["fps"] for r in rs])),
+                     "steady_fps": float(np.median([r["steady_fps"] for r in rs])), "repeats": len(rs)})
+    return rows, t_ray
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scene", default="town")
@@ -134,7 +171,10 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", default="drive,random")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--out", default=None, help="work folder (default: a temp folder, deleted)")
+    ap.add_argument("--workers", default=None, help="e.g. 1,2: also compare the serial path with Ray workers")
+    ap.add_argument("--repeats", type=int, default=1, help="round-robin repeats of the --workers comparison")
     args = ap.parse_args(argv)
+    workers = sorted({int(w) for w in args.workers.split(",")}) if args.workers else []
 
     import sim
 
@@ -146,6 +186,9 @@ def main(argv=None) -> int:
     try:
         rows = [run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch) for m in args.modes.split(",")]
         bd = breakdown(scene, rows[0]["out"], args.backend)
+        if workers:
+            wrows, t_ray = compare_workers(scene, [m.strip() for m in args.modes.split(",")], args.frames,
+                                           args.backend, tmp, args.batch, workers, args.repeats)
     finally:
         if not args.out:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -166,6 +209,27 @@ def main(argv=None) -> int:
                      ("encode_ms", "encode (npy/PNG/KITTI bytes, meta)"), ("write_ms", "write + sha256 (atomic folder)")):
         print(f"| {label} | {bd[k]:.1f} |")
     print(f"\none-off setup: ray-caster build {bd['bvh_s']:.2f} s, MuJoCo compile + GL context {bd['compile_s']:.2f} s")
+    if workers:
+        import ray
+
+        top = max(workers)
+        print(f"\n### serial vs distributed (Ray {ray.__version__}, local cluster started in {t_ray:.1f} s; "
+              f"median of {args.repeats}, round-robin; load average {os.getloadavg()[0]:.1f})\n")
+        print("| mode | executor | frames | end-to-end frames/s | steady frames/s | end-to-end vs Ray 1 worker |")
+        print("| --- | --- | ---: | ---: | ---: | ---: |")
+        notes = []
+        for mode in dict.fromkeys(r["mode"] for r in wrows):
+            by = {r["workers"]: r for r in wrows if r["mode"] == mode}
+            one = by.get(1)
+            for w, r in by.items():
+                name = "serial (this process)" if w == 0 else f"Ray, {w} worker{'s' if w > 1 else ''}"
+                ratio = f"{r['fps'] / one['fps']:.2f}x" if one else ""
+                print(f"| {mode} | {name} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | {ratio} |")
+            if one and top > 1:
+                notes.append(f"{mode}: {top}-worker / 1-worker = {by[top]['fps'] / one['fps']:.2f}x end to end, "
+                             f"{by[top]['steady_fps'] / one['steady_fps']:.2f}x steady")
+        print("\n(steady: after every worker's first chunk, i.e. without start-up)\n")
+        print("\n".join(notes))
     return 0
 
 

@@ -59,14 +59,14 @@ def bench_trainer(data: Path, out: Path, a) -> float:
         "data": {"real": str(data), "size": [a.size, a.size]},
         "mix": {"real": a.images, "val_fraction": 0.0},
         "model": {"encoder": a.encoder},
-        "train": {"steps": a.steps, "batch": a.batch, "lr": 1e-4, "checkpoint_every": 0, "log_every": 1,
+        "train": {"steps": a.steps, "batch": a.batch, "lr": 1e-4, "checkpoint_every": 0, "log_every": a.warmup,
                   "precise_bn": 0, "workers": a.workers, "device": a.device, "flip": True}})
     train_run(cfg, out, progress=False, echo=False)
     with open(out / "train_log.csv") as f:
-        rows = [r for r in csv.DictReader(f)][a.warmup:]
-    # each row covers one step: images/s = batch / step time
-    dts = [a.batch / float(r["images_per_s"]) for r in rows]
-    return a.batch * len(dts) / sum(dts)
+        rows = [r for r in csv.DictReader(f)][1:]  # the first row holds the warm-up steps
+    # a row every ``warmup`` steps (a host sync each, not every step): its images / its time
+    dts = [a.warmup * a.batch / float(r["images_per_s"]) for r in rows]
+    return a.warmup * a.batch * len(dts) / sum(dts)
 
 
 def bench_reference(a) -> float:

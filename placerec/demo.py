@@ -1,0 +1,92 @@
+"""``simgen placerec demo-mix``: the place-recognition sim:real sweep end to end, no real data.
+
+The "real" domain is a STAND-IN, labelled as such in the log and the plot: the town built with
+another seed (other object placement and looks) scanned by an OS1-64 with the preset's
+realistic noise model (``scenes/rigs/os1-64-standin-real.yaml``), traversals ``train``,
+``gallery`` and ``q1`` (changed conditions). The "sim" domain is the town of seed 0 scanned by a
+noise-free OS1-64 (``scenes/rigs/os1-64-clean.yaml``), traversals ``sim_a`` and ``sim_b``. Both
+are generated (in a spawned process: this package never imports the ray caster) and read back
+through :func:`sim.dataset.open`. Then :func:`placerec.sweep.run_sweep` over the sim shares.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), not real data"
+
+
+def _rig(noise: bool, columns: int) -> dict:
+    return {"name": "os1-64-standin-real" if noise else "os1-64-clean",
+            "sensors": [{"name": "lidar", "type": "lidar", "preset": "os1-64", "options": {"columns": int(columns)},
+                         "noise": bool(noise), "xyz": [0.0, 0.0, 1.9]}]}
+
+
+def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = 2.0,
+                     seed: int = 0, backend: str = "auto", progress: bool = True) -> tuple[Path, Path]:
+    """Generate (or resume) the stand-in real and the sim place-recognition datasets."""
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate_placerec
+
+    out = Path(out)
+    cap = {"mode": "distance", "interval": float(interval_m)}
+    real = generate_placerec("town", ["train", "gallery", "q1"], out / "real_standin", rig=rig_from_dict(_rig(True, columns)),
+                             capture=cap, frames=frames, seed=seed + 11, scene_seed=seed + 1, backend=backend,
+                             progress=progress)
+    sim = generate_placerec("town", ["sim_a", "sim_b"], out / "sim", rig=rig_from_dict(_rig(False, columns)),
+                            capture=cap, frames=frames, seed=seed + 22, scene_seed=seed, backend=backend,
+                            progress=progress)
+    return Path(real), Path(sim)
+
+
+def _child(out, kw):
+    import sys
+
+    from sim.errors import SimgenError
+    try:
+        make_mix_domains(out, **kw)
+    except SimgenError as e:  # one line, as the CLI would print it
+        print(f"simgen: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+def make_mix_domains_in_child(out: str | Path, **kw) -> tuple[Path, Path]:
+    """:func:`make_mix_domains` in a spawned process (keeps the ray caster out of this one)."""
+    import multiprocessing as mp
+
+    from sim.errors import SimgenError
+
+    p = mp.get_context("spawn").Process(target=_child, args=(Path(out), kw))
+    p.start()
+    p.join()
+    if p.exitcode != 0:
+        raise SimgenError(f"placerec demo-mix: generating the demo datasets in {out} failed (exit code {p.exitcode})")
+    return Path(out) / "real_standin", Path(out) / "sim"
+
+
+def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny"):
+    from .config import config_from_dict
+
+    return config_from_dict({
+        "data": {"train": ["train"], "gallery": "gallery", "queries": ["q1"], "width": int(width)},
+        "model": {"backbone": backbone, "tiny_width": 8, "pool": "gem"},
+        "loss": {"name": "triplet", "margin": 0.3},
+        "batch": {"P": 8, "K": 3},
+        "augment": {"roll": True},
+        "train": {"epochs": int(epochs), "steps_per_epoch": int(steps), "lr": 3e-3, "eval_every": int(epochs)},
+        "eval": {"recall_n": [1, 5]}})
+
+
+def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25, 0.5, 0.75), seeds: int = 2,
+                 columns: int = 512, frames: int | None = 60, epochs: int = 2, steps: int = 30, device=None,
+                 progress: bool = True, log=print) -> Path:
+    from .sweep import run_sweep, summary_table
+
+    out = Path(out)
+    log(f"placerec demo-mix: {STAND_IN}")
+    real, sim = make_mix_domains_in_child(out / "data", columns=columns, frames=frames, progress=progress)
+    cfg = demo_config(width=min(256, columns), epochs=epochs, steps=steps)
+    # a fixed real amount (the train traversal, all of it), sim added to reach each share
+    rows = run_sweep(real, sim, cfg, out / "sweep", shares, seeds, device=device, progress=progress, log=log,
+                     title="recall@1 vs sim share -- " + STAND_IN)
+    log(summary_table(rows, cfg.test_thresholds()))
+    return out / "sweep"

@@ -1,0 +1,217 @@
+"""Sim:real mixing for place-recognition training, with the segmentation trainer's mixer.
+
+The mixer is :mod:`sim.io.mixing` (one implementation for both trainers): the items are frames,
+keyed ``"sequence/frame id"`` per domain; a :class:`~sim.io.mixing.MixSpec` (counts, sim share
+or sim per real) and a seed give a seeded, *nested* selection (for one seed a larger set
+contains every smaller one; changing the sim amount never changes which real frames are drawn).
+
+- Pools: the real dataset's training traversals (``data.train``) and the simulated dataset's
+  traversals (``sim_sequences``; default all of them). Evaluation is on the real dataset's
+  gallery and queries only (``data.gallery``, ``data.queries``), which must be other traversals
+  than the real training ones: the mix never draws from what it is scored on (checked).
+- Positives and negatives are mined within each domain's own poses: the two domains are
+  different worlds, so a real frame is never a positive of a simulated one, and a cross-domain
+  pair is always a negative (:func:`placerec.mining.pose_masks` with domain ids).
+- Batches respect the ratio (:class:`MixedPKSampler`): P anchors per batch, the cumulative number
+  of simulated anchors after b batches is ``round(b * P * share)``, each anchor with K - 1
+  positives of its own domain.
+
+:func:`train_mixed` trains one run (``selection.json`` etc. saved with it, so a result can be
+reproduced); :mod:`placerec.sweep` runs the share x seed grid.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from sim.errors import ConfigError
+from sim.io.mixing import REAL, SIM, MixSpec, Selection, _round, select
+
+from .data import PanoramaSet, load_panoramas, positive_lists
+
+__all__ = ["MixPools", "load_pools", "mixed_train_set", "MixedPKSampler", "train_mixed", "frame_keys",
+           "DOMAIN_IDS"]
+
+DOMAIN_IDS = {REAL: 0, SIM: 1}
+
+
+def frame_keys(ps: PanoramaSet) -> list[str]:
+    """``"sequence/frame id"`` of every frame of a set."""
+    return [f"{s}/{i}" for s, i in zip(ps.sequences, ps.ids)]
+
+
+def _concat(sets: Sequence[PanoramaSet]) -> PanoramaSet:
+    import torch
+
+    return PanoramaSet(torch.cat([s.images for s in sets]), np.concatenate([s.positions for s in sets]),
+                       np.concatenate([s.timestamps for s in sets]), sum((list(s.sequences) for s in sets), []),
+                       sum((list(s.ids) for s in sets), []), sets[0].channels, "+".join(s.source for s in sets))
+
+
+@dataclass
+class MixPools:
+    """Loaded panoramas: the two training pools and the real evaluation sets."""
+
+    real: PanoramaSet                      # the real training traversals (the pool)
+    sim: PanoramaSet                       # the simulated traversals (the pool)
+    gallery: PanoramaSet                   # real
+    queries: dict[str, PanoramaSet]        # real
+    real_dir: str
+    sim_dir: str
+
+    def keys(self, domain: str) -> list[str]:
+        return frame_keys(self.real if domain == REAL else self.sim)
+
+
+def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = None,
+               progress: bool = True) -> MixPools:
+    """Read both datasets (same panorama settings, ``cfg.data``) and check the evaluation split."""
+    import sim.dataset
+
+    d = cfg.data
+    kw = {"sensor": d.sensor, "channels": d.channels, "bits": d.bits, "height": d.height, "width": d.width,
+          "progress": progress}
+    rds = sim.dataset.open(real_dir)
+    sds = sim.dataset.open(sim_dir)
+    if not d.gallery or d.gallery not in rds.sequences:
+        raise ConfigError(str(real_dir), "data.gallery", f"the real dataset has no gallery sequence {d.gallery!r} "
+                          f"(sequences: {', '.join(rds.sequences)})")
+    queries = d.queries or [s for s in rds.sequences if s not in (*d.train, d.gallery)]
+    held = {d.gallery, *queries}
+    clash = sorted(held & set(d.train))
+    if clash:
+        raise ConfigError(cfg.source, "data.train", f"{', '.join(clash)} is both a training and an evaluation "
+                          "traversal of the real dataset; evaluation must never see training frames")
+    if not queries:
+        raise ConfigError(str(real_dir), "data.queries", "the real dataset has no query traversal besides "
+                          "the training and gallery ones")
+    real = load_panoramas(rds, d.train, **kw)
+    sims = list(sim_sequences) if sim_sequences else list(sds.sequences)
+    simset = load_panoramas(sds, sims, **kw)
+    if simset.images.shape[1:] != real.images.shape[1:]:
+        raise ConfigError(str(sim_dir), "data.height/width", f"simulated panoramas are {tuple(simset.images.shape[2:])}"
+                          f", real ones {tuple(real.images.shape[2:])}: set data.height and data.width")
+    gal = load_panoramas(rds, d.gallery, **kw)
+    qs = {q: load_panoramas(rds, q, **kw) for q in queries}
+    return MixPools(real, simset, gal, qs, str(real_dir), str(sim_dir))
+
+
+def mixed_train_set(pools: MixPools, spec: MixSpec, seed: int) -> tuple[PanoramaSet, np.ndarray, Selection]:
+    """(training set: the selected real frames then the selected sim frames, their domain ids
+    (0 real, 1 sim), the :class:`~sim.io.mixing.Selection`)."""
+    sel = select(replace(spec, val_fraction=0.0), pools.keys(REAL), pools.keys(SIM), seed=seed)
+    parts, doms = [], []
+    for dom, ps in ((REAL, pools.real), (SIM, pools.sim)):
+        where = {k: i for i, k in enumerate(frame_keys(ps))}
+        idx = [where[k] for k in sel.keys("train", dom)]
+        if idx:
+            parts.append(ps.subset(idx))
+            doms.append(np.full(len(idx), DOMAIN_IDS[dom], np.int64))
+    if not parts:
+        raise ConfigError(spec.source, "mix", "the mix selects no training frame")
+    return _concat(parts), np.concatenate(doms), sel
+
+
+class MixedPKSampler:
+    """P x K batches whose anchors follow the sim share, positives within the anchor's domain.
+
+    Called as ``sampler()`` it returns ``(indices, domain ids)`` (the trainer's ``batch_fn``).
+    Seeded numpy Generator, saved with checkpoints (``state_dict``)."""
+
+    def __init__(self, positions: np.ndarray, domains: np.ndarray, threshold: float, P: int, K: int,
+                 seed: int = 0):
+        self.domains = np.asarray(domains, np.int64)
+        self.pos: list[np.ndarray] = [np.zeros(0, np.int64)] * len(self.domains)
+        self.anchors: dict[int, np.ndarray] = {}
+        for d in np.unique(self.domains):
+            where = np.flatnonzero(self.domains == d)
+            for i, v in zip(where, positive_lists(np.asarray(positions)[where], threshold)):
+                self.pos[i] = where[v]
+            self.anchors[int(d)] = np.array([i for i in where if len(self.pos[i])], np.int64)
+        n = {d: int((self.domains == d).sum()) for d in self.anchors}
+        self.share = n.get(DOMAIN_IDS[SIM], 0) / len(self.domains)
+        for d, a in self.anchors.items():
+            if n[d] and len(a) == 0:
+                name = REAL if d == DOMAIN_IDS[REAL] else SIM
+                raise ConfigError(None, "data.pos_threshold_m", f"no selected {name} frame has a positive within "
+                                  f"{threshold} m: select more {name} frames")
+        self.P, self.K = int(P), int(K)
+        self.batch_index = 0
+        self.rng = np.random.default_rng(seed)
+
+    def n_sim_anchors(self, b: int) -> int:
+        """Simulated anchors in batch ``b`` (cumulative rounding of ``b * P * share``)."""
+        return _round((b + 1) * self.P * self.share) - _round(b * self.P * self.share)
+
+    def __call__(self) -> tuple[np.ndarray, np.ndarray]:
+        ns = self.n_sim_anchors(self.batch_index)
+        self.batch_index += 1
+        out = []
+        for d, n in ((DOMAIN_IDS[REAL], self.P - ns), (DOMAIN_IDS[SIM], ns)):
+            if n == 0:
+                continue
+            pool = self.anchors[d]
+            for i in self.rng.choice(pool, size=n, replace=len(pool) < n):
+                v = self.pos[i]
+                out.append(i)
+                out.extend(self.rng.choice(v, size=self.K - 1, replace=len(v) < self.K - 1).tolist())
+        idx = np.asarray(out, np.int64)
+        return idx, self.domains[idx]
+
+    def state_dict(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "batch_index": self.batch_index}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.rng.bit_generator.state = s["rng"]
+        self.batch_index = int(s["batch_index"])
+
+
+def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.PathLike, *, device=None,
+                progress: bool = True, stop_after_epoch: int | None = None) -> dict:
+    """Train one mixed run in ``out`` (resumes; a finished run is not retrained) and return its
+    metrics: recall@N of every real query at every test threshold, the selection's counts."""
+    import json
+
+    from sim.io.atomic import atomic_write_json
+
+    from .train import train
+
+    out = Path(out)
+    mfile = out / "metrics.json"
+    if mfile.is_file():
+        return json.loads(mfile.read_text(encoding="utf-8"))
+    if cfg.batch.hard_negatives:
+        raise ConfigError(cfg.source, "batch.hard_negatives", "hard-negative mining is not supported with sim:real "
+                          "mixing (set 0)")
+    cfg = replace(cfg, train=replace(cfg.train, seed=int(seed)))
+    tr, doms, sel = mixed_train_set(pools, spec, seed)
+    sel_file = out / "selection.json"
+    if sel_file.is_file():
+        old = Selection.load(sel_file)
+        if (old.train, old.test) != (sel.train, sel.test):
+            raise ConfigError(str(sel_file), None, "this folder holds a run with another selection; use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    held = set(frame_keys(pools.gallery)) | {k for q in pools.queries.values() for k in frame_keys(q)}
+    if held & set(frame_keys(tr)):  # cannot happen with the traversal check; kept as the invariant
+        raise ConfigError(pools.real_dir, "data", "an evaluation frame is in the training selection")
+    from sim.ddp import world_from_env
+    if world_from_env()[0] == 0:
+        sel.save(out)
+    sampler = MixedPKSampler(tr.positions, doms, cfg.data.pos_threshold_m, cfg.batch.P, cfg.batch.K, seed=seed)
+    s = train(None, cfg, out, device=device, progress=progress, stop_after_epoch=stop_after_epoch,
+              sets=(tr, pools.gallery, pools.queries), batch_fn=sampler)
+    if "stopped" in s or "eval" not in s:
+        return {"stopped": s.get("stopped"), "rank": s.get("rank", 0)}
+    thresholds = cfg.test_thresholds()
+    ns = list(cfg.eval.recall_n)
+    m = {"seed": int(seed), "sim_share": sel.sim_share, "train": {d: sel.count("train", d) for d in (REAL, SIM)},
+         "thresholds_m": thresholds, "recall_n": ns, "queries": {}}
+    for q, e in s["eval"]["queries"].items():
+        m["queries"][q] = {f"r@{n}_{t:g}m": round(float(e["recall"][a, b]), 6)
+                           for a, t in enumerate(thresholds) for b, n in enumerate(ns)}
+    atomic_write_json(mfile, m)
+    return m

@@ -1,0 +1,207 @@
+"""Place-recognition mix-ratio sweeps: sim shares x seeds, recall@1 on real queries.
+
+Each cell is one :func:`placerec.mix.train_mixed` run in ``OUT/runs/share<S>_seed<K>``; a finished
+cell (``metrics.json``) is skipped and an interrupted one resumes from its checkpoint, so the
+same command continues a sweep. The real amount is fixed (``real``: that many real training
+frames, sim added to reach each share: the reference's "constant real, more sim") or the total
+is (``total``: sim replaces real). For one seed the selections are nested.
+
+Outputs: ``OUT/results.csv`` (one row per finished cell and real query), ``OUT/results.png``
+(recall@1 against the sim share, one line per test threshold, mean over seeds with a min-max
+band and the single seeds as dots; the queries averaged), ``OUT/sweep.json``. Cells run in one
+process or in ``workers`` spawned processes (GPUs round-robin).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from sim.errors import ConfigError
+from sim.io.atomic import atomic_write_bytes, atomic_write_json
+from sim.io.mixing import MixSpec
+
+__all__ = ["parse_shares", "cell_spec", "run_sweep", "collect_results", "plot_results"]
+
+
+def parse_shares(text: str, name: str = "--sim-share") -> list[float]:
+    """``"0,0.25,0.5,0.75"`` -> [0.0, 0.25, 0.5, 0.75] (each in [0, 1))."""
+    try:
+        vals = sorted({float(p) for p in str(text).split(",") if p.strip()})
+    except ValueError:
+        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1), got '{text}'") from None
+    if not vals or any(not 0.0 <= v < 1.0 for v in vals):
+        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1), got '{text}'")
+    return vals
+
+
+def cell_spec(share: float, *, real: int | None = None, total: int | None = None) -> MixSpec:
+    if (real is None) == (total is None):
+        raise ConfigError(None, "--real-count", "give the real count or the total (one of them)")
+    if total is not None:
+        return MixSpec(total=total, sim_share=share, val_fraction=0.0)
+    return MixSpec(real=real, sim_share=share, val_fraction=0.0)
+
+
+def _run_dir(out: Path, share: float, seed: int) -> Path:
+    return out / "runs" / f"share{share:g}_seed{seed}"
+
+
+def collect_results(out: str | os.PathLike) -> list[dict]:
+    """One row per finished cell and real query under ``OUT/runs``."""
+    rows = []
+    for f in sorted((Path(out) / "runs").glob("*/metrics.json")):
+        m = json.loads(f.read_text(encoding="utf-8"))
+        order = [f"r@{n}_{t:g}m" for n in m["recall_n"] for t in m["thresholds_m"]]
+        for q, vals in m["queries"].items():
+            rows.append({"sim_share": round(m["sim_share"], 6), "seed": m["seed"], "real": m["train"]["real"],
+                         "sim": m["train"]["sim"], "query": q, **{k: vals[k] for k in order if k in vals},
+                         "run": f.parent.name})
+    rows.sort(key=lambda r: (r["sim_share"], r["seed"], r["query"]))
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def plot_results(rows: list[dict], path: str | os.PathLike, thresholds: Sequence[float], *, title: str = "") -> Path:
+    """recall@1 against the sim share per threshold (queries averaged per run), seeds' spread."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs: dict[tuple, list[dict]] = {}
+    for r in rows:
+        runs.setdefault((r["sim_share"], r["seed"]), []).append(r)
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    shares = sorted({k[0] for k in runs})
+    for c, t in enumerate(thresholds):
+        col = f"r@1_{t:g}m"
+        per = [[float(np.mean([r[col] for r in runs[(s, k)]])) for (s2, k) in runs if s2 == s] for s in shares]
+        if not any(per):
+            continue
+        mean = np.array([np.mean(v) for v in per])
+        lo, hi = np.array([np.min(v) for v in per]), np.array([np.max(v) for v in per])
+        ax.plot(shares, mean, "-o", color=f"C{c}", label=f"recall@1 @ {t:g} m")
+        ax.fill_between(shares, lo, hi, color=f"C{c}", alpha=0.2, linewidth=0)
+        for s, v in zip(shares, per):
+            ax.plot([s] * len(v), v, ".", color=f"C{c}", alpha=0.5, markersize=4)
+    n_seeds = max((sum(1 for k in runs if k[0] == s) for s in shares), default=0)
+    ax.set_xlabel("simulated share of the training frames")
+    ax.set_ylabel("recall@1 on real queries")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or f"Place recognition vs sim share (mean of {n_seeds} seeds, band min-max)", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def _worker(args):
+    pools, cfg, spec, seed, run_dir, device = args
+    from .mix import train_mixed
+    if device and str(device).startswith("cuda"):
+        import torch
+        torch.cuda.set_device(torch.device(device))
+    return train_mixed(pools, cfg, spec, seed, run_dir, device=device, progress=False)
+
+
+def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int | Sequence[int] = 3, *,
+              real: int | None = None, total: int | None = None, sim_sequences=None, device=None,
+              workers: int = 1, progress: bool = True, log=print, title: str = "") -> list[dict]:
+    """Run (or continue) the sweep; returns the result rows (module docstring). Without ``real``
+    and ``total``: every real training frame, sim added to each share."""
+    from tqdm import tqdm
+
+    from .mix import load_pools, train_mixed
+
+    out = Path(out)
+    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    if not seeds:
+        raise ConfigError(None, "--seeds", "expected at least one seed")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
+    pools = load_pools(real_dir, sim_dir, cfg, sim_sequences=sim_sequences, progress=progress)
+    if real is None and total is None:
+        real = len(pools.real)
+    grid = [(s, k) for k in seeds for s in sorted(set(shares))]
+    # refuse the whole grid up front when the largest cell does not fit the pools
+    from .mix import mixed_train_set
+    for s in (max(shares), min(shares)):
+        mixed_train_set(pools, cell_spec(s, real=real, total=total), seeds[0])
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "sweep.json", {"config": cfg.to_dict(), "real_dir": str(real_dir), "sim_dir": str(sim_dir),
+                                           "shares": sorted(set(shares)), "seeds": seeds, "real": real, "total": total,
+                                           "pools": {"real": len(pools.real), "sim": len(pools.sim),
+                                                     "gallery": len(pools.gallery),
+                                                     "queries": {q: len(v) for q, v in pools.queries.items()}}})
+    thresholds = cfg.test_thresholds()
+
+    def finished():
+        rows = collect_results(out)
+        if rows:
+            _write_csv(out / "results.csv", rows)
+            plot_results(rows, out / "results.png", thresholds, title=title)
+        return rows
+
+    todo = [c for c in grid if not (_run_dir(out, *c) / "metrics.json").is_file()]
+    log(f"sweep {out}: {len(grid)} runs ({len(grid) - len(todo)} already done); real pool {len(pools.real)}, "
+        f"sim pool {len(pools.sim)} frames; evaluation on the real gallery ({len(pools.gallery)}) and "
+        f"{', '.join(pools.queries)}")
+    bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc="sweep", unit="run", disable=not progress)
+    if workers == 1:
+        for s, k in todo:
+            train_mixed(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k), device=device,
+                        progress=progress)
+            bar.update(1)
+            finished()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        import torch
+        n_gpu = torch.cuda.device_count() if device in (None, "auto", "cuda") else 0
+        jobs = [(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k),
+                 f"cuda:{i % n_gpu}" if n_gpu else (device or "cpu")) for i, (s, k) in enumerate(todo)]
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            for f in as_completed([ex.submit(_worker, j) for j in jobs]):
+                f.result()
+                bar.update(1)
+                finished()
+    bar.close()
+    rows = finished()
+    log(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")
+    return rows
+
+
+def summary_table(rows: list[dict], thresholds: Sequence[float]) -> str:
+    """Mean (min-max) recall@1 over seeds per share and threshold, queries averaged."""
+    runs: dict[tuple, list[dict]] = {}
+    for r in rows:
+        runs.setdefault((r["sim_share"], r["seed"]), []).append(r)
+    shares = sorted({k[0] for k in runs})
+    head = "sim share | " + " | ".join(f"r@1 {t:g} m" for t in thresholds)
+    lines = [head, "-" * len(head)]
+    for s in shares:
+        cells = []
+        for t in thresholds:
+            v = [float(np.mean([r[f"r@1_{t:g}m"] for r in runs[k]])) for k in runs if k[0] == s]
+            cells.append(f"{np.mean(v):.3f} ({min(v):.3f}-{max(v):.3f})")
+        lines.append(f"{s:9.2f} | " + " | ".join(cells))
+    return "\n".join(lines)

@@ -1,0 +1,181 @@
+"""Sim:real mixing for place recognition: exact ratios and nesting, per-domain positives, ratio
+batches, evaluation never on training frames, and the sweep end to end (resumable)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from sim.errors import ConfigError
+from sim.io.mixing import REAL, SIM, MixSpec
+
+
+def _set(n, seq, offset=0.0, seed=0):
+    from placerec.data import from_arrays
+
+    rng = np.random.default_rng(seed)
+    pos = np.stack([np.arange(n) * 1.5 + offset, np.zeros(n), np.zeros(n)], 1)  # a line, 1.5 m apart
+    return from_arrays(rng.uniform(1, 50, (n, 4, 16)).astype(np.float32), pos, max_range=80.0,
+                       sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
+
+
+def _pools(n_real=40, n_sim=120):
+    from placerec.mix import MixPools
+
+    return MixPools(_set(n_real, "train"), _set(n_sim, "sim_a", seed=1), _set(10, "gallery"),
+                    {"q1": _set(10, "q1")}, "real", "sim")
+
+
+@pytest.mark.parametrize("share", [0.0, 0.2, 0.25, 0.5, 0.75])
+def test_mixed_set_counts_and_nesting(share):
+    from placerec.mix import frame_keys, mixed_train_set
+
+    pools = _pools()
+    tr, dom, sel = mixed_train_set(pools, MixSpec(real=40, sim_share=share), seed=3)
+    n_sim = int(round(40 * share / (1 - share)))
+    assert (dom == 0).sum() == 40 and (dom == 1).sum() == n_sim == sel.count("train", SIM)
+    assert abs(sel.sim_share - share) <= 1 / 80
+    keys = frame_keys(tr)
+    assert keys[:40] == sel.keys("train", REAL) and keys[40:] == sel.keys("train", SIM)
+    # nested: the next share keeps every frame of this one
+    bigger = mixed_train_set(pools, MixSpec(real=40, sim_share=min(0.75, share + 0.25)), seed=3)[2]
+    assert set(sel.keys("train", SIM)) <= set(bigger.keys("train", SIM))
+    assert sel.keys("train", REAL) == bigger.keys("train", REAL)
+    # a fixed total: sim replaces real, both still nested
+    t1 = mixed_train_set(pools, MixSpec(total=40, sim_share=0.25), seed=3)[2]
+    t2 = mixed_train_set(pools, MixSpec(total=40, sim_share=0.5), seed=3)[2]
+    assert (t1.count("train", REAL), t1.count("train", SIM)) == (30, 10)
+    assert set(t2.keys("train", REAL)) <= set(t1.keys("train", REAL))
+    assert set(t1.keys("train", SIM)) <= set(t2.keys("train", SIM))
+    # images follow their keys
+    where = {k: i for i, k in enumerate(frame_keys(pools.sim))}
+    for j, k in enumerate(keys[40:][:5]):
+        assert torch.equal(tr.images[40 + j], pools.sim.images[where[k]])
+
+
+def test_pool_too_small_is_one_line():
+    from placerec.mix import mixed_train_set
+
+    with pytest.raises(ConfigError, match="sim pool has 120"):
+        mixed_train_set(_pools(), MixSpec(real=40, sim_share=0.9), seed=0)
+
+
+def test_no_cross_domain_positives():
+    from placerec.mining import pose_masks
+
+    pos = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 0, 0], [30.0, 0, 0]])
+    dom = torch.tensor([0, 0, 1, 1])
+    p, n = pose_masks(pos, 5.0, 5.0, dom)
+    assert p.tolist() == [[False, True, False, False], [True, False, False, False],
+                          [False, False, False, False], [False, False, False, False]]
+    assert n[0, 2] and n[2, 0] and n[1, 2] and not n[0, 1]  # same place, other world: a negative
+    # the loss ignores cross-domain "positives": identical embeddings of a real and a sim frame at
+    # the same position give the loss of the pairs within domains only
+    from placerec.losses import PlaceRecLoss
+
+    L = PlaceRecLoss("contrastive", 0.5, 5.0)
+    t = L.tuples(torch.zeros(4, 3), pos, dom)
+    assert all(dom[a] == dom[b] for a, b in zip(t[0].tolist(), t[1].tolist()))
+
+
+def test_sampler_respects_the_ratio_and_domains():
+    from placerec.mix import MixedPKSampler, mixed_train_set
+
+    pools = _pools()
+    tr, dom, sel = mixed_train_set(pools, MixSpec(real=40, sim_share=0.3), seed=0)
+    P, K = 7, 3
+    s = MixedPKSampler(tr.positions, dom, 2.0, P, K, seed=5)
+    share = (dom == 1).mean()
+    total_sim = 0
+    for b in range(50):
+        idx, d = s()
+        assert len(idx) == P * K and np.array_equal(d, dom[idx])
+        anchors = idx[::K]
+        total_sim += int((dom[anchors] == 1).sum())
+        assert total_sim == int(np.floor((b + 1) * P * share + 0.5 + 1e-9))  # cumulative rounding
+        for a in range(P):
+            grp = idx[a * K:(a + 1) * K]
+            assert len(set(dom[grp])) == 1  # positives from the anchor's own domain
+            assert np.all(np.linalg.norm(tr.positions[grp] - tr.positions[grp[0]], axis=1) <= 2.0)
+    st = s.state_dict()
+    nxt = s()
+    s2 = MixedPKSampler(tr.positions, dom, 2.0, P, K, seed=99)
+    s2.load_state_dict(st)
+    assert np.array_equal(s2()[0], nxt[0])
+
+
+def test_eval_never_sees_training_frames(tmp_path):
+    from placerec.config import config_from_dict
+    from placerec.mix import load_pools
+
+    ds = _tiny_datasets(tmp_path)
+    cfg = config_from_dict({"data": {"train": ["train", "gallery"], "gallery": "gallery", "width": 64}})
+    with pytest.raises(ConfigError, match="both a training and an evaluation traversal"):
+        load_pools(ds["real"], ds["sim"], cfg, progress=False)
+    cfg = config_from_dict({"data": {"train": ["train"], "gallery": "gallery", "width": 64}})
+    pools = load_pools(ds["real"], ds["sim"], cfg, progress=False)
+    from placerec.mix import frame_keys
+    train = set(frame_keys(pools.real))
+    held = set(frame_keys(pools.gallery)) | set(frame_keys(pools.queries["q1"]))
+    assert not train & held and set(pools.queries) == {"q1"}
+    assert set(pools.sim.sequences) == {"sim_a"}
+
+
+_DS = {}
+
+
+def _tiny_datasets(tmp_path):
+    if _DS:
+        return _DS
+    from test_dataset import make_town
+    from test_placerec_train import RIG
+
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate_placerec
+
+    root = tmp_path.parent / "pr_mix_data"
+    cap = {"mode": "distance", "interval": 2.0}
+    noisy = {**RIG, "sensors": [{**RIG["sensors"][0], "spec": {**RIG["sensors"][0]["spec"],
+                                                                "noise": {"range_sigma_m": 0.03, "dropout_base": 0.01}}}]}
+    _DS["real"] = generate_placerec(make_town(1), ["train", "gallery", "q1"], root / "real", rig=rig_from_dict(noisy),
+                                    frames=30, capture=cap, seed=1, progress=False, backend="embree")
+    _DS["sim"] = generate_placerec(make_town(0), ["sim_a"], root / "sim", rig=rig_from_dict(RIG), frames=60,
+                                   capture=cap, seed=2, progress=False, backend="embree")
+    return _DS
+
+
+@pytest.mark.slow
+def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
+    from placerec.config import config_from_dict
+    from placerec.sweep import run_sweep
+    from sim.cli import main
+
+    ds = _tiny_datasets(tmp_path)
+    cfg = config_from_dict({"data": {"train": ["train"], "gallery": "gallery", "width": 64},
+                            "model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 4, "K": 3},
+                            "train": {"epochs": 1, "steps_per_epoch": 3, "lr": 3e-3}, "eval": {"recall_n": [1]}})
+    out = tmp_path / "sweep"
+    rows = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5], 2, progress=False, log=lambda s: None)
+    assert len(rows) == 4 and {r["sim_share"] for r in rows} == {0.0, 0.5}
+    assert {(r["real"], r["sim"]) for r in rows} == {(30, 0), (30, 30)} and {r["query"] for r in rows} == {"q1"}
+    assert (out / "results.png").stat().st_size > 10_000
+    text = (out / "results.csv").read_text()
+    assert text.splitlines()[0].startswith("sim_share,seed,real,sim,query,r@1_25m")
+    m = json.loads((out / "runs" / "share0.5_seed1" / "metrics.json").read_text())
+    assert m["train"] == {"real": 30, "sim": 30} and 0 <= m["queries"]["q1"]["r@1_5m"] <= 1
+    sel = json.loads((out / "runs" / "share0.5_seed1" / "selection.json").read_text())
+    assert all(k.startswith("train/") for d, k in sel["train"] if d == "real")
+    # resumable: a finished sweep is not retrained; a removed cell is redone identically
+    stamp = (out / "runs" / "share0_seed0" / "metrics.json").stat().st_mtime_ns
+    gone = (out / "runs" / "share0.5_seed0" / "metrics.json")
+    before = json.loads(gone.read_text())
+    gone.unlink()
+    (out / "runs" / "share0.5_seed0" / "checkpoint_last.pt").unlink()
+    (out / "runs" / "share0.5_seed0" / "model.pt").unlink()
+    rows2 = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5], 2, progress=False, log=lambda s: None)
+    assert (out / "runs" / "share0_seed0" / "metrics.json").stat().st_mtime_ns == stamp
+    assert json.loads(gone.read_text()) == before and rows2 == rows
+    # CLI: bad share is one line
+    assert main(["placerec", "sweep-mix", "--real", str(ds["real"]), "--sim", str(ds["sim"]), "--sim-share", "0,1.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--sim-share" in err
