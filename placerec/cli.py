@@ -116,7 +116,8 @@ def cmd_sweep_mix(a):
         raise ConfigError(None, "--total", "give --real-count or --total, not both")
     sims = [s.strip() for s in a.sim_sequences.split(",") if s.strip()] if a.sim_sequences else None
     rows = run_sweep(a.real, a.sim, cfg, a.out, parse_shares(a.sim_share), a.seeds, real=a.real_count,
-                     total=a.total, sim_sequences=sims, device=a.device, workers=a.workers, progress=not a.quiet)
+                     total=a.total, sim_sequences=sims, eval_dir=a.real_eval, device=a.device, workers=a.workers,
+                     progress=not a.quiet)
     print(summary_table(rows, cfg.test_thresholds()))
     return 0
 
@@ -169,6 +170,8 @@ def register(sub) -> None:
     q = ps.add_parser("sweep-mix", help="sim:real mix sweep: recall@1 on real queries against the sim share")
     q.add_argument("--real", required=True, help="real traversal dataset (train + gallery + query sequences)")
     q.add_argument("--sim", required=True, help="simulated traversal dataset (all sequences are the sim pool)")
+    q.add_argument("--real-eval", default=None, help="another real dataset holding the gallery and queries "
+                   "(e.g. import-real --split-revisit); then --real gives only the training traversals")
     q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1)")
     q.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (selection, initialisation, batches)")
     q.add_argument("--real-count", type=int, default=None, help="real training frames (default: all; sim is added)")

@@ -68,8 +68,11 @@ class MixPools:
 
 
 def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = None,
-               progress: bool = True) -> MixPools:
-    """Read both datasets (same panorama settings, ``cfg.data``) and check the evaluation split."""
+               eval_dir=None, progress: bool = True) -> MixPools:
+    """Read both datasets (same panorama settings, ``cfg.data``) and check the evaluation split.
+
+    ``eval_dir``: a separate real dataset holding the gallery and queries (e.g. a KITTI sequence
+    imported with ``--split-revisit``), the training traversals then come from ``real_dir``."""
     import sim.dataset
 
     d = cfg.data
@@ -77,17 +80,19 @@ def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = 
           "progress": progress}
     rds = sim.dataset.open(real_dir)
     sds = sim.dataset.open(sim_dir)
-    if not d.gallery or d.gallery not in rds.sequences:
-        raise ConfigError(str(real_dir), "data.gallery", f"the real dataset has no gallery sequence {d.gallery!r} "
-                          f"(sequences: {', '.join(rds.sequences)})")
-    queries = d.queries or [s for s in rds.sequences if s not in (*d.train, d.gallery)]
+    eds = sim.dataset.open(eval_dir) if eval_dir is not None else rds
+    edir = eval_dir if eval_dir is not None else real_dir
+    if not d.gallery or d.gallery not in eds.sequences:
+        raise ConfigError(str(edir), "data.gallery", f"the real dataset has no gallery sequence {d.gallery!r} "
+                          f"(sequences: {', '.join(eds.sequences)})")
+    queries = d.queries or [s for s in eds.sequences if s not in ((*d.train, d.gallery) if eds is rds else (d.gallery,))]
     held = {d.gallery, *queries}
-    clash = sorted(held & set(d.train))
+    clash = sorted(held & set(d.train)) if eds is rds else []
     if clash:
         raise ConfigError(cfg.source, "data.train", f"{', '.join(clash)} is both a training and an evaluation "
                           "traversal of the real dataset; evaluation must never see training frames")
     if not queries:
-        raise ConfigError(str(real_dir), "data.queries", "the real dataset has no query traversal besides "
+        raise ConfigError(str(edir), "data.queries", "the real dataset has no query traversal besides "
                           "the training and gallery ones")
     real = load_panoramas(rds, d.train, **kw)
     sims = list(sim_sequences) if sim_sequences else list(sds.sequences)
@@ -95,8 +100,8 @@ def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = 
     if simset.images.shape[1:] != real.images.shape[1:]:
         raise ConfigError(str(sim_dir), "data.height/width", f"simulated panoramas are {tuple(simset.images.shape[2:])}"
                           f", real ones {tuple(real.images.shape[2:])}: set data.height and data.width")
-    gal = load_panoramas(rds, d.gallery, **kw)
-    qs = {q: load_panoramas(rds, q, **kw) for q in queries}
+    gal = load_panoramas(eds, d.gallery, **kw)
+    qs = {q: load_panoramas(eds, q, **kw) for q in queries}
     return MixPools(real, simset, gal, qs, str(real_dir), str(sim_dir))
 
 

@@ -123,7 +123,7 @@ def _worker(args):
 
 
 def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int | Sequence[int] = 3, *,
-              real: int | None = None, total: int | None = None, sim_sequences=None, device=None,
+              real: int | None = None, total: int | None = None, sim_sequences=None, eval_dir=None, device=None,
               workers: int = 1, progress: bool = True, log=print, title: str = "") -> list[dict]:
     """Run (or continue) the sweep; returns the result rows (module docstring). Without ``real``
     and ``total``: every real training frame, sim added to each share."""
@@ -137,7 +137,7 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
         raise ConfigError(None, "--seeds", "expected at least one seed")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
-    pools = load_pools(real_dir, sim_dir, cfg, sim_sequences=sim_sequences, progress=progress)
+    pools = load_pools(real_dir, sim_dir, cfg, sim_sequences=sim_sequences, eval_dir=eval_dir, progress=progress)
     if real is None and total is None:
         real = len(pools.real)
     grid = [(s, k) for k in seeds for s in sorted(set(shares))]
@@ -147,6 +147,7 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
         mixed_train_set(pools, cell_spec(s, real=real, total=total), seeds[0])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "sweep.json", {"config": cfg.to_dict(), "real_dir": str(real_dir), "sim_dir": str(sim_dir),
+                                           "eval_dir": None if eval_dir is None else str(eval_dir),
                                            "shares": sorted(set(shares)), "seeds": seeds, "real": real, "total": total,
                                            "pools": {"real": len(pools.real), "sim": len(pools.sim),
                                                      "gallery": len(pools.gallery),

@@ -119,6 +119,11 @@ def test_eval_never_sees_training_frames(tmp_path):
     held = set(frame_keys(pools.gallery)) | set(frame_keys(pools.queries["q1"]))
     assert not train & held and set(pools.queries) == {"q1"}
     assert set(pools.sim.sequences) == {"sim_a"}
+    # gallery and queries from a separate real dataset (--real-eval), training traversals from --real
+    cfg = config_from_dict({"data": {"train": ["sim_a"], "gallery": "gallery", "width": 64}})
+    other = load_pools(ds["sim"], ds["sim"], cfg, eval_dir=ds["real"], progress=False)
+    assert set(other.real.sequences) == {"sim_a"} and set(other.gallery.sequences) == {"gallery"}
+    assert set(other.queries) == {"train", "q1"}  # every other sequence of the evaluation dataset
 
 
 _DS = {}
