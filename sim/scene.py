@@ -328,8 +328,17 @@ class Scene:
                         "triangles": int(counts[used == l.id].sum())} for l in self.layers],
             "prefabs": [{"name": n, "instances": per_prefab.get(n, 0), "parts": len(p.parts),
                          "triangles": p.n_faces} for n, p in sorted(self.prefabs.items())],
-            "routes": {k: round(float(route_length(v)), 1) for k, v in self.routes.items()},
+            "routes": {k: round(float(route_length(v, closed=route_looks_closed(v))), 1) for k, v in self.routes.items()},
         }
+
+
+def route_looks_closed(pts: np.ndarray) -> bool:
+    """A loop: at least 3 waypoints and the end within max(1 m, 2 x the median segment) of the start."""
+    p = np.asarray(pts, float)
+    if len(p) < 3:
+        return False
+    seg = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
+    return bool(np.linalg.norm(p[0, :2] - p[-1, :2]) <= max(1.0, 2.0 * float(np.median(seg))))
 
 
 def route_length(points: np.ndarray, closed: bool = False) -> float:

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ConfigError
+from ..scene import route_looks_closed
 
 __all__ = ["Route", "VehicleParams", "CaptureSchedule", "Trajectory", "load_route", "drive",
            "capture_times", "ackermann_angles", "sweep_column_times", "cast_with_motion"]
@@ -250,7 +251,7 @@ def load_route(spec: str | Path | np.ndarray, scene=None, *, closed: bool | None
     s = str(spec)
     if scene is not None and s in getattr(scene, "routes", {}):
         pts = np.asarray(scene.routes[s], float)
-        return Route(pts, _looks_closed(pts) if closed is None else closed, s, f"scene {scene.name} route {s}")
+        return Route(pts, route_looks_closed(pts) if closed is None else closed, s, f"scene {scene.name} route {s}")
     p = Path(s)
     if not p.is_file():
         known = ", ".join(sorted(getattr(scene, "routes", {}) or {})) if scene is not None else ""
@@ -276,15 +277,6 @@ def load_route(spec: str | Path | np.ndarray, scene=None, *, closed: bool | None
     if closed is None:  # files: a loop only if it ends where it starts
         closed = bool(len(pts) > 2 and np.linalg.norm(pts[0, :2] - pts[-1, :2]) < 1.0)
     return Route(pts, closed, p.stem, src)
-
-
-def _looks_closed(pts: np.ndarray) -> bool:
-    """A loop: at least 3 waypoints and the end within max(1 m, 2 x the median segment) of the start."""
-    p = np.asarray(pts, float)
-    if len(p) < 3:
-        return False
-    seg = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
-    return bool(np.linalg.norm(p[0, :2] - p[-1, :2]) <= max(1.0, 2.0 * float(np.median(seg))))
 
 
 def _points_array(data, src, field) -> np.ndarray:
