@@ -18,4 +18,4 @@ python3 -m sim.cli placerec sweep-mix --real "$D/real_standin" --sim "$D/sim" --
   > "$OUT/prmix_sweep.log" 2>&1; tail -8 "$OUT/prmix_sweep.log"
 cp "$S/results.csv" "$OUT/prmix_results.csv"; cp "$S/results.png" "$OUT/prmix_results.png"
 echo "sweep done at $((SECONDS - t0)) s"
-timeout 100 python3 tests/benchmarks/bench_placerec.py --device ${DEVICE:-cuda} --backbone resnet50 --width 512 > "$OUT/bench_placerec.log" 2>&1; tail -3 "$OUT/bench_placerec.log"
+timeout 60 python3 tests/benchmarks/bench_placerec.py --device ${DEVICE:-cuda} --backbone resnet50 --width 512 > "$OUT/bench_placerec.log" 2>&1; tail -3 "$OUT/bench_placerec.log"

@@ -6,5 +6,5 @@ model: {backbone: resnet18, pool: gem}
 loss: {name: triplet, margin: 0.1}
 batch: {P: 16, K: 4}
 augment: {roll: true}
-train: {epochs: 4, steps_per_epoch: 150, lr: 0.0003, seed: 0, eval_every: 4}
+train: {epochs: 3, steps_per_epoch: 100, lr: 0.0003, seed: 0, eval_every: 3}
 eval: {recall_n: [1, 5]}
