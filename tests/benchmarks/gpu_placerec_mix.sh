@@ -7,10 +7,10 @@ S=${SWEEP_OUT:-/root/keep/prmix_sweep}
 F=${FRAMES:+--frames $FRAMES}  # CPU plumbing checks: FRAMES=20 EPOCHS=1 SEEDS=1 DEVICE=cpu
 t0=$SECONDS
 python3 -m sim.cli generate-placerec --scene town --scene-seed 1 --seed 11 --traversals train,gallery,q1 \
-  --rig scenes/rigs/os1-64-standin-real.yaml --interval 2 --capture-mode distance --out "$D/real_standin" $F --quiet \
+  --rig scenes/rigs/os1-64-standin-real.yaml --interval ${INTERVAL:-2} --capture-mode distance --out "$D/real_standin" $F --quiet \
   > "$OUT/prmix_data.log" 2>&1 || { tail -20 "$OUT/prmix_data.log"; exit 6; }
 python3 -m sim.cli generate-placerec --scene town --scene-seed 0 --seed 22 --traversals sim_a,sim_b,sim_c,sim_d \
-  --rig scenes/rigs/os1-64-clean.yaml --interval 2 --capture-mode distance --out "$D/sim" $F --quiet \
+  --rig scenes/rigs/os1-64-clean.yaml --interval ${INTERVAL:-2} --capture-mode distance --out "$D/sim" $F --quiet \
   >> "$OUT/prmix_data.log" 2>&1 || { tail -20 "$OUT/prmix_data.log"; exit 7; }
 tail -2 "$OUT/prmix_data.log"; echo "data in $((SECONDS - t0)) s"
 python3 -m sim.cli placerec sweep-mix --real "$D/real_standin" --sim "$D/sim" --sim-share 0,0.25,0.5,0.75 --seeds ${SEEDS:-3} \
@@ -18,4 +18,4 @@ python3 -m sim.cli placerec sweep-mix --real "$D/real_standin" --sim "$D/sim" --
   > "$OUT/prmix_sweep.log" 2>&1; tail -8 "$OUT/prmix_sweep.log"
 cp "$S/results.csv" "$OUT/prmix_results.csv"; cp "$S/results.png" "$OUT/prmix_results.png"
 echo "sweep done at $((SECONDS - t0)) s"
-timeout 60 python3 tests/benchmarks/bench_placerec.py --device ${DEVICE:-cuda} --backbone resnet50 --width 512 > "$OUT/bench_placerec.log" 2>&1; tail -3 "$OUT/bench_placerec.log"
+[ -n "${NO_BENCH:-}" ] || timeout 60 python3 tests/benchmarks/bench_placerec.py --device ${DEVICE:-cuda} --backbone resnet50 --width 512 > "$OUT/bench_placerec.log" 2>&1; tail -3 "$OUT/bench_placerec.log"

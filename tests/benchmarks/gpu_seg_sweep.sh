@@ -9,4 +9,4 @@ python3 -m sim.cli sweep-mix --config tests/benchmarks/seg_sweep_gpu.yaml --real
   --real-counts 50 --sim-counts 0,50,150 --seeds 3 --out /root/keep/sweep > "$OUT/sweep.log" 2>&1; tail -20 "$OUT/sweep.log"
 cp /root/keep/sweep/results.csv /root/keep/sweep/results.png "$OUT/" 2>/dev/null
 echo "sweep done at $((SECONDS - t0)) s"
-timeout 100 python3 tests/benchmarks/bench_seg.py --device cuda --size 512 --encoder resnet50 --batch 16 --workers 6 > "$OUT/bench_seg.log" 2>&1; tail -4 "$OUT/bench_seg.log"
+[ -n "${NO_BENCH:-}" ] || timeout 100 python3 tests/benchmarks/bench_seg.py --device cuda --size 512 --encoder resnet50 --batch 16 --workers 6 > "$OUT/bench_seg.log" 2>&1; tail -4 "$OUT/bench_seg.log"
