@@ -8,11 +8,11 @@ F=${FRAMES:+--frames $FRAMES}  # CPU plumbing checks: FRAMES=20 EPOCHS=1 SEEDS=1
 t0=$SECONDS
 python3 -m sim.cli generate-placerec --scene town --scene-seed 1 --seed 11 --traversals train,gallery,q1 \
   --rig scenes/rigs/os1-64-standin-real.yaml --interval ${INTERVAL:-2} --capture-mode distance --out "$D/real_standin" $F --quiet \
-  > "$OUT/prmix_data.log" 2>&1 || { tail -20 "$OUT/prmix_data.log"; exit 6; }
+  > /root/keep/prmix_data.log 2>&1 || { tail -20 /root/keep/prmix_data.log; exit 6; }
 python3 -m sim.cli generate-placerec --scene town --scene-seed 0 --seed 22 --traversals sim_a,sim_b,sim_c,sim_d \
   --rig scenes/rigs/os1-64-clean.yaml --interval ${INTERVAL:-2} --capture-mode distance --out "$D/sim" $F --quiet \
-  >> "$OUT/prmix_data.log" 2>&1 || { tail -20 "$OUT/prmix_data.log"; exit 7; }
-tail -2 "$OUT/prmix_data.log"; echo "data in $((SECONDS - t0)) s"
+  >> /root/keep/prmix_data.log 2>&1 || { tail -20 /root/keep/prmix_data.log; exit 7; }
+tail -2 /root/keep/prmix_data.log; echo "data in $((SECONDS - t0)) s"
 python3 -m sim.cli placerec sweep-mix --real "$D/real_standin" --sim "$D/sim" --sim-share 0,0.25,0.5,0.75 --seeds ${SEEDS:-3} \
   --config tests/benchmarks/placerec_mix_gpu.yaml --out "$S" --device ${DEVICE:-cuda} ${EPOCHS:+--epochs $EPOCHS} --quiet \
   > "$OUT/prmix_sweep.log" 2>&1; tail -8 "$OUT/prmix_sweep.log"
