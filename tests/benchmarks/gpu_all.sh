@@ -4,7 +4,11 @@ set -u
 T0=$SECONDS
 NO_BENCH=1 bash tests/benchmarks/gpu_seg_sweep.sh
 echo "== seg sweep done at $((SECONDS - T0)) s"
-NO_BENCH=1 INTERVAL=${INTERVAL:-4} bash tests/benchmarks/gpu_placerec_mix.sh
+if [ $((SECONDS - T0)) -lt ${PR_START_BY:-330} ]; then
+  NO_BENCH=1 INTERVAL=${INTERVAL:-4} bash tests/benchmarks/gpu_placerec_mix.sh
+else
+  echo "== no time left for the placerec sweep"
+fi
 echo "== placerec sweep done at $((SECONDS - T0)) s"
 if [ $((SECONDS - T0)) -lt 470 ]; then
   timeout 60 python3 tests/benchmarks/bench_seg.py --device cuda --size 512 --encoder resnet50 --batch 16 --workers 6 > "$OUT/bench_seg.log" 2>&1; tail -4 "$OUT/bench_seg.log"
