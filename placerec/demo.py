@@ -4,7 +4,7 @@ The "real" domain is a STAND-IN, labelled as such in the log and the plot: the t
 another seed (other object placement and looks) scanned by an OS1-64 with the preset's
 realistic noise model (``scenes/rigs/os1-64-standin-real.yaml``), traversals ``train``,
 ``gallery`` and ``q1`` (changed conditions). The "sim" domain is the town of seed 0 scanned by a
-noise-free OS1-64 (``scenes/rigs/os1-64-clean.yaml``), traversals ``sim_a`` and ``sim_b``. Both
+noise-free OS1-64 (``scenes/rigs/os1-64-clean.yaml``), traversals ``sim_a`` .. ``sim_d``. Both
 are generated (in a spawned process: this package never imports the ray caster) and read back
 through :func:`sim.dataset.open`. Then :func:`placerec.sweep.run_sweep` over the sim shares.
 """
@@ -29,10 +29,12 @@ def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None 
 
     out = Path(out)
     cap = {"mode": "distance", "interval": float(interval_m)}
-    real = generate_placerec("town", ["train", "gallery", "q1"], out / "real_standin", rig=rig_from_dict(_rig(True, columns)),
+    real = generate_placerec("town", ["train", "gallery", "q1"], out / "real_standin",
+                             rig=rig_from_dict(_rig(True, columns)),
                              capture=cap, frames=frames, seed=seed + 11, scene_seed=seed + 1, backend=backend,
                              progress=progress)
-    sim = generate_placerec("town", ["sim_a", "sim_b"], out / "sim", rig=rig_from_dict(_rig(False, columns)),
+    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / "sim",
+                            rig=rig_from_dict(_rig(False, columns)),
                             capture=cap, frames=frames, seed=seed + 22, scene_seed=seed, backend=backend,
                             progress=progress)
     return Path(real), Path(sim)
@@ -87,6 +89,6 @@ def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25
     cfg = demo_config(width=min(256, columns), epochs=epochs, steps=steps)
     # a fixed real amount (the train traversal, all of it), sim added to reach each share
     rows = run_sweep(real, sim, cfg, out / "sweep", shares, seeds, device=device, progress=progress, log=log,
-                     title="recall@1 vs sim share -- " + STAND_IN)
+                     title="recall@1 vs sim share (mean and min-max over seeds)\n" + STAND_IN)
     log(summary_table(rows, cfg.test_thresholds()))
     return out / "sweep"
