@@ -17,7 +17,6 @@ existing folder wins).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from sim.errors import ConfigError

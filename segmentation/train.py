@@ -53,11 +53,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sim.errors import ConfigError, SimgenError
+from sim.errors import ConfigError
 from sim.io.atomic import atomic_write_bytes, atomic_write_json, json_bytes
 from sim.io.mixing import REAL, SIM, MixSpec, Selection, mixed_batches, select
 
-from .data import IGNORE, ClassMap, ImageReadError, ScanReport, SegDataset, Source, open_source, scan
+from .data import IGNORE, ClassMap, SegDataset, open_source, scan
 
 __all__ = ["DataConfig", "ModelConfig", "TrainConfig", "RunConfig", "load_config", "Pools", "prepare_pools",
            "train_run", "evaluate", "confusion_matrix", "iou_from_confusion", "RunResult", "pixel_loss"]

@@ -207,7 +207,7 @@ def test_tiny_training_learns(data_root, tmp_path):
     rows = [json.loads(json.dumps(r)) for r in _rows(tmp_path / "run" / "train_log.csv")]
     assert float(rows[-1]["loss"]) < 0.7 * float(rows[0]["loss"])
     # IoU on its own training images beats the best trivial predictor (everything "tree")
-    from segmentation.train import Pools, prepare_pools
+    from segmentation.train import prepare_pools
     from sim.io.mixing import Selection
 
     pools = prepare_pools(cfg.data, log=lambda s: None, progress=False)
