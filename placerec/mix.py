@@ -122,7 +122,8 @@ def mixed_train_set(pools: MixPools, spec: MixSpec, seed: int) -> tuple[Panorama
 
 
 class MixedPKSampler:
-    """P x K batches whose anchors follow the sim share, positives within the anchor's domain.
+    """P x K batches whose anchors follow the sim share, positives within the anchor's domain
+    (plus hard negatives per anchor once :meth:`attach_cache` gave a descriptor cache).
 
     Called as ``sampler()`` it returns ``(indices, domain ids)`` (the trainer's ``batch_fn``).
     Seeded numpy Generator, saved with checkpoints (``state_dict``)."""
@@ -147,6 +148,12 @@ class MixedPKSampler:
         self.P, self.K = int(P), int(K)
         self.batch_index = 0
         self.rng = np.random.default_rng(seed)
+        self.cache, self.m = None, 0
+
+    def attach_cache(self, cache, m: int) -> None:
+        """Add ``m`` hard negatives per anchor from a :class:`~placerec.mining.HardNegativeCache`
+        (frames within its threshold *in position* are never picked, whatever their domain)."""
+        self.cache, self.m = cache, int(m)
 
     def n_sim_anchors(self, b: int) -> int:
         """Simulated anchors in batch ``b`` (cumulative rounding of ``b * P * share``)."""
@@ -164,6 +171,9 @@ class MixedPKSampler:
                 v = self.pos[i]
                 out.append(i)
                 out.extend(self.rng.choice(v, size=self.K - 1, replace=len(v) < self.K - 1).tolist())
+        if self.m and self.cache is not None and self.cache.desc is not None:
+            anchors = np.asarray(out[::self.K], np.int64)
+            out.extend(self.cache.hard_negatives(anchors, self.m).ravel().tolist())
         idx = np.asarray(out, np.int64)
         return idx, self.domains[idx]
 
@@ -189,9 +199,6 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
     mfile = out / "metrics.json"
     if mfile.is_file():
         return json.loads(mfile.read_text(encoding="utf-8"))
-    if cfg.batch.hard_negatives:
-        raise ConfigError(cfg.source, "batch.hard_negatives", "hard-negative mining is not supported with sim:real "
-                          "mixing (set 0)")
     cfg = replace(cfg, train=replace(cfg.train, seed=int(seed)))
     tr, doms, sel = mixed_train_set(pools, spec, seed)
     sel_file = out / "selection.json"

@@ -170,6 +170,10 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         draw = lambda: (sampler.sample(), None)  # noqa: E731
     else:
         sampler, draw = batch_fn, batch_fn
+        if cache is not None:
+            if not hasattr(batch_fn, "attach_cache"):
+                raise ConfigError(cfg.source, "batch.hard_negatives", "this batch sampler takes no hard negatives")
+            batch_fn.attach_cache(cache, cfg.batch.hard_negatives)
     aug = Augment(cfg.augment, torch.Generator().manual_seed(tc.seed + 1))
     ck_path = out / "checkpoint_last.pt"
     start_epoch, step, history = 0, 0, []

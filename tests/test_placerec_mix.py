@@ -97,6 +97,16 @@ def test_sampler_respects_the_ratio_and_domains():
             grp = idx[a * K:(a + 1) * K]
             assert len(set(dom[grp])) == 1  # positives from the anchor's own domain
             assert np.all(np.linalg.norm(tr.positions[grp] - tr.positions[grp[0]], axis=1) <= 2.0)
+    # hard negatives: m per anchor from the descriptor cache, never within its threshold in position
+    from placerec.mining import HardNegativeCache
+    cache = HardNegativeCache(tr.positions, 3.0)
+    cache.refresh(np.random.default_rng(0).normal(size=(len(tr), 8)).astype(np.float32), 0)
+    s.attach_cache(cache, 2)
+    idx, d = s()
+    assert len(idx) == P * K + 2 * P
+    for a, negs in zip(idx[:P * K:K], idx[P * K:].reshape(P, 2)):
+        assert np.all(np.linalg.norm(tr.positions[negs] - tr.positions[a], axis=1) > 3.0)
+    s.attach_cache(None, 0)
     st = s.state_dict()
     nxt = s()
     s2 = MixedPKSampler(tr.positions, dom, 2.0, P, K, seed=99)
@@ -184,3 +194,17 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     assert main(["placerec", "sweep-mix", "--real", str(ds["real"]), "--sim", str(ds["sim"]), "--sim-share", "0,1.5"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--sim-share" in err
+
+
+def test_mixed_training_with_hard_negatives(tmp_path):
+    from placerec.config import config_from_dict
+    from placerec.mix import load_pools, train_mixed
+
+    ds = _tiny_datasets(tmp_path)
+    cfg = config_from_dict({"data": {"train": ["train"], "gallery": "gallery", "width": 64},
+                            "model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 4, "K": 3,
+                                                                                     "hard_negatives": 1, "refresh_every": 2},
+                            "train": {"epochs": 1, "steps_per_epoch": 3, "lr": 3e-3}, "eval": {"recall_n": [1]}})
+    pools = load_pools(ds["real"], ds["sim"], cfg, progress=False)
+    m = train_mixed(pools, cfg, MixSpec(real=30, sim_share=0.5), 0, tmp_path / "run", progress=False)
+    assert m["train"] == {"real": 30, "sim": 30} and "q1" in m["queries"]
