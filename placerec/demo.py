@@ -16,9 +16,16 @@ STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), n
 
 
 def _rig(noise: bool, columns: int) -> dict:
-    return {"name": "os1-64-standin-real" if noise else "os1-64-clean",
-            "sensors": [{"name": "lidar", "type": "lidar", "preset": "os1-64", "options": {"columns": int(columns)},
-                         "noise": bool(noise), "xyz": [0.0, 0.0, 1.9]}]}
+    """The demo's rig file (``scenes/rigs/os1-64-standin-real.yaml`` or ``os1-64-clean.yaml``) with
+    ``columns`` columns. The ``scenes`` package is located, not imported (no scene factories)."""
+    import importlib.util
+
+    from sim.yamlio import read_yaml
+
+    root = Path(importlib.util.find_spec("scenes").submodule_search_locations[0])
+    d = read_yaml(root / "rigs" / ("os1-64-standin-real.yaml" if noise else "os1-64-clean.yaml"))
+    d["sensors"][0].setdefault("options", {})["columns"] = int(columns)
+    return d
 
 
 def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = 2.0,

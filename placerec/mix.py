@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from sim.errors import ConfigError
-from sim.io.mixing import REAL, SIM, MixSpec, Selection, _round, select
+from sim.io.mixing import REAL, SIM, MixSpec, Selection, select, sim_in_prefix
 
 from .data import PanoramaSet, load_panoramas, positive_lists
 
@@ -156,8 +156,8 @@ class MixedPKSampler:
         self.cache, self.m = cache, int(m)
 
     def n_sim_anchors(self, b: int) -> int:
-        """Simulated anchors in batch ``b`` (cumulative rounding of ``b * P * share``)."""
-        return _round((b + 1) * self.P * self.share) - _round(b * self.P * self.share)
+        """Simulated anchors in batch ``b``: the anchor stream keeps the share in every prefix."""
+        return sim_in_prefix((b + 1) * self.P, self.share) - sim_in_prefix(b * self.P, self.share)
 
     def __call__(self) -> tuple[np.ndarray, np.ndarray]:
         ns = self.n_sim_anchors(self.batch_index)

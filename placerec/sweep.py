@@ -13,8 +13,6 @@ process or in ``workers`` spawned processes (GPUs round-robin).
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
 from pathlib import Path
@@ -23,7 +21,8 @@ from typing import Sequence
 import numpy as np
 
 from sim.errors import ConfigError
-from sim.io.atomic import atomic_write_bytes, atomic_write_json
+from sim.ddp import run_spread, sweep_seeds
+from sim.io.atomic import atomic_save_figure, atomic_write_csv, atomic_write_json
 from sim.io.mixing import MixSpec
 
 __all__ = ["parse_shares", "cell_spec", "run_sweep", "collect_results", "plot_results"]
@@ -66,17 +65,6 @@ def collect_results(out: str | os.PathLike) -> list[dict]:
     return rows
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    cols: list[str] = []
-    for r in rows:
-        cols += [k for k in r if k not in cols]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_bytes(path, buf.getvalue().encode())
-
-
 def plot_results(rows: list[dict], path: str | os.PathLike, thresholds: Sequence[float], *, title: str = "") -> Path:
     """recall@1 against the sim share per threshold (queries averaged per run), seeds' spread."""
     import matplotlib
@@ -107,19 +95,19 @@ def plot_results(rows: list[dict], path: str | os.PathLike, thresholds: Sequence
     ax.legend(fontsize=8)
     ax.set_title(title or f"Place recognition vs sim share (mean of {n_seeds} seeds, band min-max)", fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return atomic_write_bytes(Path(path), buf.getvalue())
+    try:
+        return atomic_save_figure(path, fig)
+    finally:
+        plt.close(fig)
 
 
-def _worker(args):
-    pools, cfg, spec, seed, run_dir, device = args
+def _run_cell(job, device):
+    """One cell (:func:`sim.ddp.run_spread`'s ``run``): ``device`` None = in this process."""
     from .mix import train_mixed
-    if device and str(device).startswith("cuda"):
-        import torch
-        torch.cuda.set_device(torch.device(device))
-    return train_mixed(pools, cfg, spec, seed, run_dir, device=device, progress=False)
+
+    pools, cfg, spec, seed, run_dir, own_device, progress = job
+    return train_mixed(pools, cfg, spec, seed, run_dir, device=own_device if device is None else device,
+                       progress=progress and device is None)
 
 
 def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int | Sequence[int] = 3, *,
@@ -129,14 +117,10 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
     and ``total``: every real training frame, sim added to each share."""
     from tqdm import tqdm
 
-    from .mix import load_pools, train_mixed
+    from .mix import load_pools
 
     out = Path(out)
-    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
-    if not seeds:
-        raise ConfigError(None, "--seeds", "expected at least one seed")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
+    seeds = sweep_seeds(seeds, workers)
     pools = load_pools(real_dir, sim_dir, cfg, sim_sequences=sim_sequences, eval_dir=eval_dir, progress=progress)
     if real is None and total is None:
         real = len(pools.real)
@@ -157,7 +141,7 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
     def finished():
         rows = collect_results(out)
         if rows:
-            _write_csv(out / "results.csv", rows)
+            atomic_write_csv(out / "results.csv", rows)
             plot_results(rows, out / "results.png", thresholds, title=title)
         return rows
 
@@ -166,25 +150,12 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
         f"sim pool {len(pools.sim)} frames; evaluation on the real gallery ({len(pools.gallery)}) and "
         f"{', '.join(pools.queries)}")
     bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc="sweep", unit="run", disable=not progress)
-    if workers == 1:
-        for s, k in todo:
-            train_mixed(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k), device=device,
-                        progress=progress)
-            bar.update(1)
-            finished()
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    def done(_):
+        bar.update(1)
+        finished()
 
-        import torch
-        n_gpu = torch.cuda.device_count() if device in (None, "auto", "cuda") else 0
-        jobs = [(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k),
-                 f"cuda:{i % n_gpu}" if n_gpu else (device or "cpu")) for i, (s, k) in enumerate(todo)]
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            for f in as_completed([ex.submit(_worker, j) for j in jobs]):
-                f.result()
-                bar.update(1)
-                finished()
+    run_spread(_run_cell, [(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k), device, progress)
+                           for s, k in todo], workers=workers, device=device, on_done=done)
     bar.close()
     rows = finished()
     log(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")

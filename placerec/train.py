@@ -146,8 +146,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ctx, dev = init_distributed("auto" if device is None else str(device))
-    if not ctx.enabled:
-        dev = pick_device(device)
+    dev = dev or pick_device(device)
     main = ctx.is_main
     progress = progress and main
     tc = cfg.train

@@ -13,8 +13,6 @@ Cells run sequentially or in ``workers`` processes (GPUs assigned round-robin).
 """
 from __future__ import annotations
 
-import io
-import csv
 import json
 import os
 from dataclasses import replace
@@ -24,7 +22,8 @@ from typing import Sequence
 import numpy as np
 
 from sim.errors import ConfigError
-from sim.io.atomic import atomic_write_bytes, atomic_write_json
+from sim.ddp import run_spread, sweep_seeds
+from sim.io.atomic import atomic_save_figure, atomic_write_csv, atomic_write_json
 from sim.io.mixing import MixSpec
 
 from .train import Pools, RunConfig, prepare_pools, train_run
@@ -69,13 +68,12 @@ def _run_dir(out: Path, r: int, s: int, seed: int) -> Path:
     return out / "runs" / f"real{r}_sim{s}_seed{seed}"
 
 
-def _worker(args):
-    cfg, out, cell, pools, device = args
+def _run_cell(job, device):
+    """One cell (:func:`sim.ddp.run_spread`'s ``run``): ``device`` None = in this process."""
+    cfg, out, cell, pools, progress = job
     r, s, k = cell
-    if device and device.startswith("cuda"):
-        import torch
-        torch.cuda.set_device(torch.device(device))
-    res = train_run(_cell_cfg(cfg, r, s, k, device), _run_dir(out, r, s, k), pools=pools, progress=False, echo=False)
+    res = train_run(_cell_cfg(cfg, r, s, k, device), _run_dir(out, r, s, k), pools=pools,
+                    progress=progress and device is None, echo=False)
     return cell, res.metrics
 
 
@@ -96,17 +94,6 @@ def collect_results(out: str | os.PathLike, target: str | None = None) -> list[d
         rows.append(row)
     rows.sort(key=lambda r: (r["real"], r["sim"], r["seed"]))
     return rows
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    cols: list[str] = []
-    for r in rows:
-        cols += [k for k in r if k not in cols]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_bytes(path, buf.getvalue().encode())
 
 
 def plot_results(rows: list[dict], path: str | os.PathLike, *, metric: str, title: str = "") -> Path:
@@ -136,10 +123,10 @@ def plot_results(rows: list[dict], path: str | os.PathLike, *, metric: str, titl
     ax.legend(fontsize=8)
     ax.set_title(title or "IoU vs amount of simulated data (band: min-max over seeds)", fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return atomic_write_bytes(Path(path), buf.getvalue())
+    try:
+        return atomic_save_figure(path, fig)
+    finally:
+        plt.close(fig)
 
 
 def run_sweep(cfg: RunConfig, out: str | os.PathLike, real_counts: Sequence[int], sim_counts: Sequence[int],
@@ -147,11 +134,7 @@ def run_sweep(cfg: RunConfig, out: str | os.PathLike, real_counts: Sequence[int]
               pools: Pools | None = None, plot_title: str = "") -> list[dict]:
     """Run (or continue) the sweep; returns the result rows (see the module docstring)."""
     out = Path(out)
-    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
-    if not seeds:
-        raise ConfigError(None, "--seeds", "expected at least one seed")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
+    seeds = sweep_seeds(seeds, workers)
     grid = cells(sorted(set(real_counts)), sorted(set(sim_counts)), seeds)
     out.mkdir(parents=True, exist_ok=True)
     if pools is None:
@@ -170,7 +153,7 @@ def run_sweep(cfg: RunConfig, out: str | os.PathLike, real_counts: Sequence[int]
     def finished(rows_done=None):
         rows = collect_results(out)
         if rows:
-            _write_csv(out / "results.csv", rows)
+            atomic_write_csv(out / "results.csv", rows)
             plot_results(rows, out / "results.png", metric=metric, title=plot_title)
         return rows
 
@@ -178,27 +161,12 @@ def run_sweep(cfg: RunConfig, out: str | os.PathLike, real_counts: Sequence[int]
     log(f"sweep {out}: {len(grid)} runs ({len(grid) - len(todo)} already done), {workers} worker(s)")
     from tqdm import tqdm
     bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc="sweep", unit="run", disable=not progress)
-    if workers == 1:
-        for c in todo:
-            train_run(_cell_cfg(cfg, *c), _run_dir(out, *c), pools=pools, progress=progress, echo=False)
-            bar.update(1)
-            finished()
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    def done(_):
+        bar.update(1)
+        finished()
 
-        try:
-            import torch
-            n_gpu = torch.cuda.device_count() if cfg.train.device in ("auto", "cuda") else 0
-        except ImportError:
-            n_gpu = 0
-        jobs = [(cfg, out, c, pools, f"cuda:{i % n_gpu}" if n_gpu else cfg.train.device) for i, c in enumerate(todo)]
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(_worker, j) for j in jobs]
-            for f in as_completed(futs):
-                f.result()
-                bar.update(1)
-                finished()
+    run_spread(_run_cell, [(cfg, out, c, pools, progress) for c in todo], workers=workers,
+               device=cfg.train.device, on_done=done)
     bar.close()
     rows = finished()
     log(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")

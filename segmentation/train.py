@@ -41,7 +41,6 @@ weights of one process (to float tolerance). Rank 0 writes every file and evalua
 """
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -54,7 +53,7 @@ from typing import Any, Callable
 import numpy as np
 
 from sim.errors import ConfigError
-from sim.io.atomic import atomic_write_bytes, atomic_write_json, json_bytes
+from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
 from sim.io.mixing import REAL, SIM, MixSpec, Selection, mixed_batches, select
 
 from .data import IGNORE, ClassMap, SegDataset, open_source, scan
@@ -383,15 +382,6 @@ class _Log:
             tqdm.write(line)
 
 
-def _csv_bytes(rows: list[dict], columns: list[str]) -> bytes:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow(r)
-    return buf.getvalue().encode()
-
-
 def _eval_row(step: int, split: str, m: dict, names: list[str]) -> dict:
     r = {"step": step, "split": split, "images": m["images"], "miou": m["miou"]}
     for n, v in zip(names, m["iou"]):
@@ -458,7 +448,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     names = ClassMap(cfg.data.target, [[0]] * len(cfg.data.target)).names
     C = len(names)
 
-    device = dist_dev if ctx.enabled else _device(cfg.train.device)
+    device = dist_dev or _device(cfg.train.device)
     shard = ctx.shard(cfg.train.batch, "train.batch") if ctx.enabled else slice(None)
     amp = cfg.train.amp and device.type == "cuda"
     per_epoch = len(selection.train) // cfg.train.batch
@@ -502,9 +492,9 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "step": step, "rows": rows, "eval_rows": eval_rows}, buf)
         atomic_write_bytes(ck, buf.getvalue())
-        atomic_write_bytes(out / "train_log.csv", _csv_bytes(rows, ["step", "epoch", "loss", "lr", "images_per_s"]))
+        atomic_write_csv(out / "train_log.csv", rows, ["step", "epoch", "loss", "lr", "images_per_s"])
         cols = ["step", "split", "images", "miou"] + [f"iou_{n}" for n in names]
-        atomic_write_bytes(out / "eval.csv", _csv_bytes(eval_rows, cols))
+        atomic_write_csv(out / "eval.csv", eval_rows, cols)
 
     plan = _plan(len(selection.train), selection, cfg.train.batch, cfg.seed, cfg.train.flip, step, total)
     if ctx.enabled:

@@ -14,6 +14,8 @@ So K processes on a global batch of B give the weights one process gives on B (t
 tolerance), with dropout as the exception: each rank draws its own dropout masks. Only rank 0
 writes checkpoints, logs and metrics.
 
+Sweeps spread whole runs instead (:func:`run_spread`): one run per process, GPUs round-robin.
+
 Keep NVLink multicast off on shared multi-GPU hosts: ``NCCL_NVLS_ENABLE=0`` is set here unless the
 environment already says otherwise.
 """
@@ -26,6 +28,7 @@ from typing import Any
 from .errors import ConfigError
 
 __all__ = ["DistContext", "init_distributed", "world_from_env", "wrap_model", "unwrap", "cpu_sync_batchnorm_class",
+           "sweep_seeds", "spread_devices", "run_spread",
            "convert_cpu_sync_batchnorm"]
 
 
@@ -110,18 +113,17 @@ class DistContext:
 def init_distributed(device: str | None = "auto") -> tuple[DistContext, Any]:
     """(context, torch.device) for this process. Under torchrun: join the process group (NCCL
     when the device is CUDA, else gloo; CUDA rank r uses ``cuda:LOCAL_RANK``). Otherwise a
-    single-process context and the requested device (``auto``: CUDA when available)."""
-    import torch
-
+    single-process context and None: the trainer picks its device as it always does."""
     rank, world, local = world_from_env()
+    if world == 1:
+        return DistContext(), None
+    import torch
+    import torch.distributed as dist
+
     want = device or "auto"
     cuda = (want == "auto" and torch.cuda.is_available()) or str(want).startswith("cuda")
     if str(want).startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(None, "--device", f"{want} requested but CUDA is not available")
-    if world == 1:
-        dev = torch.device("cuda" if cuda and want == "auto" else ("cpu" if want == "auto" else want))
-        return DistContext(), dev
-    import torch.distributed as dist
 
     os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
     backend = "nccl" if cuda else "gloo"
@@ -250,3 +252,63 @@ def wrap_model(model, ctx: DistContext, device):
 def unwrap(model):
     """The module inside a DDP wrapper (or ``model``)."""
     return getattr(model, "module", model)
+
+
+def sweep_seeds(seeds, workers) -> list[int]:
+    """A sweep's seeds (``N``: 0..N-1, or a list) after checking them and its ``workers`` count
+    (one-line errors naming ``--seeds`` / ``--workers``)."""
+    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    if not seeds:
+        raise ConfigError(None, "--seeds", "expected at least one seed")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(None, "--workers", f"expected a positive integer, got {workers!r}")
+    return seeds
+
+
+def spread_devices(n: int, device: str | None = "auto") -> list[str]:
+    """The device of each of ``n`` parallel jobs: CUDA GPUs round-robin when ``device`` is
+    auto/cuda (or None) and GPUs exist, else ``device`` itself (``auto``: cpu)."""
+    want = device or "auto"
+    try:
+        import torch
+        n_gpu = torch.cuda.device_count() if want in ("auto", "cuda") else 0
+    except ImportError:
+        n_gpu = 0
+    if n_gpu:
+        return [f"cuda:{i % n_gpu}" for i in range(n)]
+    return [want if want != "auto" else "cpu"] * n
+
+
+def _spread_worker(args):
+    run, job, device = args
+    if device.startswith("cuda"):
+        import torch
+        torch.cuda.set_device(torch.device(device))
+    return run(job, device)
+
+
+def run_spread(run, jobs: list, *, workers: int = 1, device: str | None = "auto", on_done=None) -> list:
+    """``run(job, device)`` for every job; returns the results (in completion order).
+
+    ``workers == 1``: one after another in this process with ``device=None`` (the job's own
+    settings). Otherwise in ``workers`` spawned processes, each job on a device of
+    :func:`spread_devices` (one run per GPU at a time when there are as many workers as GPUs).
+    ``run`` must be a module-level function (it is pickled); ``on_done(result)`` runs in this
+    process after each job (e.g. to rewrite a results table)."""
+    out = []
+    if workers == 1:
+        for job in jobs:
+            out.append(run(job, None))
+            if on_done is not None:
+                on_done(out[-1])
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    devs = spread_devices(len(jobs), device)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        for f in as_completed([ex.submit(_spread_worker, (run, j, d)) for j, d in zip(jobs, devs)]):
+            out.append(f.result())
+            if on_done is not None:
+                on_done(out[-1])
+    return out

@@ -81,7 +81,7 @@ def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io.atomic import atomic_write_bytes
+    from .io.atomic import atomic_save_figure
     from .io.lidar_export import colorize, depth_to_png8, intensity_to_png8, label_colors
 
     palette = scene.layers.palette()
@@ -129,10 +129,8 @@ def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
         a.set_title("camera depth (m along the optical axis)", fontsize=9)
         a.axis("off")
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    try:
+        atomic_save_figure(path, fig)
+    finally:
+        plt.close(fig)
     return path

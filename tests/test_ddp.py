@@ -35,6 +35,23 @@ def test_context_shards_and_env(monkeypatch):
         world_from_env()
 
 
+def _spawn_two(target, n_results: int, timeout: float) -> list:
+    """Run ``target(rank, 2, port, queue)`` in 2 spawned processes; the first ``n_results`` items
+    they put on the queue."""
+    import torch.multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    port = _free_port()
+    ps = [ctx.Process(target=target, args=(r, 2, port, q)) for r in range(2)]
+    for p in ps:
+        p.start()
+    got = [q.get(timeout=timeout) for _ in range(n_results)]
+    for p in ps:
+        p.join(60)
+    return got
+
+
 def _syncbn_worker(rank, world, port, q):
     import torch.distributed as dist
 
@@ -59,17 +76,7 @@ def _syncbn_worker(rank, world, port, q):
 
 
 def test_cpu_sync_batchnorm_equals_batchnorm_on_the_global_batch():
-    import torch.multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    port = _free_port()
-    ps = [ctx.Process(target=_syncbn_worker, args=(r, 2, port, q)) for r in range(2)]
-    for p in ps:
-        p.start()
-    res = dict((r[0], r[1:]) for r in (q.get(timeout=120) for _ in ps))
-    for p in ps:
-        p.join(60)
+    res = dict((r[0], r[1:]) for r in _spawn_two(_syncbn_worker, 2, timeout=120))
     # reference: one BatchNorm over all 8 samples, the same weights and upstream gradient
     x = torch.randn(8, 3, 5, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64).requires_grad_(True)
     bn = torch.nn.BatchNorm2d(3).double()
@@ -89,8 +96,9 @@ def test_cpu_sync_batchnorm_equals_batchnorm_on_the_global_batch():
 
 def _torchrun(args, tmp_path, n=2, timeout=300):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(n), "--master_port",
-           str(_free_port()), "-m", "sim.cli", *args]
+    # --standalone: torchrun picks a free rendezvous port itself (no window for another process to take it)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(n),
+           "-m", "sim.cli", *args]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return r
@@ -184,20 +192,10 @@ def _seg_batch():
 def test_segmentation_ddp_gradient_equals_one_process_float64():
     """DDP + sync BN + the sharded pixel loss: the gradient of one process on the whole batch
     (float64: in float32 a from-scratch MobileNetV2's gradient is itself only good to ~1 %)."""
-    import torch.multiprocessing as mp
-
     from segmentation.model import build_model
     from segmentation.train import pixel_loss
 
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    port = _free_port()
-    ps = [ctx.Process(target=_seg_grad_worker, args=(r, 2, port, q)) for r in range(2)]
-    for p in ps:
-        p.start()
-    got = q.get(timeout=180)
-    for p in ps:
-        p.join(60)
+    got = _spawn_two(_seg_grad_worker, 1, timeout=180)[0]
     x, y = _seg_batch()
     m = build_model("mobilenet_v2", 2, seed=0, log=lambda s: None, dropout=0.0).double().train()
     pixel_loss(m(x), y).backward()

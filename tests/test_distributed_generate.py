@@ -9,20 +9,17 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_dataset import RIG as DATASET_RIG  # noqa: E402
 from test_dataset import make_town, tree_bytes  # noqa: E402
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (the optional 'distributed' extra)")
 
+# test_dataset's noisy 16-beam LiDAR, with a 160 x 120 camera
 RIG = {"name": "dist-rig", "vehicle": {"max_speed_mps": 8.0},
-       "sensors": [
-           {"name": "lidar", "spec": {"name": "l16", "beams": {"min_deg": -15, "max_deg": 15, "count": 16},
-                                      "columns": 256, "min_range": 0.3, "max_range": 80,
-                                      "noise": {"range_sigma_m": 0.02, "dropout_base": 0.05}},
-            "xyz": [0.0, 0.0, 1.8]},
-           {"name": "cam", "spec": {"name": "cam160", "width": 160, "height": 120, "fovy_deg": 60},
-            "xyz": [1.5, 0, 1.5]},
-       ]}
+       "sensors": [DATASET_RIG["sensors"][0],
+                   {"name": "cam", "spec": {"name": "cam160", "width": 160, "height": 120, "fovy_deg": 60},
+                    "xyz": [1.5, 0, 1.5]}]}
 DRIVE = dict(frames=8, seed=5, capture={"mode": "distance", "interval": 4.0}, progress=False, backend="embree",
              batch=2)
 RULES = {"region": {"x": [-30, 30], "y": [-30, 30]}, "height_min": 1.0, "height_max": 2.5, "clearance_min": 1.0,

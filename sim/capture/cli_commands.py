@@ -152,13 +152,9 @@ def cmd_import_real(args) -> int:
 # preview
 # ---------------------------------------------------------------------------------------------
 def _save_fig(fig, path: Path) -> None:
-    import io
+    from ..io.atomic import atomic_save_figure
 
-    from ..io.atomic import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=fig.dpi, metadata={"Software": None})
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(path, fig)
 
 
 def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int = 12) -> tuple[Path, Path]:

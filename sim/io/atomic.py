@@ -107,6 +107,29 @@ def json_bytes(obj: Any, indent: int = 2) -> bytes:
     return (_json_lines(obj, indent, 0) + "\n").encode("utf-8")
 
 
+def csv_bytes(rows: list[dict], columns: list[str] | None = None) -> bytes:
+    """CSV of ``rows`` (dicts) with a header; ``columns`` None: every key in first-seen order.
+    Keys not in ``columns`` are left out; ``\n`` line ends."""
+    import csv
+
+    if columns is None:
+        columns = []
+        for r in rows:
+            columns += [k for k in r if k not in columns]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue().encode()
+
+
+def figure_png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG at its own dpi, without the (version-dependent) Software tag."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=fig.dpi, metadata={"Software": None})
+    return buf.getvalue()
+
+
 def png_bytes(array: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL) -> bytes:
     """PNG content of an image array; no metadata chunks (no time, no dpi, no text).
 
@@ -189,6 +212,17 @@ def atomic_save_npy(path: str | os.PathLike, array: np.ndarray, *, fsync: bool =
 def atomic_write_json(path: str | os.PathLike, obj: Any, *, indent: int = 2, fsync: bool = False) -> Path:
     """Write ``obj`` as deterministic JSON (see :func:`json_bytes`)."""
     return atomic_write_bytes(path, json_bytes(obj, indent), fsync=fsync)
+
+
+def atomic_write_csv(path: str | os.PathLike, rows: list[dict], columns: list[str] | None = None, *,
+                     fsync: bool = False) -> Path:
+    """Write ``rows`` as CSV (see :func:`csv_bytes`)."""
+    return atomic_write_bytes(path, csv_bytes(rows, columns), fsync=fsync)
+
+
+def atomic_save_figure(path: str | os.PathLike, fig, *, fsync: bool = False) -> Path:
+    """Save a matplotlib figure as PNG (see :func:`figure_png_bytes`)."""
+    return atomic_write_bytes(path, figure_png_bytes(fig), fsync=fsync)
 
 
 def atomic_save_png(path: str | os.PathLike, array: np.ndarray, *, fsync: bool = False,

@@ -48,7 +48,7 @@ from ..errors import ConfigError
 from .atomic import atomic_write_bytes, json_bytes
 
 __all__ = ["REAL", "SIM", "Item", "MixSpec", "Selection", "select", "domain_order", "mixed_batches",
-           "sim_count_for_share", "sim_count_for_per_real", "holdout_test"]
+           "sim_count_for_share", "sim_count_for_per_real", "sim_in_prefix", "holdout_test"]
 
 REAL = "real"
 SIM = "sim"
@@ -82,6 +82,13 @@ def sim_count_for_share(n_real: int, share: float) -> int:
     hi = lo + 1
     err = lambda n: abs(n / (n_real + n) - share) if n_real + n else abs(share)  # noqa: E731
     return hi if err(hi) < err(lo) - 1e-12 else lo
+
+
+def sim_in_prefix(k: int, share: float) -> int:
+    """Sim items among the first ``k`` of a stream that keeps ``share`` (cumulative rounding:
+    every prefix is within one item of the share; :func:`mixed_batches`, the place-recognition
+    sampler's anchors)."""
+    return _round(k * share)
 
 
 def sim_count_for_per_real(n_real: int, per_real: float) -> int:
@@ -318,7 +325,7 @@ def mixed_batches(items: Sequence[Item], batch_size: int, *, seed: int, epoch: i
     share = len(sim_idx) / n if n else 0.0
     stream, si, ri = [], 0, 0
     for k in range(1, n + 1):
-        if si < _round(k * share):
+        if si < sim_in_prefix(k, share):
             stream.append(sim_idx[si])
             si += 1
         else:

@@ -17,17 +17,10 @@ import argparse
 import hashlib
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def worker(a) -> None:
@@ -40,6 +33,7 @@ def worker(a) -> None:
     from sim.ddp import init_distributed
 
     ctx, dev = init_distributed(a.device)
+    dev = dev or torch.device(a.device)
     rng = np.random.default_rng(0)
     n = 600
     pos = np.c_[np.cumsum(rng.uniform(0.5, 1.5, n)), np.zeros(n), np.zeros(n)]
@@ -98,8 +92,8 @@ def main(argv=None) -> int:
             env = {**os.environ, "NCCL_NVLS_ENABLE": "0", "PYTHONUNBUFFERED": "1"}
             if not cuda:
                 env["OMP_NUM_THREADS"] = str(max(1, cores // k))
-            cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(k), "--master_port",
-                   str(_free_port()), __file__, "--worker", "--out", d, "--device", "cuda" if cuda else "cpu",
+            cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(k),
+                   __file__, "--worker", "--out", d, "--device", "cuda" if cuda else "cpu",
                    "--backbone", a.backbone, "--P", str(a.P), "--K", str(a.K), "--height", str(a.height),
                    "--width", str(a.width), "--steps", str(a.steps)]
             r = subprocess.run(cmd, capture_output=True, text=True, env=env)
