@@ -14,7 +14,6 @@ writes the log, checkpoints and ``model.pt``.
 """
 from __future__ import annotations
 
-import csv
 import logging
 import os
 import time
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from sim.errors import ConfigError
+from sim.io.atomic import atomic_write_csv
 
 from .augment import Augment
 from .config import Config, config_from_dict
@@ -238,10 +238,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
                     row[f"{q}_r@1_{t:g}m"] = round(float(e["recall"][a, 0]), 4)
             model.train()
         history.append(row)
-        with open(out / "log.csv", "w", newline="", encoding="utf-8") as f:
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(history)
+        atomic_write_csv(out / "log.csv", history, fields)
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
                       "sampler": sampler.state_dict(), "augment_rng": aug.g.get_state(),
                       "cache": cache.state_dict() if cache is not None else None, "epoch": epoch + 1, "step": step,
