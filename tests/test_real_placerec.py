@@ -483,6 +483,12 @@ def test_oxford_bad_inputs(oxford, tmp_path):
     write_ins(ins, [lines[0], lines[2], lines[1]] + lines[3:])
     with pytest.raises(ConfigError, match=r"ins.csv: field 'row 3': timestamp .* does not increase"):
         read_oxford_ins(ins)
+    zone = OXFORD_INS_COLUMNS.index("utm_zone")
+    crossed = lines[:5] + [",".join(c if i != zone else "31U" for i, c in enumerate(r.split(","))) for r in lines[5:]]
+    write_ins(ins, crossed)
+    with pytest.raises(ConfigError, match=r"ins.csv: field 'row 6': column 'utm_zone': '31U' after '30U'"):
+        read_oxford_ins(ins)
+    write_ins(ins)
     with pytest.raises(ConfigError, match=r"gone.csv: file not found"):
         read_oxford_velodyne(vdir, tmp_path / "gone.csv")
     with pytest.raises(ConfigError, match=r"extrinsics.*expected a rigid 4x4"):

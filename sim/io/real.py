@@ -630,7 +630,8 @@ def _xyzrpy_matrix(v) -> np.ndarray:
 def read_oxford_ins(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An Oxford ``gps/ins.csv`` -> (timestamps (M,) int64 microseconds, (M, 3) northing, easting,
     down (m, UTM, NED), (M, 3) roll, pitch, yaw (rad)). Columns are found by name in the header
-    (:data:`OXFORD_INS_COLUMNS`); timestamps must increase."""
+    (:data:`OXFORD_INS_COLUMNS`); timestamps must increase and, where there is a ``utm_zone`` column,
+    every row must be in one zone."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(str(p), None, "file not found (expected the Oxford gps/ins.csv)")
@@ -662,6 +663,13 @@ def read_oxford_ins(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np
                 raise ConfigError(str(p), f"row {n + 2}", f"column '{k}': expected {what}, got {s!r}") from None
         if n and t[n] <= t[n - 1]:
             raise ConfigError(str(p), f"row {n + 2}", f"timestamp {t[n]} does not increase (previous row {t[n - 1]})")
+    if "utm_zone" in col:  # northing/easting restart at a zone boundary: one traversal, one zone
+        zones = [r[col["utm_zone"]].strip() if col["utm_zone"] < len(r) else "" for r in rows[1:]]
+        first = next((z for z in zones if z), "")
+        for n, z in enumerate(zones):
+            if z and z != first:
+                raise ConfigError(str(p), f"row {n + 2}", f"column 'utm_zone': {z!r} after {first!r}; northing/easting "
+                                  "are not continuous across UTM zones (split the traversal at the boundary)")
     return t, v[:, :3], v[:, 3:]
 
 
