@@ -10,7 +10,7 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
 python3 -c "import torch, timm, segmentation_models_pytorch as smp; print('torch', torch.__version__, 'timm', timm.__version__, 'smp', smp.__version__)"
 mkdir -p /root/keep
 timeout ${SWEEP_S:-300} python3 -m sim.cli sweep-mix --config tests/benchmarks/seg_sweep_gpu.yaml --real .segdata/real_standin_park --sim .segdata/sim_town \
-  --real-counts 50 --sim-counts ${SIM_COUNTS:-0,50,150} --seeds 3 --out /root/keep/sweep > "$OUT/sweep.log" 2>&1; tail -25 "$OUT/sweep.log"
+  --real-counts 50 --sim-counts ${SIM_COUNTS:-0,50,150} --seeds 3 ${STEPS:+--steps $STEPS} --out /root/keep/sweep > "$OUT/sweep.log" 2>&1; tail -25 "$OUT/sweep.log"
 cp /root/keep/sweep/results.csv /root/keep/sweep/results.png "$OUT/" 2>/dev/null
 echo "sweep done at $((SECONDS - t0)) s"
 timeout ${BENCH_S:-75} python3 tests/benchmarks/bench_seg.py --device cuda --size 512 --encoder resnet50 --batch 16 --workers 6 > "$OUT/bench_seg.log" 2>&1; tail -8 "$OUT/bench_seg.log"
