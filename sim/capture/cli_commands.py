@@ -151,12 +151,6 @@ def cmd_import_real(args) -> int:
 # ---------------------------------------------------------------------------------------------
 # preview
 # ---------------------------------------------------------------------------------------------
-def _save_fig(fig, path: Path) -> None:
-    from ..io.atomic import atomic_save_figure
-
-    atomic_save_figure(path, fig)
-
-
 def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int = 12) -> tuple[Path, Path]:
     """Write ``contact_sheet.png`` (sampled frames: camera RGB and segmentation, LiDAR depth and
     labels) and ``trajectory.png`` (rig positions, one colour per traversal; noisy ground truth
@@ -166,7 +160,7 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ..io.atomic import read_png
+    from ..io.atomic import atomic_save_figure, read_png
     from ..io.dataset import open as open_dataset
 
     ds = open_dataset(root)
@@ -207,7 +201,7 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
     fig.suptitle(f"{ds.root.name}: scene {ds.scene}, {n} frames ({len(pick)} shown)", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     sheet = out / "contact_sheet.png"
-    _save_fig(fig, sheet)
+    atomic_save_figure(sheet, fig)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 7), dpi=100)
@@ -236,7 +230,7 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
     ax.set_title(f"{ds.root.name}: rig positions by traversal (o = start, dashed = noisy ground truth)", fontsize=9)
     fig.tight_layout()
     traj = out / "trajectory.png"
-    _save_fig(fig, traj)
+    atomic_save_figure(traj, fig)
     plt.close(fig)
     return sheet, traj
 
