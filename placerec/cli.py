@@ -4,13 +4,14 @@
     simgen placerec eval --checkpoint OUT/model.pt --gallery DIR --query DIR [--query DIR2 ...]
     simgen placerec embed --checkpoint OUT/model.pt --data DIR --out emb.npy [--sequence NAME]
     simgen placerec sweep-mix --real DIR --sim DIR --sim-share 0,0.25,0.5,0.75 --seeds 3 [--config cfg.yaml]
-    simgen placerec demo-mix                 # the sweep on a stand-in real domain, CPU, minutes
+    simgen placerec demo-mix [--scenario dr-town] [--split val]   # the sweep on a stand-in real domain, CPU
 
 ``--gallery`` / ``--query`` take a dataset folder, optionally ``DIR:SEQUENCE`` to pick one
 traversal of it (e.g. ``out/town:gallery``). Errors are :class:`sim.errors.ConfigError` lines.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 from pathlib import Path
 
@@ -37,17 +38,38 @@ def cmd_train(a):
 
     _log()
     cfg = load_config(a.config)
+    from sim.devices import check_device
+
+    check_device(a.device, "--device")
     if a.weights:
         cfg.model.weights = a.weights
     if a.epochs:
         cfg.train.epochs = a.epochs
-    s = train(a.data, cfg, a.out, device=a.device, progress=not a.quiet, eval_figures=True)
+    from sim.ddp import world_from_env
+    from sim.io.outdir import run_folder
+
+    rank0 = world_from_env()[0] == 0
+    with run_folder(a.out, "placerec train", own=_own_run, overwrite=a.overwrite, lock=rank0) as where:
+        s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True)
     if s.get("rank", 0) != 0:  # torchrun: rank 0 reports
         return 0
     if "table" in s:
         print(s["table"])
     print(f"model: {Path(a.out) / 'model.pt'}")
     return 0
+
+
+def _own_run(p: Path) -> bool:
+    """A placerec run folder (resumable): a checkpoint or the final model is there."""
+    return (p / "checkpoint_last.pt").is_file() or (p / "model.pt").is_file()
+
+
+def _own_eval(p: Path) -> bool:
+    return (p / "recall.csv").is_file() or (p / "gallery_embeddings.npy").is_file()
+
+
+def _own_sweep(p: Path) -> bool:
+    return (p / "sweep.json").is_file()
 
 
 def _load(spec, cfg, progress):
@@ -62,7 +84,11 @@ def cmd_eval(a):
     from .evaluate import evaluate_sets, recall_table
     from .train import load_model, pick_device
 
+    from sim.io.outdir import check_out, run_folder
+
     _log()
+    if a.out is not None:
+        check_out(a.out, command="placerec eval", own=_own_eval, overwrite=a.overwrite)
     dev = pick_device(a.device)
     model, cfg = load_model(a.checkpoint, dev)
     thr = [float(t) for t in a.thresholds.split(",")] if a.thresholds else cfg.test_thresholds()
@@ -72,9 +98,11 @@ def cmd_eval(a):
     for q in a.query:
         d, s = parse_set(q)
         qs[s or Path(d).name] = _load(q, cfg, not a.quiet)
-    res = evaluate_sets(model, gal, qs, ns=ns, thresholds=thr, device=dev, approximate=a.approximate,
-                        out=a.out, figures=a.out is not None, progress=not a.quiet,
-                        min_gap_s=a.min_gap_s, loop_radius=a.loop_radius)
+    with (run_folder(a.out, "placerec eval", own=_own_eval, overwrite=a.overwrite) if a.out is not None
+          else contextlib.nullcontext()) as where:
+        res = evaluate_sets(model, gal, qs, ns=ns, thresholds=thr, device=dev, approximate=a.approximate,
+                            out=where, figures=a.out is not None, progress=not a.quiet,
+                            min_gap_s=a.min_gap_s, loop_radius=a.loop_radius)
     for b, n in enumerate(ns):
         rows = [(q, Path(a.checkpoint).parent.name or "model", e["recall"][:, b]) for q, e in res["queries"].items()]
         print(recall_table(rows, thr, n))
@@ -91,14 +119,22 @@ def cmd_embed(a):
     from .evaluate import embed
     from .train import load_model, pick_device
 
+    from sim.io.atomic import atomic_save_npy
+    from sim.io.outdir import check_out, claimed
+
+    out = Path(a.out)
+    if out.suffix != ".npy":
+        out = out.with_name(out.name + ".npy")  # as np.save names it
+    pos = out.with_name(out.stem + "_positions.npy")
+    for p in (out, pos):
+        check_out(p, command="placerec embed", kind="file", overwrite=a.overwrite)
     dev = pick_device(a.device)
     model, cfg = load_model(a.checkpoint, dev)
     ps = _load(a.data if a.sequence is None else f"{a.data}:{a.sequence}", cfg, not a.quiet)
     e = embed(model, ps, device=dev, progress=not a.quiet)
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.save(out, e)
-    np.save(out.with_name(out.stem + "_positions.npy"), ps.positions)
+    with claimed(out, "placerec embed", kind="file", overwrite=a.overwrite):
+        atomic_save_npy(out, e)
+        atomic_save_npy(pos, ps.positions)
     print(f"{out}: {e.shape[0]} x {e.shape[1]} embeddings")
     return 0
 
@@ -115,9 +151,12 @@ def cmd_sweep_mix(a):
         from sim.errors import ConfigError
         raise ConfigError(None, "--total", "give --real-count or --total, not both")
     sims = [s.strip() for s in a.sim_sequences.split(",") if s.strip()] if a.sim_sequences else None
-    rows = run_sweep(a.real, a.sim, cfg, a.out, parse_shares(a.sim_share), a.seeds, real=a.real_count,
-                     total=a.total, sim_sequences=sims, eval_dir=a.real_eval, device=a.device, workers=a.workers,
-                     progress=not a.quiet)
+    from sim.io.outdir import run_folder
+
+    with run_folder(a.out, "placerec sweep-mix", own=_own_sweep, overwrite=a.overwrite) as where:
+        rows = run_sweep(a.real, a.sim, cfg, where, parse_shares(a.sim_share), a.seeds, real=a.real_count,
+                         total=a.total, sim_sequences=sims, eval_dir=a.real_eval, device=a.device,
+                         workers=a.workers, progress=not a.quiet)
     print(summary_table(rows, cfg.test_thresholds()))
     return 0
 
@@ -128,7 +167,8 @@ def cmd_demo_mix(a):
 
     _log()
     out = run_demo_mix(a.out, shares=parse_shares(a.sim_share), seeds=a.seeds, columns=a.columns, frames=a.frames,
-                       epochs=a.epochs, steps=a.steps, device=a.device, progress=not a.quiet)
+                       epochs=a.epochs, steps=a.steps, device=a.device, progress=not a.quiet, split=a.split,
+                       scenario=a.scenario)
     print(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")
     return 0
 
@@ -145,6 +185,7 @@ def register(sub) -> None:
     q.add_argument("--weights", default=None, help="local pretrained backbone weights (nothing is downloaded)")
     q.add_argument("--epochs", type=int, default=None, help="override train.epochs")
     q.add_argument("--quiet", action="store_true")
+    q.add_argument("--overwrite", action="store_true", help="replace what is at --out (atomically, when done)")
     q.set_defaults(fn=cmd_train)
     q = ps.add_parser("eval", help="recall@N table and loop-closure metrics of a trained model")
     q.add_argument("--checkpoint", required=True)
@@ -158,6 +199,7 @@ def register(sub) -> None:
     q.add_argument("--out", default=None, help="write embeddings (.npy), recall.csv and figures here")
     q.add_argument("--device", default="auto")
     q.add_argument("--quiet", action="store_true")
+    q.add_argument("--overwrite", action="store_true", help="replace what is at --out (atomically, when done)")
     q.set_defaults(fn=cmd_eval)
     q = ps.add_parser("embed", help="export embeddings of a dataset (.npy)")
     q.add_argument("--checkpoint", required=True)
@@ -166,13 +208,15 @@ def register(sub) -> None:
     q.add_argument("--out", required=True, help="output .npy")
     q.add_argument("--device", default="auto")
     q.add_argument("--quiet", action="store_true")
+    q.add_argument("--overwrite", action="store_true", help="replace what is at --out (atomically, when done)")
     q.set_defaults(fn=cmd_embed)
     q = ps.add_parser("sweep-mix", help="sim:real mix sweep: recall@1 on real queries against the sim share")
     q.add_argument("--real", required=True, help="real traversal dataset (train + gallery + query sequences)")
     q.add_argument("--sim", required=True, help="simulated traversal dataset (all sequences are the sim pool)")
     q.add_argument("--real-eval", default=None, help="another real dataset holding the gallery and queries "
                    "(e.g. import-real --split-revisit); then --real gives only the training traversals")
-    q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1)")
+    q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1] "
+                   "(1 = sim only, still scored on the real queries)")
     q.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (selection, initialisation, batches)")
     q.add_argument("--real-count", type=int, default=None, help="real training frames (default: all; sim is added)")
     q.add_argument("--total", type=int, default=None, help="fixed total instead: sim replaces real")
@@ -183,10 +227,15 @@ def register(sub) -> None:
     q.add_argument("--workers", type=int, default=1, help="parallel processes (GPUs round-robin)")
     q.add_argument("--device", default="auto")
     q.add_argument("--quiet", action="store_true")
+    q.add_argument("--overwrite", action="store_true", help="replace what is at --out (atomically, when done)")
     q.set_defaults(fn=cmd_sweep_mix)
     q = ps.add_parser("demo-mix", help="the mix sweep end to end on a stand-in real domain (CPU, minutes)")
     q.add_argument("--out", default="out/demo-placerec-mix")
-    q.add_argument("--sim-share", default="0,0.25,0.5,0.75")
+    q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1] (1 = sim only)")
+    q.add_argument("--split", default="test", choices=["test", "val"],
+                   help="score on the test query q1 (once, at the end) or the validation queries v1, v2 (every epoch)")
+    q.add_argument("--scenario", default=None, help="randomize the sim traversals with this scenario "
+                   "(a file or a built-in name such as dr-town); default: neutral sim")
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--columns", type=int, default=512, help="OS1-64 columns")
     q.add_argument("--frames", type=int, default=60, help="frames per traversal (every 2 m)")

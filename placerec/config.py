@@ -17,6 +17,8 @@ Example (every section and field optional; these are the defaults)::
     model: {backbone: resnet50, pool: gem, gem_p: 3.0, gem_learnable: true, gem_per_channel: false,
             netvlad_clusters: 64, whitening: none, whitening_dim: null, weights: null, tiny_width: 8}
     loss: {name: triplet, margin: 0.1}      # contrastive | triplet | hermans | hermans_lg | lifted
+    # loss.cross_domain_negatives: false  (sim:real mixing: true makes every real-sim pair a
+    #   negative; harmful when the domains share a layout, see placerec.mining)
     batch: {P: 8, K: 4, hard_negatives: 0, refresh_every: 100}
     augment: {roll: true, flip180: false, erase: false, crop: false, hflip: false}
     train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
@@ -33,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sim.errors import ConfigError
+from sim.schema import Bool, Int, Num, Str, check
 
 __all__ = ["DataConfig", "ModelConfig", "LossConfig", "BatchConfig", "AugmentConfig", "TrainConfig",
            "EvalConfig", "Config", "load_config", "config_from_dict", "DEFAULT_THRESHOLDS"]
@@ -99,6 +102,10 @@ class ModelConfig:
         _choice(src, "model.pool", self.pool, POOLS)
         _choice(src, "model.whitening", self.whitening, ("none", "learned", "pca"))
         _pos(src, "model.gem_p", self.gem_p)
+        for n in ("netvlad_clusters", "tiny_width", "whitening_dim"):
+            v = getattr(self, n)
+            if v is not None and v < 1:
+                raise ConfigError(src, f"model.{n}", f"expected an integer >= 1, got {v!r}")
         if self.weights is not None and src and not os.path.isabs(self.weights):
             self.weights = str(Path(src).parent / self.weights)
 
@@ -107,6 +114,7 @@ class ModelConfig:
 class LossConfig:
     name: str = "triplet"
     margin: float = 0.1
+    cross_domain_negatives: bool = False
 
     def check(self, src):
         from .losses import LOSSES
@@ -160,6 +168,10 @@ class TrainConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(src, f"train.{n}", f"expected an integer >= 1, got {v!r}")
         _pos(src, "train.lr", self.lr)
+        if self.weight_decay < 0:
+            raise ConfigError(src, "train.weight_decay", f"expected a finite number >= 0, got {self.weight_decay!r}")
+        if not isinstance(self.eval_every, int) or self.eval_every < 0:
+            raise ConfigError(src, "train.eval_every", f"expected an integer >= 0, got {self.eval_every!r}")
 
 
 @dataclass
@@ -171,6 +183,9 @@ class EvalConfig:
     def check(self, src):
         if not self.recall_n or any(not isinstance(n, int) or n < 1 for n in self.recall_n):
             raise ConfigError(src, "eval.recall_n", f"expected a list of integers >= 1, got {self.recall_n!r}")
+        for k, t in enumerate(self.thresholds_m or []):
+            if t <= 0:
+                raise ConfigError(src, f"eval.thresholds_m[{k}]", f"expected a distance > 0 m, got {t!r}")
 
 
 @dataclass
@@ -217,22 +232,10 @@ def _typecheck(src, name, v, tp):
         if not isinstance(v, list):
             raise ConfigError(src, name, f"expected a list, got {v!r}")
         return [_typecheck(src, f"{name}[{i}]", x, args[0]) for i, x in enumerate(v)]
-    if tp is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(src, name, f"expected a number, got {v!r}")
-        return float(v)
-    if tp is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(src, name, f"expected an integer, got {v!r}")
-        return v
-    if tp is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(src, name, f"expected true or false, got {v!r}")
-        return v
-    if tp is str:
-        if not isinstance(v, str):
-            raise ConfigError(src, name, f"expected a string, got {v!r}")
-        return v
+    spec = {float: Num(), int: Int(), bool: Bool(), str: Str()}.get(tp)
+    if spec is not None:  # the one validator (sim.schema): types, finiteness
+        check(v, spec, src, name)
+        return float(v) if tp is float else v
     return v
 
 
@@ -271,9 +274,6 @@ def load_config(path: str | os.PathLike | None) -> Config:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(str(p), None, "config file not found")
-    import yaml
-    try:
-        d = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise ConfigError(str(p), None, f"invalid YAML ({str(e).splitlines()[0]})") from None
-    return config_from_dict(d, str(p))
+    from sim.yamlio import read_yaml
+
+    return config_from_dict(read_yaml(p), str(p))

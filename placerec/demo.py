@@ -3,16 +3,24 @@
 The "real" domain is a STAND-IN, labelled as such in the log and the plot: the town built with
 another seed (other object placement and looks) scanned by an OS1-64 with the preset's
 realistic noise model (``scenes/rigs/os1-64-standin-real.yaml``), traversals ``train``,
-``gallery`` and ``q1`` (changed conditions). The "sim" domain is the town of seed 0 scanned by a
-noise-free OS1-64 (``scenes/rigs/os1-64-clean.yaml``), traversals ``sim_a`` .. ``sim_d``. Both
-are generated (in a spawned process: this package never imports the ray caster) and read back
-through :func:`sim.dataset.open`. Then :func:`placerec.sweep.run_sweep` over the sim shares.
+``gallery``, ``q1`` (changed conditions: the test query) and ``v1``, ``v2`` (changed conditions
+too: the validation queries, for choosing epochs and randomizer ranges; ``split="val"``). The
+validation traversals come after the others, so ``train``, ``gallery`` and ``q1`` are the bytes
+they were before they existed (traversal seeds go by index). The "sim" domain is the town of
+seed 0 scanned by a noise-free OS1-64 (``scenes/rigs/os1-64-clean.yaml``), traversals
+``sim_a`` .. ``sim_d``; with ``scenario`` (a scenario file or a built-in name such as
+``dr-town``) its traversals are randomized by that scenario (``simgen generate-placerec
+--scenario``). Both are generated (in a spawned process: this package never imports the ray
+caster) and read back through :func:`sim.dataset.open`. Then :func:`placerec.sweep.run_sweep`
+over the sim shares (1 = sim only), scored on the real gallery and the split's queries.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), not real data"
+REAL_TRAVERSALS = ("train", "gallery", "q1", "v1", "v2")
+QUERIES = {"test": ["q1"], "val": ["v1", "v2"]}
 
 
 def _rig(noise: bool, columns: int) -> dict:
@@ -28,22 +36,32 @@ def _rig(noise: bool, columns: int) -> dict:
     return d
 
 
+def sim_dir_name(scenario: str | None) -> str:
+    """``sim`` (neutral) or ``sim_<scenario name>`` (one folder per scenario)."""
+    if scenario is None:
+        return "sim"
+    return "sim_" + "".join(c if c.isalnum() or c in "-_" else "_" for c in Path(str(scenario)).stem)
+
+
 def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = 2.0,
-                     seed: int = 0, backend: str = "auto", progress: bool = True) -> tuple[Path, Path]:
-    """Generate (or resume) the stand-in real and the sim place-recognition datasets."""
+                     seed: int = 0, backend: str = "auto", progress: bool = True,
+                     scenario: str | None = None) -> tuple[Path, Path]:
+    """Generate (or resume) the stand-in real and the sim place-recognition datasets
+    (``out/real_standin_val``, ``out/`` :func:`sim_dir_name`)."""
     from sim.capture.rig import rig_from_dict
     from sim.generate import generate_placerec
 
     out = Path(out)
     cap = {"mode": "distance", "interval": float(interval_m)}
-    real = generate_placerec("town", ["train", "gallery", "q1"], out / "real_standin",
+    real = generate_placerec("town", list(REAL_TRAVERSALS), out / "real_standin_val",
                              rig=rig_from_dict(_rig(True, columns)),
                              capture=cap, frames=frames, seed=seed + 11, scene_seed=seed + 1, backend=backend,
                              progress=progress)
-    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / "sim",
+    kw = {} if scenario is None else {"scenario": scenario}
+    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / sim_dir_name(scenario),
                             rig=rig_from_dict(_rig(False, columns)),
                             capture=cap, frames=frames, seed=seed + 22, scene_seed=seed, backend=backend,
-                            progress=progress)
+                            progress=progress, **kw)
     return Path(real), Path(sim)
 
 
@@ -69,33 +87,45 @@ def make_mix_domains_in_child(out: str | Path, **kw) -> tuple[Path, Path]:
     p.join()
     if p.exitcode != 0:
         raise SimgenError(f"placerec demo-mix: generating the demo datasets in {out} failed (exit code {p.exitcode})")
-    return Path(out) / "real_standin", Path(out) / "sim"
+    return Path(out) / "real_standin_val", Path(out) / sim_dir_name(kw.get("scenario"))
 
 
-def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny"):
+def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny", split: str = "test"):
+    """The demo's training config; ``split``: score on the test query (``q1``, evaluated once at
+    the end) or the validation queries (``v1``, ``v2``, evaluated every epoch: ``log.csv``)."""
+    from sim.errors import ConfigError
+
     from .config import config_from_dict
 
+    if split not in QUERIES:
+        raise ConfigError(None, "--split", f"expected one of {', '.join(QUERIES)}, got {split!r}")
     return config_from_dict({
-        "data": {"train": ["train"], "gallery": "gallery", "queries": ["q1"], "width": int(width)},
+        "data": {"train": ["train"], "gallery": "gallery", "queries": QUERIES[split], "width": int(width)},
         "model": {"backbone": backbone, "tiny_width": 8, "pool": "gem"},
         "loss": {"name": "triplet", "margin": 0.3},
         "batch": {"P": 8, "K": 3},
         "augment": {"roll": True},
-        "train": {"epochs": int(epochs), "steps_per_epoch": int(steps), "lr": 3e-3, "eval_every": int(epochs)},
+        "train": {"epochs": int(epochs), "steps_per_epoch": int(steps), "lr": 3e-3,
+                  "eval_every": 1 if split == "val" else int(epochs)},
         "eval": {"recall_n": [1, 5]}})
 
 
 def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25, 0.5, 0.75), seeds: int = 2,
                  columns: int = 512, frames: int | None = 60, epochs: int = 2, steps: int = 30, device=None,
-                 progress: bool = True, log=print) -> Path:
+                 progress: bool = True, log=print, split: str = "test", scenario: str | None = None) -> Path:
+    """Generate the domains and run the sweep in ``out/sweep[_<scenario>][_val]``; returns it."""
     from .sweep import run_sweep, summary_table
 
     out = Path(out)
     log(f"placerec demo-mix: {STAND_IN}")
-    real, sim = make_mix_domains_in_child(out / "data", columns=columns, frames=frames, progress=progress)
-    cfg = demo_config(width=min(256, columns), epochs=epochs, steps=steps)
+    cfg = demo_config(width=min(256, columns), epochs=epochs, steps=steps, split=split)
+    kw = {} if scenario is None else {"scenario": scenario}
+    real, sim = make_mix_domains_in_child(out / "data", columns=columns, frames=frames, progress=progress, **kw)
+    name = "sweep" + ("" if scenario is None else sim_dir_name(scenario)[3:]) + ("_val" if split == "val" else "")
     # a fixed real amount (the train traversal, all of it), sim added to reach each share
-    rows = run_sweep(real, sim, cfg, out / "sweep", shares, seeds, device=device, progress=progress, log=log,
-                     title="recall@1 vs sim share (mean and min-max over seeds)\n" + STAND_IN)
+    what = "neutral sim" if scenario is None else f"sim randomized by {scenario}"
+    rows = run_sweep(real, sim, cfg, out / name, shares, seeds, device=device, progress=progress, log=log,
+                     title=f"recall@1 on the {split} queries vs sim share ({what}; mean and min-max over seeds)\n"
+                     + STAND_IN)
     log(summary_table(rows, cfg.test_thresholds()))
-    return out / "sweep"
+    return out / name

@@ -23,6 +23,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sim.io.atomic import atomic_save_figure, atomic_save_npy, atomic_write_bytes
+
 __all__ = ["embed", "search", "recall_at_n", "recall_table", "loop_zones", "loop_closure_metrics",
            "route_split", "plot_distance_along_route", "plot_pr", "plot_top5_map", "evaluate_sets"]
 
@@ -164,7 +166,8 @@ def plot_distance_along_route(path, top1_dist, in_loop, route_m=None, title="") 
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.set_dpi(120)
+    atomic_save_figure(path, fig)
     plt.close(fig)
     return Path(path)
 
@@ -179,7 +182,8 @@ def plot_pr(path, m: dict, title="") -> Path:
     ax.set_ylim(0, 1.02)
     ax.set_title(f"{title} AP {m['ap']:.3f}, F1max {m['f1max']:.3f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.set_dpi(120)
+    atomic_save_figure(path, fig)
     plt.close(fig)
     return Path(path)
 
@@ -201,7 +205,8 @@ def plot_top5_map(path, gallery_pos, query_pos, D, I, queries: Sequence[int], ti
         ax.set_title(f"query {q}", fontsize=9)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.set_dpi(110)
+    atomic_save_figure(path, fig)
     plt.close(fig)
     return Path(path)
 
@@ -215,8 +220,8 @@ def evaluate_sets(model, gallery, queries: dict, *, ns=(1, 5, 10), thresholds=(2
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        np.save(out / "gallery_embeddings.npy", g)
-        np.save(out / "gallery_positions.npy", gallery.positions)
+        atomic_save_npy(out / "gallery_embeddings.npy", g)
+        atomic_save_npy(out / "gallery_positions.npy", gallery.positions)
     for name, qs in queries.items():
         q = embed(model, qs, batch_size, device, progress)
         D, I = search(g, q, max(max(ns), 5), approximate)
@@ -228,8 +233,8 @@ def evaluate_sets(model, gallery, queries: dict, *, ns=(1, 5, 10), thresholds=(2
         entry["loop"] = loop_closure_metrics(D[:, 0], correct, in_loop)
         res["queries"][name] = entry
         if out is not None:
-            np.save(out / f"{name}_embeddings.npy", q)
-            np.save(out / f"{name}_positions.npy", qs.positions)
+            atomic_save_npy(out / f"{name}_embeddings.npy", q)
+            atomic_save_npy(out / f"{name}_positions.npy", qs.positions)
             if figures:
                 pick = np.linspace(0, len(qs) - 1, min(3, len(qs))).round().astype(int)
                 plot_top5_map(out / f"{name}_top5.png", gallery.positions, qs.positions, D, I, pick, f"{label}: {name}")
@@ -237,9 +242,9 @@ def evaluate_sets(model, gallery, queries: dict, *, ns=(1, 5, 10), thresholds=(2
                 plot_distance_along_route(out / f"{name}_top1_distance.png", D[:, 0], in_loop, seg, f"{label}: {name}")
                 plot_pr(out / f"{name}_loop_pr.png", entry["loop"], name)
     if out is not None:
-        with open(out / "recall.csv", "w", encoding="utf-8") as f:
-            f.write("query,N," + ",".join(f"tau_{t:g}m" for t in thresholds) + "\n")
-            for name, e in res["queries"].items():
-                for b, n in enumerate(ns):
-                    f.write(f"{name},{n}," + ",".join(f"{e['recall'][a, b]:.4f}" for a in range(len(thresholds))) + "\n")
+        text = "query,N," + ",".join(f"tau_{t:g}m" for t in thresholds) + "\n"
+        for name, e in res["queries"].items():
+            for b, n in enumerate(ns):
+                text += f"{name},{n}," + ",".join(f"{e['recall'][a, b]:.4f}" for a in range(len(thresholds))) + "\n"
+        atomic_write_bytes(out / "recall.csv", text.encode("utf-8"))
     return res

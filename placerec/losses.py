@@ -2,7 +2,10 @@
 
 Each :class:`PlaceRecLoss` keeps distance, tuple miner and loss separate: ``loss(emb, positions)``
 builds the pose masks (:func:`placerec.mining.pose_masks`), mines tuples, and calls the PML loss
-with ``indices_tuple`` (no labels). Reduction: the mean over tuples (PML ``MeanReducer``).
+with ``indices_tuple`` (no labels). Reduction: the mean over tuples (PML ``MeanReducer``). With
+domain ids (sim:real mixing) no tuple pairs frames of two domains, unless
+``cross_domain_negatives`` (config ``loss.cross_domain_negatives``; harmful when the domains share
+a layout, see :mod:`placerec.mining`).
 
 - ``contrastive`` (thesis eq. 3.4, cnnimageretrieval): ``1/2 D^2`` for matching pairs,
   ``1/2 max(0, tau - D)^2`` for non-matching pairs (D Euclidean); the mean of each, summed.
@@ -37,13 +40,15 @@ class SquaredContrastiveLoss(losses.ContrastiveLoss):
 
 
 class PlaceRecLoss:
-    def __init__(self, name: str, margin: float, pos_threshold: float, neg_threshold: float | None = None):
+    def __init__(self, name: str, margin: float, pos_threshold: float, neg_threshold: float | None = None,
+                 cross_domain_negatives: bool = False):
         if name not in LOSSES:
             raise ValueError(f"unknown loss {name!r} (expected one of: {', '.join(LOSSES)})")
         self.name = name
         self.margin = float(margin)
         self.pos_threshold = float(pos_threshold)
         self.neg_threshold = float(pos_threshold if neg_threshold is None else neg_threshold)
+        self.cross_domain_negatives = bool(cross_domain_negatives)
         mean = reducers.MeanReducer()
         if name == "contrastive":
             self.distance = distances.LpDistance(p=2, power=1)
@@ -69,7 +74,8 @@ class PlaceRecLoss:
             self.miner = "all_pairs"
 
     def tuples(self, emb: torch.Tensor, positions: torch.Tensor, domains: torch.Tensor | None = None):
-        pos, neg = pose_masks(positions, self.pos_threshold, self.neg_threshold, domains)
+        pos, neg = pose_masks(positions, self.pos_threshold, self.neg_threshold, domains,
+                              cross_domain_negatives=self.cross_domain_negatives)
         pos, neg = pos.to(emb.device), neg.to(emb.device)
         if self.miner == "all_pairs":
             return all_pairs(pos, neg)
@@ -79,7 +85,7 @@ class PlaceRecLoss:
 
     def __call__(self, emb: torch.Tensor, positions: torch.Tensor, domains: torch.Tensor | None = None) -> torch.Tensor:
         """Loss of (B, D) embeddings with (B, 3) positions; ``domains`` (B,) ids keep positives
-        within one domain (:func:`~placerec.mining.pose_masks`)."""
+        and negatives within one domain (:func:`~placerec.mining.pose_masks`)."""
         t = self.tuples(emb, positions, domains)
         if len(t[0]) == 0:
             return emb.sum() * 0.0
@@ -96,4 +102,5 @@ class PlaceRecLoss:
 
 
 def make_loss(cfg_loss, pos_threshold: float, neg_threshold: float | None = None) -> PlaceRecLoss:
-    return PlaceRecLoss(cfg_loss.name, cfg_loss.margin, pos_threshold, neg_threshold)
+    return PlaceRecLoss(cfg_loss.name, cfg_loss.margin, pos_threshold, neg_threshold,
+                        cross_domain_negatives=getattr(cfg_loss, "cross_domain_negatives", False))

@@ -1,7 +1,15 @@
 """Index tuples from *metric pose distances* (not class labels), and hard-negative mining.
 
 In a batch with positions ``x`` (B, 3): ``pos[i, j] = |x_i - x_j| <= pos_threshold`` (i != j),
-``neg[i, j] = |x_i - x_j| > neg_threshold``. From these masks:
+``neg[i, j] = |x_i - x_j| > neg_threshold``. With domain ids (sim:real mixing, :mod:`placerec.mix`)
+both masks are restricted to pairs of the *same* domain: a real and a simulated frame are in
+different worlds, so their pose distance says nothing, and a cross-domain pair is neither a
+positive nor a negative (no loss term pairs a real with a sim frame). ``cross_domain_negatives``
+makes every cross-domain pair a negative instead (the rule before issue 15). That is harmful when
+the domains share a layout (the sim town is the real town's road network, or a digital twin):
+the loss then learns a real-vs-sim direction, pushes a real frame away from the sim frame of the
+same place, and changed-condition real queries collapse onto a few gallery frames (the demo's
+recall@1 at 5 m fell from 0.78 to 0.08 at a sim share of 0.5). From these masks:
 
 - :func:`all_pairs` -> pytorch-metric-learning pair tuples ``(a1, p, a2, n)`` (ordered pairs);
 - :func:`all_triplets` -> ``(a, p, n)`` for every anchor/positive/negative combination;
@@ -21,11 +29,13 @@ __all__ = ["pose_masks", "all_pairs", "all_triplets", "batch_hard_triplets", "Ha
 
 
 def pose_masks(positions: torch.Tensor, pos_threshold: float, neg_threshold: float | None = None,
-               domains: torch.Tensor | None = None):
+               domains: torch.Tensor | None = None, cross_domain_negatives: bool = False):
     """(pos, neg) boolean (B, B) masks from (B, D) positions (metres).
 
     ``domains`` (B,) integer ids (e.g. 0 real, 1 sim): positions of different domains are in
-    different worlds, so a cross-domain pair is never a positive and always a negative."""
+    different worlds, so a cross-domain pair is never a positive and, by default, never a
+    negative either (it enters no loss term). ``cross_domain_negatives=True``: every
+    cross-domain pair is a negative (harmful when the domains share a layout: module docstring)."""
     neg_threshold = pos_threshold if neg_threshold is None else neg_threshold
     x = torch.as_tensor(positions, dtype=torch.float64)
     d = torch.cdist(x, x)
@@ -36,7 +46,8 @@ def pose_masks(positions: torch.Tensor, pos_threshold: float, neg_threshold: flo
         if len(dm) != len(x):
             raise ValueError(f"{len(dm)} domain ids for {len(x)} positions")
         same = dm[:, None] == dm[None, :]
-        pos, neg = pos & same, neg | ~same
+        pos = pos & same
+        neg = neg | ~same if cross_domain_negatives else neg & same
     return pos, neg
 
 
@@ -89,12 +100,18 @@ class HardNegativeCache:
         self.desc = np.ascontiguousarray(desc, np.float32)
         self.refreshed_at = step
 
-    def hard_negatives(self, anchors, m: int) -> np.ndarray:
-        """(len(anchors), m) indices of each anchor's m nearest negatives in feature space."""
+    def hard_negatives(self, anchors, m: int, domains: np.ndarray | None = None) -> np.ndarray:
+        """(len(anchors), m) indices of each anchor's m nearest negatives in feature space.
+
+        ``domains`` (N,) ids of all frames: only frames of the anchor's own domain are picked
+        (positions of two domains are in different worlds; module docstring)."""
         a = np.asarray(anchors, np.int64)
         D = torch.cdist(torch.from_numpy(self.desc[a]), torch.from_numpy(self.desc)).numpy()
         for r, i in enumerate(a):
             D[r, self.nonneg[i]] = np.inf
+        if domains is not None:
+            dm = np.asarray(domains)
+            D[dm[a][:, None] != dm[None, :]] = np.inf
         idx = np.argsort(D, axis=1, kind="stable")[:, :m]
         return idx
 

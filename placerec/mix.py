@@ -10,11 +10,18 @@ contains every smaller one; changing the sim amount never changes which real fra
   gallery and queries only (``data.gallery``, ``data.queries``), which must be other traversals
   than the real training ones: the mix never draws from what it is scored on (checked).
 - Positives and negatives are mined within each domain's own poses: the two domains are
-  different worlds, so a real frame is never a positive of a simulated one, and a cross-domain
-  pair is always a negative (:func:`placerec.mining.pose_masks` with domain ids).
+  different worlds, so a real frame is never a positive of a simulated one, and by default a
+  cross-domain pair is not a negative either: no loss term pairs a real with a simulated frame
+  (:func:`placerec.mining.pose_masks` with domain ids; hard negatives from the descriptor cache
+  come from the anchor's own domain). The two domains meet only through the shared weights.
+  ``loss.cross_domain_negatives: true`` makes every real-sim pair a negative (the rule before
+  issue 15): harmful when the domains share a layout (the demo's sim town has the real town's
+  roads), where the model learns a real-vs-sim direction and changed-condition real queries
+  collapse onto a few gallery frames (recall@1 at 5 m 0.78 real-only, 0.08 at share 0.5).
 - Batches respect the ratio (:class:`MixedPKSampler`): P anchors per batch, the cumulative number
   of simulated anchors after b batches is ``round(b * P * share)``, each anchor with K - 1
-  positives of its own domain.
+  positives of its own domain. A share of 1 (sim only) is a selection with a total and no real
+  frame; evaluation is still on the real gallery and queries.
 
 :func:`train_mixed` trains one run (``selection.json`` etc. saved with it, so a result can be
 reproduced); :mod:`placerec.sweep` runs the share x seed grid.
@@ -129,8 +136,9 @@ class MixedPKSampler:
     Seeded numpy Generator, saved with checkpoints (``state_dict``)."""
 
     def __init__(self, positions: np.ndarray, domains: np.ndarray, threshold: float, P: int, K: int,
-                 seed: int = 0):
+                 seed: int = 0, cross_domain_negatives: bool = False):
         self.domains = np.asarray(domains, np.int64)
+        self.cross_domain_negatives = bool(cross_domain_negatives)
         self.pos: list[np.ndarray] = [np.zeros(0, np.int64)] * len(self.domains)
         self.anchors: dict[int, np.ndarray] = {}
         for d in np.unique(self.domains):
@@ -151,8 +159,9 @@ class MixedPKSampler:
         self.cache, self.m = None, 0
 
     def attach_cache(self, cache, m: int) -> None:
-        """Add ``m`` hard negatives per anchor from a :class:`~placerec.mining.HardNegativeCache`
-        (frames within its threshold *in position* are never picked, whatever their domain)."""
+        """Add ``m`` hard negatives per anchor from a :class:`~placerec.mining.HardNegativeCache`:
+        frames of the anchor's own domain beyond its threshold in position (any domain's with
+        ``cross_domain_negatives``)."""
         self.cache, self.m = cache, int(m)
 
     def n_sim_anchors(self, b: int) -> int:
@@ -173,7 +182,8 @@ class MixedPKSampler:
                 out.extend(self.rng.choice(v, size=self.K - 1, replace=len(v) < self.K - 1).tolist())
         if self.m and self.cache is not None and self.cache.desc is not None:
             anchors = np.asarray(out[::self.K], np.int64)
-            out.extend(self.cache.hard_negatives(anchors, self.m).ravel().tolist())
+            dm = None if self.cross_domain_negatives else self.domains
+            out.extend(self.cache.hard_negatives(anchors, self.m, dm).ravel().tolist())
         idx = np.asarray(out, np.int64)
         return idx, self.domains[idx]
 
@@ -213,7 +223,8 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
     from sim.ddp import world_from_env
     if world_from_env()[0] == 0:
         sel.save(out)
-    sampler = MixedPKSampler(tr.positions, doms, cfg.data.pos_threshold_m, cfg.batch.P, cfg.batch.K, seed=seed)
+    sampler = MixedPKSampler(tr.positions, doms, cfg.data.pos_threshold_m, cfg.batch.P, cfg.batch.K, seed=seed,
+                             cross_domain_negatives=cfg.loss.cross_domain_negatives)
     s = train(None, cfg, out, device=device, progress=progress, stop_after_epoch=stop_after_epoch,
               sets=(tr, pools.gallery, pools.queries), batch_fn=sampler)
     if "stopped" in s or "eval" not in s:

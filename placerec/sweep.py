@@ -4,7 +4,11 @@ Each cell is one :func:`placerec.mix.train_mixed` run in ``OUT/runs/share<S>_see
 cell (``metrics.json``) is skipped and an interrupted one resumes from its checkpoint, so the
 same command continues a sweep. The real amount is fixed (``real``: that many real training
 frames, sim added to reach each share: the reference's "constant real, more sim") or the total
-is (``total``: sim replaces real). For one seed the selections are nested.
+is (``total``: sim replaces real). For one seed the selections are nested. Share 1 is sim only
+(no real training frame; still scored on the real gallery and queries): with ``total`` it takes
+``total`` sim frames; with a fixed real amount it takes the sim frames of the largest share
+below 1 in the sweep (nested: the same sim frames, the real ones left out), or ``real`` sim frames
+when the sweep has no other share.
 
 Outputs: ``OUT/results.csv`` (one row per finished cell and real query), ``OUT/results.png``
 (recall@1 against the sim share, one line per test threshold, mean over seeds with a min-max
@@ -25,26 +29,38 @@ from sim.ddp import run_spread, sweep_seeds
 from sim.io.atomic import atomic_save_figure, atomic_write_csv, atomic_write_json
 from sim.io.mixing import MixSpec
 
-__all__ = ["parse_shares", "cell_spec", "run_sweep", "collect_results", "plot_results"]
+__all__ = ["parse_shares", "cell_spec", "sim_only_count", "run_sweep", "collect_results", "plot_results"]
 
 
 def parse_shares(text: str, name: str = "--sim-share") -> list[float]:
-    """``"0,0.25,0.5,0.75"`` -> [0.0, 0.25, 0.5, 0.75] (each in [0, 1))."""
+    """``"0,0.25,0.5,0.75,1"`` -> [0.0, 0.25, 0.5, 0.75, 1.0] (each in [0, 1]; 1 = sim only)."""
     try:
         vals = sorted({float(p) for p in str(text).split(",") if p.strip()})
     except ValueError:
-        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1), got '{text}'") from None
-    if not vals or any(not 0.0 <= v < 1.0 for v in vals):
-        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1), got '{text}'")
+        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1], got '{text}'") from None
+    if not vals or any(not 0.0 <= v <= 1.0 for v in vals):
+        raise ConfigError(None, name, f"expected comma-separated numbers in [0, 1], got '{text}'")
     return vals
 
 
-def cell_spec(share: float, *, real: int | None = None, total: int | None = None) -> MixSpec:
+def cell_spec(share: float, *, real: int | None = None, total: int | None = None,
+              sim_only: int | None = None) -> MixSpec:
+    """The mix of one cell; share 1 with a fixed real amount takes ``sim_only`` sim frames
+    (default ``real``; :func:`sim_only_count`)."""
     if (real is None) == (total is None):
         raise ConfigError(None, "--real-count", "give the real count or the total (one of them)")
     if total is not None:
         return MixSpec(total=total, sim_share=share, val_fraction=0.0)
+    if share >= 1.0:
+        return MixSpec(total=real if sim_only is None else sim_only, sim_share=1.0, val_fraction=0.0)
     return MixSpec(real=real, sim_share=share, val_fraction=0.0)
+
+
+def sim_only_count(shares: Sequence[float], real: int) -> int:
+    """Sim frames of the sim-only cell with a fixed real amount: those of the largest share below
+    1 (module docstring), or ``real`` when there is none."""
+    below = [s for s in shares if s < 1.0]
+    return MixSpec(real=real, sim_share=max(below)).counts()[1] if below else int(real)
 
 
 def _run_dir(out: Path, share: float, seed: int) -> Path:
@@ -125,10 +141,12 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
     if real is None and total is None:
         real = len(pools.real)
     grid = [(s, k) for k in seeds for s in sorted(set(shares))]
+    n_sim_only = sim_only_count(shares, real) if total is None else None
+    spec = lambda s: cell_spec(s, real=real, total=total, sim_only=n_sim_only)  # noqa: E731
     # refuse the whole grid up front when the largest cell does not fit the pools
     from .mix import mixed_train_set
     for s in (max(shares), min(shares)):
-        mixed_train_set(pools, cell_spec(s, real=real, total=total), seeds[0])
+        mixed_train_set(pools, spec(s), seeds[0])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "sweep.json", {"config": cfg.to_dict(), "real_dir": str(real_dir), "sim_dir": str(sim_dir),
                                            "eval_dir": None if eval_dir is None else str(eval_dir),
@@ -154,7 +172,7 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
         bar.update(1)
         finished()
 
-    run_spread(_run_cell, [(pools, cfg, cell_spec(s, real=real, total=total), k, _run_dir(out, s, k), device, progress)
+    run_spread(_run_cell, [(pools, cfg, spec(s), k, _run_dir(out, s, k), device, progress)
                            for s, k in todo], workers=workers, device=device, on_done=done)
     bar.close()
     rows = finished()

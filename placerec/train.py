@@ -15,7 +15,6 @@ writes the log, checkpoints and ``model.pt``.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -43,9 +42,9 @@ def pick_device(device) -> torch.device:
         return device
     if device in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(None, "--device", f"{device} requested but CUDA is not available")
-    return torch.device(device)
+    from sim.devices import check_device
+
+    return torch.device(check_device(device, "--device"))
 
 
 def _data_kw(cfg: Config) -> dict:
@@ -95,9 +94,13 @@ def fit_whitening(model: PlaceRecNet, desc: np.ndarray, positions: np.ndarray, k
 
 
 def _save_atomic(obj, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    import io
+
+    from sim.io.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()  # the whole file in memory, then temp file + rename: a full disk leaves no half file
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
@@ -143,8 +146,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     from sim.ddp import init_distributed, wrap_model
 
     cfg = cfg if isinstance(cfg, Config) else config_from_dict(cfg)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out)  # made only once everything is checked (a refused run leaves no folder)
     ctx, dev = init_distributed("auto" if device is None else str(device))
     dev = dev or pick_device(device)
     main = ctx.is_main
@@ -177,7 +179,13 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     ck_path = out / "checkpoint_last.pt"
     start_epoch, step, history = 0, 0, []
     if ck_path.is_file():
-        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        try:
+            ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        except Exception as e:  # noqa: BLE001  (truncated or damaged: torch raises several types)
+            raise ConfigError(str(ck_path), None, f"damaged or truncated checkpoint ({type(e).__name__}: {e}); "
+                              "delete it to restart the run from its start") from None
+        if not isinstance(ck, dict) or "config" not in ck:
+            raise ConfigError(str(ck_path), None, "not a placerec checkpoint; delete it or use another --out")
         if ck["config"] != cfg.to_dict():
             raise ConfigError(str(ck_path), None, "this folder holds a run with another config; use another --out")
         model.load_state_dict(ck["model"])
@@ -191,6 +199,8 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("resumed from %s at epoch %d", ck_path, start_epoch)
     elif cfg.model.pool == "netvlad":
         _init_netvlad(model, tr, dev, tc.seed)
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
     # = model in one process; DDP with SyncBN under torchrun (same Parameter objects: opt still holds them)
     net = wrap_model(model, ctx, dev)
     thresholds = cfg.test_thresholds()

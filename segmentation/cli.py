@@ -33,6 +33,10 @@ def _count_or_path(v: str | None):
 def _config(args, overrides: dict):
     from .train import RunConfig, load_config
 
+    if getattr(args, "device", None) is not None:
+        from sim.devices import check_device
+        check_device(args.device, "--device")
+
     if args.config:
         return load_config(args.config, overrides)
     d: dict = {}
@@ -55,6 +59,8 @@ def _common(p, sweep=False):
     p.add_argument("--weights", help="local encoder weights file (nothing is downloaded; default: from scratch)")
     p.add_argument("--size", type=int, help="square training size in pixels (overrides data.size)")
     p.add_argument("--device", help="auto | cpu | cuda | cuda:N")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace what is at --out (a new run is trained beside it and swapped in when it ends)")
 
 
 def _overrides(args) -> dict:
@@ -81,9 +87,13 @@ def cmd_train(args) -> int:
         from dataclasses import replace
         cfg = replace(cfg, mix=MixSpec(**mix, source="<command line>"))
     out = Path(args.out or "out/seg-run")
-    res = train_run(cfg, out, progress=not args.quiet, echo=not args.quiet)
     from sim.ddp import world_from_env
-    if world_from_env()[0] != 0:  # torchrun: rank 0 reports
+    from sim.io.outdir import run_folder
+
+    rank0 = world_from_env()[0] == 0
+    with run_folder(out, "seg train", own=_own_run, overwrite=args.overwrite, lock=rank0) as where:
+        res = train_run(cfg, where, progress=not args.quiet, echo=not args.quiet)
+    if not rank0:  # torchrun: rank 0 reports
         return 0
     if res.metrics:
         for split in ("val", "test"):
@@ -93,6 +103,15 @@ def cmd_train(args) -> int:
                     f"{n}={v:.4f}" for n, v in zip(res.metrics["classes"], m["iou"]) if v is not None))
     print(f"run: {out}")
     return 0
+
+
+def _own_run(p: Path) -> bool:
+    """A seg run folder (resumable): it has the run's config.json."""
+    return (p / "config.json").is_file()
+
+
+def _own_sweep(p: Path) -> bool:
+    return (p / "sweep.json").is_file()
 
 
 def cmd_eval(args) -> int:
@@ -119,7 +138,8 @@ def cmd_sweep(args) -> int:
     mix = d.get("mix") if isinstance(d.get("mix"), dict) else {}
     d["mix"] = {"real": 0, "val_fraction": mix.get("val_fraction", 0.2)}  # the grid sets the counts
     o = _overrides(args)
-    o.update({"data.real": args.real, "data.sim": args.sim, "data.test_count": args.test_count})
+    o.update({"data.real": args.real, "data.sim": args.sim, "data.test_count": args.test_count,
+              "data.val_count": args.val_count})
     for k, v in o.items():
         if v is not None:
             sec, key = k.split(".")
@@ -129,7 +149,10 @@ def cmd_sweep(args) -> int:
     sim = parse_counts(args.sim_counts, "--sim-counts")
     if args.seeds < 1:
         raise ConfigError(None, "--seeds", f"expected a positive integer, got {args.seeds}")
-    run_sweep(cfg, Path(args.out or "out/sweep-mix"), real, sim, args.seeds, workers=args.workers)
+    from sim.io.outdir import run_folder
+
+    with run_folder(Path(args.out or "out/sweep-mix"), "sweep-mix", own=_own_sweep, overwrite=args.overwrite) as where:
+        run_sweep(cfg, where, real, sim, args.seeds, workers=args.workers)
     return 0
 
 
@@ -169,6 +192,8 @@ def register(sub) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default 5)")
     p.add_argument("--test-count", type=int, default=None,
                    help="real test images held out (without a config; default: none, validation IoU plotted)")
+    p.add_argument("--val-count", type=int, default=None,
+                   help="a fixed real-only validation split of this many images (held out after the test set)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (GPUs round-robin)")
     p.set_defaults(fn=cmd_sweep)
 

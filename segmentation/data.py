@@ -13,7 +13,10 @@ Sources (``kind``)::
                (give the dataset root and ``split``); built-in names: the Cityscapes label table
                ids (tree = vegetation, 21).
     folder     images/NAME.{jpg,png} + masks/NAME.png (8-bit or 16-bit class ids) and a
-               ``classes.yaml`` (``classes: {tree: [3, 4]}``; optional ``ignore: [255]``).
+               ``classes.yaml`` (``classes: {tree: [3, 4]}``; optional ``ignore: [ids]``) or
+               inline ``classes`` / ``ignore``. Void: id 255 (VOC/Cityscapes/ADE convention) is
+               ignored -- in the loss and in IoU -- unless ``ignore`` says otherwise (``ignore: []``
+               keeps it) or a class lists 255 as its own id.
     simgen     a simgen dataset folder read with :func:`sim.dataset.open` (camera ``rgb.png`` +
                ``semantic.png`` layer ids); target names are layers or layer groups
                (``tree`` = tree_trunk + tree_canopy).
@@ -43,6 +46,7 @@ __all__ = ["Sample", "Source", "Ade20kSource", "CityscapesSource", "FolderSource
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 IGNORE = 255  # training label of ignored pixels
+VOID_IDS = (255,)  # source ids that are void by default in folder sources (VOC, Cityscapes trainIds, ADE 8-bit)
 
 
 class ImageReadError(SimgenError):
@@ -257,9 +261,14 @@ class CityscapesSource(Source):
 class FolderSource(Source):
     kind = "folder"
 
-    def __init__(self, root, *, classes=None, class_map: str | None = None, source=None):
+    def __init__(self, root, *, classes=None, class_map: str | None = None, ignore=None, source=None):
         super().__init__(root, classes=classes, source=source)
         cm = Path(class_map) if class_map else self.root / "classes.yaml"
+        ign_given = ignore is not None
+        if ign_given:
+            if not isinstance(ignore, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ignore):
+                raise ConfigError(source, "data.ignore", f"expected a list of integer ids, got {ignore!r}")
+            self.ignore_ids = sorted(set(ignore))
         if not classes:
             if not cm.is_file():
                 raise ConfigError(source, "data.class_map", f"{cm}: file not found (a folder source needs a "
@@ -272,10 +281,15 @@ class FolderSource(Source):
             if unknown:
                 raise ConfigError(str(cm), sorted(unknown)[0], "unknown field (expected classes, ignore)")
             self.classes = _classes_arg(d["classes"], str(cm))
-            ign = d.get("ignore") or []
-            if not isinstance(ign, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ign):
-                raise ConfigError(str(cm), "ignore", f"expected a list of integer ids, got {ign!r}")
-            self.ignore_ids = sorted(set(ign))
+            if "ignore" in d and not ign_given:
+                ign = d.get("ignore") or []
+                if not isinstance(ign, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ign):
+                    raise ConfigError(str(cm), "ignore", f"expected a list of integer ids, got {ign!r}")
+                self.ignore_ids = sorted(set(ign))
+                ign_given = True
+        if not ign_given:  # default: the void ids, unless a class claims one as its own
+            used = {i for ids in self.classes.values() for i in ids}
+            self.ignore_ids = [i for i in VOID_IDS if i not in used]
         for sub in ("images", "masks"):
             if not (self.root / sub).is_dir():
                 raise ConfigError(source, "data.path", f"{self.root / sub} is not a folder (expected images/ and masks/)")
@@ -354,7 +368,7 @@ def open_source(spec, *, source: str | None = None, field_name: str = "data") ->
     if kind not in SOURCE_KINDS:
         raise ConfigError(source, field_name + ".kind", f"expected one of {', '.join(SOURCE_KINDS)}, got {kind!r}")
     allowed = {"ade20k": {"classes", "names"}, "cityscapes": {"classes", "split"},
-               "folder": {"classes", "class_map"}, "simgen": {"classes", "camera"}}[kind]
+               "folder": {"classes", "class_map", "ignore"}, "simgen": {"classes", "camera"}}[kind]
     for k in d:
         if k not in allowed:
             raise ConfigError(source, f"{field_name}.{k}", f"unknown field for a {kind} source "
@@ -457,21 +471,25 @@ def write_prepared(src: Source, keys: Sequence[str], cmap: ClassMap, out: str | 
                    *, mask_value: int = 255) -> Path:
     """Write the reference's prepared format as a ``folder`` source: ``images/KEY.png`` and 8-bit
     greyscale ``masks/KEY.png`` (target pixels = ``mask_value`` for one target, else k), with a
-    ``classes.yaml``; atomic per file."""
+    ``classes.yaml``; atomic per file. Void (ignored) pixels stay void: written as 255, or as 127
+    when ``mask_value`` is 255, and listed under ``ignore:`` in ``classes.yaml``."""
     from sim.io.atomic import atomic_save_png, atomic_write_bytes
 
     out = Path(out)
     binary = cmap.num_classes == 2
+    void = IGNORE if not binary or mask_value != IGNORE else 127
+    if binary and mask_value in (0, void):
+        raise ConfigError(None, "mask_value", f"expected an id other than 0 (background) and {void} (void), got {mask_value}")
     for k in keys:
         rgb, lab = load_sample(src, src.sample(k), cmap, size)
         name = re.sub(r"[^A-Za-z0-9_.-]", "_", k)
         if binary:
-            lab = np.where(lab == IGNORE, IGNORE if mask_value != IGNORE else 0, np.where(lab == 1, mask_value, 0)).astype(np.uint8)
+            lab = np.where(lab == IGNORE, void, np.where(lab == 1, mask_value, 0)).astype(np.uint8)
         atomic_save_png(out / "images" / f"{name}.png", np.ascontiguousarray(rgb))
         atomic_save_png(out / "masks" / f"{name}.png", np.ascontiguousarray(lab))
     ids = {t: [mask_value if binary else i + 1] for i, t in enumerate(cmap.targets)}
     import yaml
-    atomic_write_bytes(out / "classes.yaml", yaml.safe_dump({"classes": ids}, sort_keys=True).encode())
+    atomic_write_bytes(out / "classes.yaml", yaml.safe_dump({"classes": ids, "ignore": [void]}, sort_keys=True).encode())
     return out
 
 

@@ -44,10 +44,23 @@ def make_domains(out: Path, *, size: int = 96, n_real: int = 56, n_sim: int = 48
     park = load_scene("park", seed + 7)
     real = generate(park, "random", rig, n_real, out / "real_standin_park", seed=seed + 101, rules=_rules(park),
                     appearance="random", progress=progress)
-    town = load_scene("town", seed)
-    sim = generate(town, "random", rig, n_sim, out / "sim_town", seed=seed + 202, rules=_rules(town),
-                   progress=progress)
+    sim = make_sim_domain(out / "sim_town", size=size, n=n_sim, seed=seed, progress=progress)
     return real, sim
+
+
+def make_sim_domain(out: Path, *, size: int = 96, n: int = 48, seed: int = 0, scenario=None, disable=None,
+                    progress: bool = True) -> Path:
+    """Generate (or resume) the sim domain: the ``town`` scene, neutral appearance; with ``scenario``
+    (a scenario file, mapping or built-in name such as ``dr-town``, :mod:`sim.randomize`) the same
+    scene, rig, capture rules and seeds with the scenario's randomizers (``disable``: groups or
+    randomizer names left out). The one switch between neutral and randomized sim."""
+    from sim.generate import generate
+    from sim.registry import load_scene
+
+    town = load_scene("town", seed)
+    extra = {} if scenario is None else {"scenario": scenario, "disable": disable}
+    return generate(town, "random", _rig(size), n, Path(out), seed=seed + 202, rules=_rules(town),
+                    progress=progress, **extra)
 
 
 def _child(out, size, progress):

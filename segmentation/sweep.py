@@ -136,19 +136,22 @@ def run_sweep(cfg: RunConfig, out: str | os.PathLike, real_counts: Sequence[int]
     out = Path(out)
     seeds = sweep_seeds(seeds, workers)
     grid = cells(sorted(set(real_counts)), sorted(set(sim_counts)), seeds)
-    out.mkdir(parents=True, exist_ok=True)
     if pools is None:
         pools = prepare_pools(cfg.data, log=log, progress=progress, source=cfg.source)
     # refuse the whole grid up front if the biggest cell does not fit the pools
     for r, s in ((max(real_counts), max(sim_counts)),):
         from .train import make_selection
         make_selection(_cell_cfg(cfg, r, s, seeds[0]), pools)
+    out.mkdir(parents=True, exist_ok=True)  # only now that the grid is checked: a refused sweep writes nothing
     atomic_write_json(out / "sweep.json", {"config": cfg.to_json(), "real_counts": sorted(set(real_counts)),
                                            "sim_counts": sorted(set(sim_counts)), "seeds": seeds})
     metric = f"test_iou_{cfg.data.target[0]}" if len(cfg.data.target) == 1 else "test_miou"
     if not pools.keys.get("test") and not cfg.data.test_count:
         metric = metric.replace("test_", "val_")
         log("no test set (data.test or data.test_count): plotting validation IoU")
+    elif not cfg.train.eval_test:
+        metric = metric.replace("test_", "val_")
+        log("train.eval_test is false (tuning on validation): the test split is not scored; plotting validation IoU")
 
     def finished(rows_done=None):
         rows = collect_results(out)

@@ -19,6 +19,7 @@ Config YAML (all sections optional but ``data``)::
       sim: out/town                          # a simgen dataset (kind detected)
       test: {path: /data/ADE20K/validation, kind: ade20k, classes: {tree: [2978]}}  # real only
       test_count: 200                        # ... or hold this many real images out (no test:)
+      val_count: 50                          # a fixed real-only validation split (optional, below)
       target: [tree]                         # training classes (+ background)
       size: [513, 513]                       # height, width the images are squashed to
     mix: {real: 1000, sim: 500, val_fraction: 0.2}   # or sim_share / sim_per_real (sim.io.mixing)
@@ -46,7 +47,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -54,7 +55,7 @@ import numpy as np
 
 from sim.errors import ConfigError
 from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
-from sim.io.mixing import REAL, SIM, MixSpec, Selection, mixed_batches, select
+from sim.io.mixing import REAL, SIM, Item, MixSpec, Selection, holdout_test, mixed_batches, select
 
 from .data import IGNORE, ClassMap, SegDataset, open_source, scan
 
@@ -88,6 +89,9 @@ class DataConfig:
     test_count: int | None = None
     target: list = field(default_factory=lambda: ["tree"])
     size: list = field(default_factory=lambda: [513, 513])
+    # a fixed real-only validation split: this many real images held out after the test set (with
+    # their own fixed seed, the same for every run and mix); replaces the mix's val_fraction split
+    val_count: int | None = None
 
     def validate(self, source=None) -> "DataConfig":
         if self.real is None and self.sim is None:
@@ -103,6 +107,7 @@ class DataConfig:
             raise ConfigError(source, "data.size", f"expected [height, width] in pixels (16..8192), got {self.size!r}")
         self.size = [int(s) for s in self.size]
         _pos_int(self.test_count, "data.test_count", source, allow_none=True, allow_zero=True)
+        _pos_int(self.val_count, "data.val_count", source, allow_none=True, allow_zero=True)
         if self.test is not None and self.test_count:
             raise ConfigError(source, "data.test_count", "give a separate test dataset or test_count, not both")
         return self
@@ -142,6 +147,7 @@ class TrainConfig:
     workers: int = 0               # DataLoader worker processes
     device: str = "auto"           # auto | cpu | cuda | cuda:N
     tensorboard: bool = False
+    eval_test: bool = True         # score the test split at the end (false while tuning on validation)
 
     def validate(self, source=None) -> "TrainConfig":
         _pos_int(self.steps, "train.steps", source, allow_none=True)
@@ -160,13 +166,15 @@ class TrainConfig:
                 raise ConfigError(source, f"train.{n}", f"expected a non-negative number, got {v!r}")
         for n in ("eval_every", "checkpoint_every", "log_every", "workers", "precise_bn"):
             _pos_int(getattr(self, n), f"train.{n}", source, allow_zero=True)
-        for n in ("flip", "amp", "tensorboard"):
+        for n in ("flip", "amp", "tensorboard", "eval_test"):
             if not isinstance(getattr(self, n), bool):
                 raise ConfigError(source, f"train.{n}", f"expected true or false, got {getattr(self, n)!r}")
         if self.optimizer not in ("adamw", "sgd"):
             raise ConfigError(source, "train.optimizer", f"expected adamw or sgd, got {self.optimizer!r}")
-        if not isinstance(self.device, str) or not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
-            raise ConfigError(source, "train.device", f"expected auto, cpu, cuda or cuda:N, got {self.device!r}")
+        from sim.devices import check_device
+
+        cli = source == "<command line>"
+        check_device(self.device, "--device" if cli else "train.device", None if cli else source)
         return self
 
 
@@ -204,8 +212,14 @@ class RunConfig:
         return cls(parts["data"], MixSpec.from_dict(mix, source), parts["model"], parts["train"], seed, source)
 
     def to_json(self) -> dict:
-        return {"data": asdict(self.data), "mix": self.mix.to_json(), "model": asdict(self.model),
-                "train": asdict(self.train), "seed": self.seed}
+        data, train = asdict(self.data), asdict(self.train)
+        # fields added later are left out at their defaults: older runs' config.json still match
+        if data["val_count"] is None:
+            del data["val_count"]
+        if train["eval_test"]:
+            del train["eval_test"]
+        return {"data": data, "mix": self.mix.to_json(), "model": asdict(self.model), "train": train,
+                "seed": self.seed}
 
 
 def load_config(path: str | os.PathLike, overrides: dict | None = None) -> RunConfig:
@@ -289,9 +303,9 @@ def _device(name: str):
 
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(None, "train.device", f"{name} asked for but no CUDA device is available")
-    return torch.device(name)
+    from sim.devices import check_device
+
+    return torch.device(check_device(name, "train.device"))
 
 
 def evaluate(model, ds: SegDataset, num_classes: int, *, batch: int = 8, device=None, amp: bool = True,
@@ -370,16 +384,44 @@ def _plan(n_train_items, selection: Selection, batch: int, seed: int, flip: bool
 
 
 class _Log:
+    """train.log; lines logged before :meth:`start` (while the run is still being checked) are
+    kept in memory, so a refused run writes nothing."""
+
     def __init__(self, path: Path, echo: bool):
         self.path = path
         self.echo = echo
+        self._held: list[str] | None = []
+
+    def start(self) -> None:
+        held, self._held = self._held or [], None
+        if held:
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.writelines(held)
 
     def __call__(self, line: str) -> None:
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line.rstrip("\n") + "\n")
+        text = line.rstrip("\n") + "\n"
+        if self._held is not None:
+            self._held.append(text)
+        else:
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(text)
         if self.echo:
             from tqdm import tqdm
             tqdm.write(line)
+
+
+def _load_checkpoint(path: Path) -> dict:
+    """checkpoint.pt as a dict; a truncated or damaged file is a one-line error naming it."""
+    import torch
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001  (truncated or damaged: torch raises several types)
+        raise ConfigError(str(path), None, f"damaged or truncated checkpoint ({type(e).__name__}: {e}); "
+                          "delete it to restart the run from step 0") from None
+    if not isinstance(state, dict) or "model" not in state:
+        raise ConfigError(str(path), None, "not a simgen segmentation checkpoint (no 'model' state)")
+    return state
 
 
 def _eval_row(step: int, split: str, m: dict, names: list[str]) -> dict:
@@ -389,12 +431,41 @@ def _eval_row(step: int, split: str, m: dict, names: list[str]) -> dict:
     return r
 
 
+VAL_SEED = 0x76616C  # the fixed real validation hold-out (data.val_count), independent of the run seed
+
+
 def make_selection(cfg: RunConfig, pools: Pools) -> Selection:
+    """The run's :class:`~sim.io.mixing.Selection`. With ``data.val_count`` the validation split is
+    that many real items held out after the test set with :data:`VAL_SEED` (real only, the same for
+    every seed and mix; the mix's ``val_fraction`` split is not drawn), so real train, validation
+    and test are three disjoint splits; the test and training draws are those without it."""
     test = pools.keys.get("test")
     same = test is not None and REAL in pools.sources and (
         pools.sources["test"].root.resolve() == pools.sources[REAL].root.resolve())
-    return select(cfg.mix, pools.keys.get(REAL, []), pools.keys.get(SIM, []), seed=cfg.seed,
-                  test=test, test_count=cfg.data.test_count if test is None else None, check_disjoint=same)
+    test_count = cfg.data.test_count if test is None else None
+    n_val = cfg.data.val_count
+    if not n_val:
+        return select(cfg.mix, pools.keys.get(REAL, []), pools.keys.get(SIM, []), seed=cfg.seed,
+                      test=test, test_count=test_count, check_disjoint=same)
+    real = sorted(set(pools.keys.get(REAL, [])))
+    if test is None and test_count:
+        if test_count > len(real):
+            raise ConfigError(cfg.source, "data.test_count", f"{test_count} test items asked for, the real pool "
+                              f"has {len(real)}")
+        test_keys, real = holdout_test(real, int(test_count), 0)
+    else:
+        test_keys = test
+    if n_val > len(real):
+        raise ConfigError(cfg.source, "data.val_count", f"{n_val} validation items asked for, the real pool has "
+                          f"{len(real)}{' after the test hold-out' if test_count else ''}")
+    val_keys, real = holdout_test(real, int(n_val), VAL_SEED)
+    sel = select(replace(cfg.mix, val_fraction=0.0), real, pools.keys.get(SIM, []), seed=cfg.seed,
+                 test=test_keys, check_disjoint=same or test is None)
+    sel.val = [Item(REAL, k) for k in val_keys]
+    sel.spec.update({"val_fraction": None, "val_count": int(n_val), "val_seed": VAL_SEED, "test_count": test_count,
+                     "separate_test": test is not None})
+    sel.pools["val"] = len(val_keys)
+    return sel
 
 
 def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = None, progress: bool = True,
@@ -407,11 +478,15 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
 
     from sim.ddp import init_distributed, unwrap, wrap_model
 
+    from .model import encoder_name
+
     out = Path(out)
     ctx, dist_dev = init_distributed(cfg.train.device)
     main = ctx.is_main
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
+    encoder_name(cfg.model.encoder)  # names, files and the device are checked before anything is written
+    if cfg.model.weights is not None and not Path(cfg.model.weights).is_file():
+        raise ConfigError(cfg.source, "model.weights", f"expected an existing weights file, got {cfg.model.weights!r}")
+    dist_dev = dist_dev or _device(cfg.train.device)
     log = _Log(out / "train.log", echo) if main else (lambda line: None)
     progress = progress and main
     cfg_json = cfg.to_json()
@@ -436,6 +511,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         raise ConfigError(cfg.source, "train.batch", f"batch {cfg.train.batch} is larger than the training set "
                           f"({len(selection.train)} items)")
     if main:
+        out.mkdir(parents=True, exist_ok=True)
+        log.start()
         selection.save(out)
         atomic_write_json(cj, cfg_json)  # only once the run can start: a refused config leaves no trace
     srcs = dict(pools.sources)
@@ -470,7 +547,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     step, rows, eval_rows = 0, [], []
     ck = out / "checkpoint.pt"
     if ck.is_file():
-        state = torch.load(ck, map_location="cpu", weights_only=False)
+        state = _load_checkpoint(ck)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -574,7 +651,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
                "sim_share": selection.sim_share, "seed": cfg.seed, "encoder": cfg.model.encoder,
                "weights": cfg.model.weights, "final_loss": rows[-1]["loss"] if rows else None}
     for split, ds in (("val", val_ds), ("test", test_ds)):
-        if len(ds):
+        if len(ds) and (split == "val" or cfg.train.eval_test):
             m = evaluate(model, ds, C, batch=cfg.train.batch, device=device, amp=amp, progress=progress, desc=split)
             metrics[split] = m
             if not any(r["step"] == step and r["split"] == split for r in eval_rows):
@@ -649,7 +726,7 @@ def eval_run(run: str | os.PathLike, *, split: str = "test", data: DataConfig | 
     ck = run / "checkpoint.pt"
     if not ck.is_file():
         raise ConfigError(str(run), None, "no checkpoint.pt to evaluate")
-    model.load_state_dict(torch.load(ck, map_location="cpu", weights_only=False)["model"])
+    model.load_state_dict(_load_checkpoint(ck)["model"])
     m = evaluate(model, ds, len(names), batch=cfg.train.batch, device=device, progress=progress, desc=split)
     m["classes"] = names
     return m

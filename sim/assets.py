@@ -91,6 +91,37 @@ def _load_mesh_cached(path: str, mtime: float) -> dict[str, MeshData]:
         out["main"] = MeshData(loaded.vertices, loaded.faces, uv)
     if not out or sum(m.n_faces for m in out.values()) == 0:
         raise ValueError("no triangles in file")
+    return _clean_parts(out, path)
+
+
+class MeshProblem(ValueError):
+    """A mesh file whose geometry cannot be used (the message says what was expected)."""
+
+
+def _clean_parts(parts: dict[str, MeshData], path: str) -> dict[str, MeshData]:
+    """Refuse NaN/inf vertices; drop zero-area triangles with one warning line on stderr."""
+    import sys
+
+    dropped = total = 0
+    out: dict[str, MeshData] = {}
+    for name, m in parts.items():
+        bad = ~np.isfinite(m.vertices).all(axis=1)
+        if bad.any():
+            raise MeshProblem(f"expected finite vertex coordinates, got {int(bad.sum())} vertices with NaN or "
+                              f"infinity (first: vertex {int(np.flatnonzero(bad)[0])} of part '{name}')")
+        t = m.vertices[m.faces]
+        area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        keep = area2 > 0
+        total += len(keep)
+        if not keep.all():
+            dropped += int((~keep).sum())
+            m = MeshData(m.vertices, m.faces[keep], m.uv)
+        if m.n_faces:
+            out[name] = m
+    if not out:
+        raise MeshProblem(f"expected triangles with a non-zero area, got {total} that all have zero area")
+    if dropped:
+        print(f"simgen: warning: {path}: dropped {dropped} zero-area triangles of {total}", file=sys.stderr)
     return out
 
 
@@ -108,5 +139,7 @@ def load_mesh_file(path: str | Path, *, source: str | None = None, field: str = 
         raise ConfigError(source, field, f"mesh file not found: {p}")
     try:
         return _load_mesh_cached(str(p.resolve()), p.stat().st_mtime)
+    except MeshProblem as e:
+        raise ConfigError(source, field, f"{p}: {e}") from None
     except Exception as e:  # trimesh raises many kinds on broken files
         raise ConfigError(source, field, f"cannot read mesh file {p}: {e}") from None

@@ -19,14 +19,19 @@ def _pose_arg(text: str):
 
     from .transforms import pose_matrix
 
+    from .schema import MAX_COORD
+
     try:
         v = [float(t) for t in text.split(",")]
     except ValueError:
-        raise ConfigError(None, "--pose", f"expected x,y,z,yaw_deg numbers, got '{text}'") from None
+        raise ConfigError(None, "--pose", f"expected x,y,z[,yaw_deg] numbers, got '{text}'") from None
     if len(v) not in (3, 4, 6):
         raise ConfigError(None, "--pose", f"expected x,y,z[,yaw_deg] or x,y,z,roll,pitch,yaw (deg), got '{text}'")
     if not all(np.isfinite(v)):
-        raise ConfigError(None, "--pose", f"pose contains NaN or infinity: '{text}'")
+        raise ConfigError(None, "--pose", f"expected finite numbers, got NaN or infinity in '{text}'")
+    if max(abs(t) for t in v[:3]) > MAX_COORD or max((abs(t) for t in v[3:]), default=0.0) > 36000:
+        raise ConfigError(None, "--pose", f"expected x, y, z within +-{MAX_COORD:g} m and angles within "
+                          f"+-36000 deg, got '{text}'")
     rpy = (0.0, 0.0, v[3]) if len(v) == 4 else (tuple(v[3:6]) if len(v) == 6 else (0.0, 0.0, 0.0))
     return pose_matrix(v[:3], rpy)
 
@@ -42,7 +47,16 @@ def _lidar_spec(args):
         opts["columns"] = args.columns
     if getattr(args, "resolution", None):
         opts["resolution_deg"] = args.resolution
-    return lidar_preset(s, noise=bool(getattr(args, "noise", False)), **opts)
+    try:
+        return lidar_preset(s, noise=bool(getattr(args, "noise", False)), **opts)
+    except ConfigError as e:  # name the flag the value came from: --columns, --resolution or --sensor
+        if e.source is not None or str(e.field).isupper():
+            raise
+        flag = {"columns": "--columns", "resolution_deg": "--resolution"}.get(str(e.field), "--sensor")
+        given = {"--columns": getattr(args, "columns", None), "--resolution": getattr(args, "resolution", None)}
+        if given.get(flag, s) is None:
+            flag = "--sensor"
+        raise ConfigError(None, flag, e.problem) from None
 
 
 def default_sensor_pose(scene, height: float = 1.8):
@@ -92,11 +106,16 @@ def cmd_scene_show(args) -> int:
 
 
 def cmd_scene_export(args) -> int:
-    from .io.mesh_export import export_scene_mesh
+    from .io.mesh_export import check_mesh_path, export_scene_mesh
+    from .io.outdir import check_out, claimed
+
+    check_out(args.out, command="scene export", kind="file", overwrite=args.overwrite)
+    check_mesh_path(args.out)
     from .registry import load_scene
 
     scene = load_scene(args.name, args.seed)
-    export_scene_mesh(scene, args.out)
+    with claimed(args.out, "scene export", kind="file", overwrite=args.overwrite):
+        export_scene_mesh(scene, args.out)
     print(f"wrote {args.out} ({scene.world_mesh().n_faces} triangles)")
     return 0
 
@@ -123,16 +142,20 @@ def cmd_sensors(args) -> int:
 def cmd_lidar(args) -> int:
     from .registry import load_scene
 
+    from .io.lidar_export import own_scan, write_scan
+    from .io.outdir import check_out, claimed
+
     spec = _lidar_spec(args)
-    pose = _pose_arg(args.pose) if args.pose else None
+    pose = _pose_arg(args.pose) if args.pose is not None else None
+    out = Path(args.out)
+    policy = dict(own=own_scan, overwrite=args.overwrite)
+    check_out(out, command="lidar", **policy)  # before any work: a refused --out costs nothing
     scene = load_scene(args.scene, args.seed)
     if pose is None:
         pose = default_sensor_pose(scene, args.height)
     scans = spec.cast(scene, pose[None], seed=args.seed, backend=args.backend)
-    from .io.lidar_export import write_scan
-
-    out = Path(args.out)
-    write_scan(scans, 0, out, scene=scene, seed=args.seed)
+    with claimed(out, "lidar", **policy):
+        write_scan(scans, 0, out, scene=scene, seed=args.seed)
     hits = float(scans.hit[0].mean())
     print(f"wrote {out}: {spec.name} {spec.rows}x{spec.columns}, {hits:.1%} returns, "
           f"range {float(scans.range[0][scans.hit[0]].min()) if hits else 0:.2f}-"
@@ -151,8 +174,13 @@ def cmd_render(args) -> int:
     from .registry import load_scene
     from .sensors.camera import Appearance, camera_preset
 
+    from .io.camera_export import own_frame
+    from .io.outdir import check_out, claimed
+
     spec = camera_preset(args.camera)
-    pose = _pose_arg(args.pose) if args.pose else None
+    pose = _pose_arg(args.pose) if args.pose is not None else None
+    policy = dict(own=own_frame, overwrite=args.overwrite)
+    check_out(args.out, command="render", **policy)
     scene = load_scene(args.scene, args.seed)
     if pose is None:
         pose = default_sensor_pose(scene, args.height)
@@ -163,7 +191,8 @@ def cmd_render(args) -> int:
     with MujocoRenderer(scene, spec, appearance) as renderer:
         frames = renderer.render(pose[None])
     frames.seed = args.seed
-    out = write_frame(Path(args.out), frames, 0, binary_class=args.binary_class)
+    with claimed(args.out, "render", **policy):
+        out = write_frame(Path(args.out), frames, 0, binary_class=args.binary_class)
     sem = frames.semantic[0]
     print(f"wrote {out}: {spec.name} {spec.width}x{spec.height}, {len(set(sem.ravel().tolist()) - {0})} layers visible")
     return 0
@@ -173,7 +202,7 @@ def cmd_demo(args) -> int:
     from .demo import run_demo
 
     run_demo(out=Path(args.out), frames=args.frames, seed=args.seed, spacing=args.spacing,
-             camera=args.camera, lidar=args.sensor, columns=args.columns)
+             camera=args.camera, lidar=args.sensor, columns=args.columns, overwrite=args.overwrite)
     return 0
 
 
@@ -200,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("name")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--out", required=True, help="FILE.ply | FILE.obj | FILE.glb")
+    q.add_argument("--overwrite", action="store_true", help="replace an existing file at --out")
     q.set_defaults(fn=cmd_scene_export)
 
     p = sub.add_parser("sensors", help="list sensor presets")
@@ -216,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", action="store_true", help="enable the preset's realistic noise model")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="scan folder (a new one, or an earlier scan's: it is replaced)")
+    p.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (atomically)")
     p.set_defaults(fn=cmd_lidar)
 
     p = sub.add_parser("render", help="render camera RGB, segmentation and depth with MuJoCo")
@@ -227,12 +258,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--appearance-seed", type=int, default=None, help="lighting/colour variation seed")
     p.add_argument("--binary-class", default=None, help="also write a binary mask for this layer/group (e.g. tree)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="frame folder (a new one, or an earlier frame's: it is replaced)")
+    p.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (atomically)")
     p.set_defaults(fn=cmd_render)
 
     from .capture.cli_commands import register as register_capture
 
     register_capture(sub)
+    from .randomize.cli import register as register_scenario
+
+    register_scenario(sub)  # simgen scenario list|show
     from placerec.cli import register as register_placerec
 
     register_placerec(sub)  # the trainers import torch (the "train" extra) only when they run
@@ -252,13 +287,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--columns", type=int, default=1024)
     p.add_argument("--camera", default="rgb-640x480")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (atomically)")
     p.set_defaults(fn=cmd_demo)
     return ap
 
 
 _OPTIONAL_MODULES = {"torch": "train", "torchvision": "train", "timm": "train", "segmentation_models_pytorch": "train",
                      "pytorch_metric_learning": "train", "faiss": "train", "torchmetrics": "train",
-                     "ouster": "ouster", "open3d": "bench", "ray": "distributed"}
+                     "ouster": "ouster", "open3d": "bench", "ray": "distributed",
+                     "pycocotools": "exports", "rosbags": "exports", "pypcd4": "exports", "laspy": "exports",
+                     "rerun": "exports"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -267,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.fn(args) or 0)
     except SimgenError as e:
-        print(f"simgen: error: {e}", file=sys.stderr)
+        print(f"simgen: error: {_as_flag(e, args)}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as e:
         extra = _OPTIONAL_MODULES.get((e.name or "").split(".")[0])
@@ -281,8 +319,24 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as e:  # a full disk, a read-only or unwritable folder: one line (writes are atomic)
+        from .io.outdir import USER_ERRNOS, os_error_line
+        if e.errno not in USER_ERRNOS:
+            raise
+        print(f"simgen: error: {os_error_line(e)}", file=sys.stderr)
+        return 2
     finally:
         _close_process_group()
+
+
+def _as_flag(e: SimgenError, args) -> str:
+    """A ConfigError about an argument (no file, field = the argument's name) names the flag:
+    ``--scene: ...`` rather than ``<config>: scene: ...``."""
+    if isinstance(e, ConfigError) and e.source is None and e.field and not str(e.field).startswith("-"):
+        head = str(e.field).split(".")[0].split("[")[0]
+        if head and head != "fn" and getattr(args, head, None) is not None:
+            return f"--{str(e.field).replace('_', '-')}: {e.problem}"
+    return str(e)
 
 
 def _close_process_group() -> None:

@@ -20,12 +20,31 @@ def _drive_poses(scene, frames: int, spacing: float, height: float) -> np.ndarra
     return poses_along_route(scene.routes["loop"], spacing, height, lateral_offset=side * lane / 2, count=frames)
 
 
+def own_demo(path: Path) -> bool:
+    """True if ``path`` holds only what :func:`run_demo` writes (preview.png, frames/NNNNNN/{lidar,camera})."""
+    from .io.camera_export import own_frame
+    from .io.lidar_export import own_scan
+
+    p = Path(path)
+    top = {e.name for e in p.iterdir()}
+    if not top or not top <= {"preview.png", "frames"}:
+        return False
+    fdir = p / "frames"
+    for f in (fdir.iterdir() if fdir.is_dir() else []):
+        if not f.is_dir() or not {e.name for e in f.iterdir()} <= {"lidar", "camera"}:
+            return False
+        if (f / "lidar").exists() and not own_scan(f / "lidar") or (f / "camera").exists() and not own_frame(f / "camera"):
+            return False
+    return (p / "preview.png").is_file() or fdir.is_dir()
+
+
 def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, camera: str = "rgb-640x480",
              lidar: str = "os1-128", columns: int = 1024, lidar_height: float = 1.9,
-             camera_height: float = 1.6) -> Path:
+             camera_height: float = 1.6, overwrite: bool = False) -> Path:
     """Drive ``frames`` stops along the town's road loop (every ``spacing`` m, right lane), cast
     the LiDAR and render the camera at each, and write ``out/frames/NNNNNN/{lidar,camera}/`` plus
-    ``out/preview.png``. Returns ``out``."""
+    ``out/preview.png`` (the whole folder atomically; an earlier demo there is replaced, anything
+    else only with ``overwrite``: :mod:`sim.io.outdir`). Returns ``out``."""
     from tqdm import tqdm
 
     from .io.camera_export import write_frame
@@ -35,9 +54,14 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     from .sensors import lidar_preset
     from .sensors.camera import camera_preset
 
+    from .io.atomic import atomic_dir
+    from .io.outdir import check_out, claimed
+
     if frames < 1:
         raise ConfigError(None, "--frames", f"expected >= 1, got {frames}")
     out = Path(out)
+    policy = dict(own=own_demo, overwrite=overwrite)
+    check_out(out, command="demo", **policy)
     t0 = time.perf_counter()
     scene = load_scene("town", seed)
     spec = lidar_preset(lidar, columns=columns)
@@ -64,11 +88,13 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
         t4 = time.perf_counter()
     print(f"camera {cam.name}: {frames} RGB+segmentation+depth frames in {t4 - t3:.2f} s")
 
-    for i in tqdm(range(frames), desc="writing frames", unit="frame"):
-        d = out / "frames" / f"{i:06d}"
-        write_scan(scans, i, d / "lidar", scene=scene, seed=seed)
-        write_frame(d / "camera", shots, i)
-    preview = write_preview(out / "preview.png", scene, scans, shots, base)
+    with claimed(out, "demo", **policy), atomic_dir(out) as tmp:
+        for i in tqdm(range(frames), desc="writing frames", unit="frame"):
+            d = tmp / "frames" / f"{i:06d}"
+            write_scan(scans, i, d / "lidar", scene=scene, seed=seed)
+            write_frame(d / "camera", shots, i)
+        write_preview(tmp / "preview.png", scene, scans, shots, base)
+    preview = out / "preview.png"
     print(f"wrote {out}/frames/ ({frames} frames) and {preview} in {time.perf_counter() - t0:.1f} s")
     return out
 

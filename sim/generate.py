@@ -113,6 +113,8 @@ class _Context:
     needs_caster: bool = False  # random mode: the rules ray-cast even for a camera-only rig
     caster: Any = None
     renderers: dict = field(default_factory=dict)
+    dr: Any = None  # a scenario's per-context state (sim.randomize.frames.ContextDR) or None
+    pose_sampler: Any = None  # random mode: this context's PoseSampler
 
     def close(self) -> None:
         for r in self.renderers.values():
@@ -124,6 +126,9 @@ class _Context:
         if self.caster is not None and hasattr(self.caster, "close"):
             self.caster.close()
         self.caster = None
+        self.pose_sampler = None
+        if self.dr is not None:
+            self.dr.release(self)  # a randomized scene is derived again if needed
 
 
 @dataclass
@@ -135,6 +140,7 @@ class _Job:
     pose: np.ndarray | None  # None: random mode, sampled when needed
     pose_noisy: np.ndarray | None = None
     state: dict = field(default_factory=dict)
+    draws: dict | None = None  # a scenario's drawn values for this frame (set when cast)
 
 
 def _camera_files(frames, outputs) -> dict[str, bytes]:
@@ -250,6 +256,9 @@ def _cast_chunk(plan: Plan, chunk: list[int]) -> dict[str, list]:
             job.state = {"attempts": smp.attempts, "rejected": smp.rejected}
     poses = np.stack([jobs[n].pose for n in chunk])
     motion = plan.motion
+    if ctx.dr is not None:  # a scenario: per-frame looks, pose jitter, image and LiDAR effects
+        from .randomize.frames import cast_chunk
+        return cast_chunk(ctx, [jobs[n] for n in chunk], poses, motion)
     raw: dict[str, list] = {}
     for s in ctx.rig.sensors:
         P = poses @ s.rig_from_sensor
@@ -304,10 +313,15 @@ def encode_frame(plan: Plan, n: int, j: int, raw: dict[str, list]) -> tuple[dict
             fl = _camera_files(fr, set(s.outputs))
             sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
         files.update({f"{s.name}/{name}": data for name, data in fl.items()})
+    from . import labelers  # boxes, counts, calib: labels.json + calib.txt (sim.labelers)
+    files.update(labelers.label_files(ctx.scene, ctx.rig, {s.name: raw[s.name][j] for s in ctx.rig.sensors},
+                                      job.pose, job.frame))
     rec = {"sequence": ctx.name, "sequence_index": job.seq_index, "timestamp_s": float(job.t),
            "pose": job.pose.tolist(),
            "pose_noisy": None if job.pose_noisy is None else job.pose_noisy.tolist(),
            "sensors": sens, "state": job.state}
+    if job.draws is not None:
+        rec["draws"] = job.draws
     return rec, files
 
 
@@ -392,7 +406,16 @@ def _execute(plan: Plan, out, *, overwrite: bool, progress: bool, workers: int =
     header = plan.header
     cfg = dict(header["config"])
     cfg.pop("frames", None)
-    writer = DatasetWriter(out, header, fingerprint_of={**header, "config": cfg}, overwrite=overwrite)
+    writer = DatasetWriter(out, header, fingerprint_of={**header, "config": cfg}, overwrite=overwrite,
+                           frames=len(plan.jobs))  # takes the writer lock on out (sim.io.outdir)
+    try:
+        return _write_jobs(plan, writer, out, progress, use_ray, workers, ray_address, gpus_per_worker)
+    finally:
+        writer.close()
+
+
+def _write_jobs(plan: Plan, writer, out, progress: bool, use_ray: bool, workers, ray_address,
+                gpus_per_worker) -> Path:
     jobs = plan.jobs
     records: list[dict | None] = [None] * len(jobs)
     todo = []
@@ -432,6 +455,8 @@ def _execute(plan: Plan, out, *, overwrite: bool, progress: bool, workers: int =
 
 
 def _prepare(ctx: _Context, backend: str) -> None:
+    if ctx.dr is not None:
+        ctx.dr.prepare(ctx)  # the context's randomized scene and rig
     if ctx.caster is None and (ctx.rig.lidars or ctx.needs_caster):
         from .backends import get_raycaster
         ctx.caster = get_raycaster(ctx.scene, backend)
@@ -522,7 +547,7 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
              capture=None, laps: float = 1.0, motion_distortion: bool = False, distortion_groups: int = 64,
              appearance=None, backend: str = "auto", overwrite: bool = False, progress: bool = True,
              kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
-             gpus_per_worker: float = 0.0) -> Path:
+             gpus_per_worker: float = 0.0, scenario=None, disable=None, poses=None) -> Path:
     """Generate a dataset (see the module docstring) and return its folder.
 
     scene: a :class:`~sim.scene.Scene`, a built-in scene name or a scene YAML (loaded with
@@ -542,13 +567,22 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
     the run goes through :mod:`sim.distributed`, the ``distributed`` extra; the files are the
     same bytes as a serial run's). ``ray_address``: an existing Ray cluster (default: a local one
     started for the run; ``"local"`` likewise). ``gpus_per_worker``: GPUs Ray gives each worker.
+    ``scenario``: domain randomization (:mod:`sim.randomize`): a scenario file, a built-in name
+    (``dr-town``, ``neutral-town``), a mapping or a :class:`~sim.randomize.scenario.Scenario`;
+    ``disable``: groups or randomizer names to leave out. Every frame record gets its ``draws``
+    and the resolved scenario is written to ``out/scenario.yaml``.
+    poses mode: ``poses`` = a trajectory file (:func:`sim.io.pose_files.read_pose_file`: KITTI
+    3x4 rows, TUM or CSV), a :class:`~sim.io.pose_files.PoseFile` or an (N, 4, 4) array of
+    world_from_rig poses; frame k is captured at pose k exactly (``frames``: the first N).
     """
     _check_workers(workers, ray_address, gpus_per_worker)
     plan = _plan_generate(scene, mode, rig, frames, seed, scene_seed=scene_seed, rules=rules, route=route,
                           vehicle=vehicle, capture=capture, laps=laps, motion_distortion=motion_distortion,
-                          distortion_groups=distortion_groups, appearance=appearance, backend=backend, batch=batch)
+                          distortion_groups=distortion_groups, appearance=appearance, backend=backend, batch=batch,
+                          scenario=scenario, disable=disable, poses=poses)
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
+    _write_scenario(plan, out)
     if kitti:
         from .io.dataset import export_kitti
         export_kitti(out)
@@ -557,23 +591,31 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
 
 def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scene_seed: int, rules, route,
                    vehicle, capture, laps: float, motion_distortion: bool, distortion_groups: int, appearance,
-                   backend: str, batch: int) -> Plan:
+                   backend: str, batch: int, scenario=None, disable=None, poses=None) -> Plan:
     """The :class:`Plan` of :func:`generate` (same arguments)."""
     from .sensors.camera import Appearance
 
     scene_arg = scene
-    if mode not in ("random", "drive"):
-        raise ConfigError(None, "--mode", f"expected 'random' or 'drive', got {mode!r}")
+    if mode not in ("random", "drive", "poses"):
+        raise ConfigError(None, "--mode", f"expected 'random', 'drive' or 'poses', got {mode!r}")
+    if (mode == "poses") != (poses is not None):
+        raise ConfigError(None, "--poses", "--mode poses needs --poses FILE" if mode == "poses"
+                          else f"--poses goes with --mode poses (not {mode})")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ConfigError(None, "--seed", f"expected an integer, got {seed!r}")
     frames = _check_frames(frames)
+    if scenario is not None:
+        from .randomize.frames import load as _load_scenario
+        scenario = _load_scenario(scenario, disable)
+        if scene is None:  # the scenario's scene (the scene argument / --scene wins)
+            scene_arg = scene = scenario.scene or "town"
     scene = _scene(scene, scene_seed)
     rig = _rig(rig, mode)
     vary = isinstance(appearance, str) and appearance == "random"
     if isinstance(appearance, str) and not vary:
         raise ConfigError(None, "appearance", f"expected an Appearance or 'random', got {appearance!r}")
     app = appearance if (appearance is not None and not vary) else Appearance.default()
-    ctx = _Context(name=mode if mode == "random" else "drive", index=0, scene=scene, rig=rig, appearance=app)
+    ctx = _Context(name=mode if mode in ("random", "poses") else "drive", index=0, scene=scene, rig=rig, appearance=app)
     if vary:
         ctx.appearance_for = lambda frame: Appearance.from_seed(
             int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame), 0x61707065]).generate_state(1)[0]))
@@ -582,18 +624,19 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
     if mode == "random":
         if frames is None:
             raise ConfigError(None, "--frames", "random mode needs a frame count")
-        from .capture.rules import PoseSampler, add_stats, new_stats
+        from .capture.rules import PoseSampler, add_stats, check_region_in_scene, new_stats
         rules = load_rules(rules) if rules is not None else default_rules(scene)
+        check_region_in_scene(rules, scene)  # before anything is written
         config["rules"] = rules.to_json()
         cams = rig.cameras
         samplers: dict[int, PoseSampler] = {}
 
         def sampler_for(c: _Context) -> PoseSampler:
-            if id(c) not in samplers:
-                samplers[id(c)] = PoseSampler(c.scene, rules, view_camera=cams[0].spec if cams else None,
-                                              rig_from_view=cams[0].rig_from_sensor if cams else None,
-                                              raycaster=c.caster, backend=backend)
-            return samplers[id(c)]
+            if c.pose_sampler is None:
+                c.pose_sampler = PoseSampler(c.scene, rules, view_camera=cams[0].spec if cams else None,
+                                             rig_from_view=cams[0].rig_from_sensor if cams else None,
+                                             raycaster=c.caster, backend=backend)
+            return c.pose_sampler
 
         jobs = [_Job(frame=k, ctx=ctx, seq_index=k, t=float(k), pose=None) for k in range(frames)]
 
@@ -602,6 +645,20 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
             for r in records:
                 add_stats(st, r["state"])
             return {"rules": st}
+    elif mode == "poses":
+        from .io.pose_files import poses_arg
+        pf = poses_arg(poses)
+        if frames is not None and frames > len(pf.poses):
+            raise ConfigError(None, "--frames", f"{pf.source} has {len(pf.poses)} poses, got --frames {frames}")
+        P = pf.poses if frames is None else pf.poses[:frames]
+        config["poses"] = pf.to_json()
+        jobs = [_Job(frame=k, ctx=ctx, seq_index=k, t=float(pf.timestamps[k]) if pf.timestamps is not None else float(k),
+                     pose=np.array(P[k])) for k in range(len(P))]
+        poses = pf
+
+        def finish(records):
+            return {"poses": {"source": pf.source, "format": pf.fmt, "frames": len(records)}}
+        sampler_for = None
     else:
         r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
         config.update({"route": {"name": r.name, "source": r.source, "closed": r.closed,
@@ -612,6 +669,10 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         finish = _drive_stats
         sampler_for = None
     config["appearance"] = "random per frame (Appearance.from_seed of (seed, frame))" if vary else app.to_json()
+    if scenario is not None:
+        from .randomize.frames import bind_generate
+        scene, jobs = bind_generate(scenario, seed, scene, rig, ctx, jobs, app)
+        config["scenario"] = scenario.to_json()
     header = {"scene": _scene_json(scene), "seed": int(seed), "mode": mode, "config": config,
               "rig": rig.to_json(), "layers": scene.layers.to_json()}
     ctx.needs_caster = mode == "random"
@@ -620,9 +681,18 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
                                route=r if mode == "drive" else None, vehicle=vehicle,
                                capture=capture if mode == "drive" else None, laps=laps,
                                motion_distortion=motion_distortion, distortion_groups=distortion_groups,
-                               appearance=appearance, backend=backend, batch=batch))
+                               appearance=appearance, backend=backend, batch=batch, scenario=scenario,
+                               **({"poses": poses} if mode == "poses" else {})))
     return Plan(header, jobs, int(seed), backend, int(batch), sampler_for, config.get("motion_distortion"), finish,
                 recipe)
+
+
+def _write_scenario(plan: Plan, out) -> None:
+    """The resolved scenario of a run, beside its dataset (``scenario.yaml``)."""
+    sc = (plan.recipe[1] if plan.recipe else {}).get("scenario")
+    if sc is not None:
+        from .io.atomic import atomic_write_bytes
+        atomic_write_bytes(Path(out) / "scenario.yaml", sc.yaml_text().encode("utf-8"))
 
 
 def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), out: str | Path = "out/placerec",
@@ -631,7 +701,7 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
                       pose_error=None, motion_distortion: bool = False, distortion_groups: int = 64,
                       backend: str = "auto", overwrite: bool = False, progress: bool = True,
                       kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
-                      gpus_per_worker: float = 0.0) -> Path:
+                      gpus_per_worker: float = 0.0, scenario=None, disable=None) -> Path:
     """A place-recognition dataset: one sequence per traversal of the same route.
 
     traversals: names (conditions from :func:`~sim.capture.traversals.default_traversals`), a list
@@ -639,15 +709,18 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
     frames: the most frames per traversal (None = the whole drive). pose_error: a
     :class:`~sim.capture.traversals.PoseErrorModel` (or mapping) applied to every traversal after
     the first when traversals are given by name. Other arguments as :func:`generate` (drive mode;
-    ``workers``, ``ray_address``, ``gpus_per_worker``: distributed generation).
+    ``workers``, ``ray_address``, ``gpus_per_worker``: distributed generation). ``scenario`` /
+    ``disable``: domain randomization as in :func:`generate`; scope ``traversal`` draws once per
+    traversal (on top of its own conditions), ``iteration``/``dataset`` once for all traversals.
     """
     _check_workers(workers, ray_address, gpus_per_worker)
     plan = _plan_placerec(scene, traversals, rig=rig, route=route, vehicle=vehicle, capture=capture, frames=frames,
                           seed=seed, scene_seed=scene_seed, laps=laps, pose_error=pose_error,
                           motion_distortion=motion_distortion, distortion_groups=distortion_groups, backend=backend,
-                          batch=batch)
+                          batch=batch, scenario=scenario, disable=disable)
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
+    _write_scenario(plan, out)
     if kitti:
         from .io.dataset import export_kitti
         export_kitti(out)
@@ -656,7 +729,7 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
 
 def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: int | None, seed: int,
                    scene_seed: int, laps: float, pose_error, motion_distortion: bool, distortion_groups: int,
-                   backend: str, batch: int) -> Plan:
+                   backend: str, batch: int, scenario=None, disable=None) -> Plan:
     """The :class:`Plan` of :func:`generate_placerec` (same arguments)."""
     from .capture.traversals import (PoseErrorModel, Traversal, apply_object_changes, default_traversals,
                                      traversal_seed, traversals_from_config)
@@ -681,18 +754,38 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
         travs = traversals_from_config(list(traversals))
     travs = [t if t.seed is not None else replace(t, seed=traversal_seed(seed, i)) for i, t in enumerate(travs)]
     scene_arg = scene
+    run = None
+    if scenario is not None:
+        from .randomize.frames import ContextDR, load as _load_scenario, with_layers
+        from .randomize.scenario import ScenarioRun
+        scenario = _load_scenario(scenario, disable)
+        if scene is None:
+            scene_arg = scene = scenario.scene or "town"
     scene = _scene(scene, scene_seed)
+    if scenario is not None:
+        scenario.check_scene(scene)
+        scene = with_layers(scenario, scene)
+        run = ScenarioRun(scenario, seed) if scenario.randomizers else None
     rig = _rig(rig, "drive")
     r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
     jobs: list[_Job] = []
     reports = []
+    travs_given = list(travs)  # the recipe's (a worker applies the scenario itself)
     for i, tr in enumerate(travs):
+        dr_rec: dict = {}
+        if run is not None:  # the scenario's lane / speed / pose-error draws for this traversal
+            tr = travs[i] = run.drive(tr, (0, 0, i), {"route": r}, dr_rec)
         sc, rep = (apply_object_changes(scene, tr.objects, tr.seed, r) if tr.objects.enabled else (scene, {}))
         reports.append(rep)
         sensors = [RigSensor(s.name, s.kind, replace(s.spec, noise=tr.noise_for(s.spec.noise)) if s.kind == "lidar"
                              else s.spec, s.rig_from_sensor, s.outputs) for s in rig.sensors]
         rig_i = Rig(sensors, rig.name, dict(rig.vehicle), rig.source)
-        ctx = _Context(name=tr.name, index=i, scene=sc, rig=rig_i, appearance=tr.appearance())
+        dr = None
+        if run is not None:  # its scene and rig (a scene copy shares the prefabs: cheap)
+            sc, rig_i = run.derive(sc, rig_i, (0, 0, i), {"route": r}, dr_rec)
+            dr = ContextDR(run, 0, i, sc, rig_i, tr.appearance(), env={"route": r}, record=dr_rec, lazy=False,
+                           derived=True)
+        ctx = _Context(name=tr.name, index=i, scene=sc, rig=rig_i, appearance=tr.appearance(), dr=dr)
         ctx.sensor_seeds = {s.name: sensor_seed(seed, k, i) for k, s in enumerate(rig_i.sensors)}
         p_i = VehicleParams(**{**params.to_json(), "lane_offset_m": params.lane_offset_m + tr.lane_offset_m,
                                "max_speed_mps": params.max_speed_mps * tr.speed_scale,
@@ -704,12 +797,15 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
                         "points": r.points.tolist()},
               "vehicle": params.to_json(), "capture": capture.to_json(), "laps": float(laps),
               "motion_distortion": {"enabled": bool(motion_distortion), "groups": int(distortion_groups)}}
+    if scenario is not None:
+        config["scenario"] = scenario.to_json()
     header = {"scene": _scene_json(scene), "seed": int(seed), "mode": "placerec", "config": config,
               "rig": rig.to_json(), "layers": scene.layers.to_json(),
               "traversals": [{**t.to_json(), "appearance": t.appearance().to_json(), "objects_changed": rep}
                              for t, rep in zip(travs, reports)]}
-    recipe = ("placerec", dict(scene=_portable_scene(scene_arg, scene), traversals=travs, rig=rig, route=r,
+    recipe = ("placerec", dict(scene=_portable_scene(scene_arg, scene), traversals=travs_given, rig=rig, route=r,
                                vehicle=vehicle, capture=capture, frames=frames, seed=seed, scene_seed=scene_seed,
                                laps=laps, pose_error=None, motion_distortion=motion_distortion,
-                               distortion_groups=distortion_groups, backend=backend, batch=batch))
+                               distortion_groups=distortion_groups, backend=backend, batch=batch,
+                               scenario=scenario))
     return Plan(header, jobs, int(seed), backend, int(batch), None, config["motion_distortion"], _drive_stats, recipe)

@@ -65,9 +65,44 @@ def load_scene(name_or_path: str | Path, seed: int = 0) -> Scene:
     if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
         from .scenefile import load_scene_file
         return load_scene_file(s, seed)
+    from . import cache
+
+    entry = _SCENES.get(s)
+    if entry is None or _is_builtin(entry):
+        # a built-in scene is a pure function of (name, seed, code): read it from the cache
+        # (sim.cache; the key includes the hash of simgen's and the scenes' source files)
+        hit = cache.load("scene", s, {"scene": s, "seed": seed})
+        if isinstance(hit, Scene):
+            return hit
     reg = _discover()
     if s not in reg:
-        raise ConfigError(None, "scene", f"unknown scene '{s}' (built-in: {', '.join(sorted(reg))}; or give a .yaml path)")
+        raise ConfigError(None, "scene", f"expected a built-in scene ({', '.join(sorted(reg))}) or a scene .yaml path, got '{s}'")
     scene = reg[s].factory(seed)
     scene.seed = seed
+    if _is_builtin(reg[s]):
+        scene.world_mesh()  # stored with the scene: the flattening is part of the set-up
+        cache.store("scene", s, {"scene": s, "seed": seed}, scene, scene_sources())
     return scene
+
+
+_SCENE_MODULES = ("scenes", "sim.scene", "sim.layers", "sim.registry", "sim.scenefile", "sim.assets",
+                  "sim.procedural", "sim.transforms", "sim.yamlio", "sim.errors")
+
+
+def scene_sources() -> list[Path]:
+    """The source files a built-in scene is made from (for the scene cache's staleness check):
+    the imported modules of the scene packages (``scenes``, ``sim.procedural``, the scene model
+    and file parser), the scene files in ``scenes/`` and every file under ``assets/``."""
+    from .cache import dist_files, module_files, tree_files
+
+    root = Path(__file__).resolve().parent.parent
+    scene_files = sorted(p.resolve() for p in scenes_dir().glob("*.y*ml"))
+    return (module_files(_SCENE_MODULES) + scene_files + tree_files(root / "assets")
+            + dist_files(("trimesh", "shapely", "scipy", "PyYAML", "manifold3d", "mapbox_earcut")))
+
+
+def _is_builtin(entry: SceneEntry) -> bool:
+    """A factory of the ``scenes`` package or a scene file of its folder (covered by the cache's
+    code hash), not one registered by user code."""
+    mod = getattr(entry.factory, "__module__", "") or ""
+    return mod == "scenes" or mod.startswith("scenes.") or mod == __name__

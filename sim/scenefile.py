@@ -42,6 +42,7 @@ import numpy as np
 from .assets import assets_dir, generate, load_mesh_file
 from .errors import ConfigError
 from .layers import LayerTable
+from .schema import check
 from .scene import Instance, Material, Part, Prefab, Scene
 from .transforms import pose_matrix
 from .yamlio import read_yaml
@@ -126,6 +127,12 @@ def _mesh_source(d: dict, base: Path, source, field) -> dict | None:
         params = d.get("params") or {}
         if not isinstance(params, dict):
             raise ConfigError(source, f"{field}.params", "expected a mapping")
+        from .assets import generators
+        from .schemas import check_generator_params
+
+        gens = generators()
+        if str(d["generator"]) in gens:
+            check_generator_params(str(d["generator"]), gens[str(d["generator"])], params, source, f"{field}.params")
         return generate(str(d["generator"]), params, source=source, field=f"{field}.generator")
     if "params" in d:
         raise ConfigError(source, f"{field}.params", "'params' needs a 'generator'")
@@ -185,8 +192,10 @@ def _part_transform(spec: dict, source, field) -> np.ndarray:
 
 def load_library(scene: Scene, path: Path) -> None:
     """Add the layers, materials and prefabs of a prefab-library YAML file to ``scene``."""
+    from .schemas import LIBRARY
+
     data = read_yaml(path) or {}
-    _check_keys(data, {"layers", "materials", "prefabs", "description"}, str(path), "")
+    check(data, LIBRARY, str(path))
     _apply_defs(scene, data, Path(path).parent, str(path))
 
 
@@ -224,10 +233,12 @@ def load_scene_file(path: str | Path, seed: int | None = None) -> Scene:
     """Build a :class:`Scene` from a scene YAML file. ``seed`` overrides the file's ``seed``."""
     path = Path(path)
     source = str(path)
+    from .schemas import SCENE
+
     data = read_yaml(path)
     if not isinstance(data, dict):
-        raise ConfigError(source, None, "expected a mapping at the top level of a scene file")
-    _check_keys(data, _SCENE_KEYS, source, "")
+        raise ConfigError(source, None, f"expected a mapping at the top level of a scene file, got {type(data).__name__}")
+    check(data, SCENE, source)
     s = data.get("seed", 0) if seed is None else seed
     if not isinstance(s, int) or isinstance(s, bool):
         raise ConfigError(source, "seed", f"expected an integer, got {s!r}")
@@ -253,6 +264,7 @@ def load_scene_file(path: str | Path, seed: int | None = None) -> Scene:
         add_instance_from_dict(scene, d, source, f"instances[{k}]")
     for k, d in enumerate(data.get("scatter") or []):
         scatter(scene, d, source=source, field=f"scatter[{k}]", index=k)
+    _check_unique_names(scene, data, source)
     routes = data.get("routes") or {}
     _check_keys(routes, set(routes), source, "routes")
     for name, pts in routes.items():
@@ -266,6 +278,18 @@ def load_scene_file(path: str | Path, seed: int | None = None) -> Scene:
             a = np.hstack([a, np.zeros((len(a), 1))])
         scene.routes[name] = a
     return scene
+
+
+def _check_unique_names(scene: Scene, data: dict, source) -> None:
+    """Instance names given in the file must differ from each other and from generated names."""
+    for k, d in enumerate(data.get("instances") or []):
+        name = d.get("name")
+        if name is None:
+            continue
+        others = [i for i, inst in enumerate(scene.instances) if inst.name == name]
+        if len(others) > 1:
+            raise ConfigError(source, f"instances[{k}].name", f"expected a name used by one instance only, got "
+                              f"'{name}' ({len(others)} instances have it)")
 
 
 def add_instance_from_dict(scene: Scene, d, source, field) -> int:
@@ -326,7 +350,10 @@ def scatter(scene: Scene, d: dict, *, source=None, field="scatter", index: int =
     same placement. Spacing is also kept to instances placed by earlier scatters of the scene.
     Returns the new instance ids.
     """
+    from .schemas import SCATTER
+
     _check_keys(d, _SCATTER_KEYS, source, field)
+    check(d, SCATTER, source, field)
     choices = d.get("prefabs")
     if isinstance(choices, dict):
         names, weights = list(choices), np.asarray(list(choices.values()), float)
@@ -357,15 +384,18 @@ def scatter(scene: Scene, d: dict, *, source=None, field="scatter", index: int =
     seed = d.get("seed", index)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ConfigError(source, f"{field}.seed", f"expected an integer, got {seed!r}")
+    _check_scatter_budget(scene, names, count, d["region"], bbox, spacing, source, field)
     rng = np.random.default_rng([scene.seed & 0xFFFFFFFF, 7919, seed & 0xFFFFFFFF])
     max_attempts = int(d.get("max_attempts", max(1000, 50 * count)))
     existing = _scattered_xy(scene)
+    grid = _SpacingGrid(spacing, existing)
     placed: list[np.ndarray] = []
     ids: list[int] = []
     attempts = 0
+    stalled = 0   # attempts since the last placement: a full region stops early
     probs = weights / weights.sum()
     batch = 256
-    while len(ids) < count and attempts < max_attempts:
+    while len(ids) < count and attempts < max_attempts and stalled < STALL_ATTEMPTS:
         xy = rng.uniform(bbox[:2], bbox[2:], size=(batch, 2))
         k = rng.choice(len(names), size=batch, p=probs)
         yaws = rng.uniform(*yaw, size=batch)
@@ -374,15 +404,16 @@ def scatter(scene: Scene, d: dict, *, source=None, field="scatter", index: int =
         for ex in excludes:
             ok &= ~ex(xy)
         for j in range(batch):
-            if len(ids) >= count or attempts >= max_attempts:
+            if len(ids) >= count or attempts >= max_attempts or stalled >= STALL_ATTEMPTS:
                 break
             attempts += 1
+            stalled += 1
             if not ok[j]:
                 continue
-            if spacing > 0:
-                pts = np.vstack([existing] + placed) if placed else existing
-                if len(pts) and np.min(np.sum((pts - xy[j]) ** 2, axis=1)) < spacing * spacing:
-                    continue
+            if spacing > 0 and grid.too_close(xy[j]):
+                continue
+            stalled = 0
+            grid.add(xy[j])
             placed.append(xy[j][None])
             inst = Instance(names[k[j]], pose_matrix((xy[j, 0], xy[j, 1], z), (0.0, 0.0, yaws[j])),
                             scale=scales[j], layer=d.get("layer"), material=d.get("material"),
@@ -390,11 +421,81 @@ def scatter(scene: Scene, d: dict, *, source=None, field="scatter", index: int =
             inst.name = f"{names[k[j]]}_s{index}_{len(ids)}"
             ids.append(scene.add_instance(inst, source=source, field=field))
     if len(ids) < count:
+        why = (f"{attempts} attempts" if stalled < STALL_ATTEMPTS
+               else f"{attempts} attempts, the last {STALL_ATTEMPTS} without a free spot")
         raise ConfigError(source, f"{field}.count",
-                          f"placed only {len(ids)} of {count} instances in {max_attempts} attempts "
-                          f"(region too small for min_spacing {spacing} m?)")
+                          f"expected a count that fits the region at min_spacing {spacing:g} m, got {count}: "
+                          f"only {len(ids)} fit in {why}")
     scene.meta.setdefault("scattered_xy", []).extend(np.vstack(placed).tolist() if placed else [])
     return ids
+
+
+STALL_ATTEMPTS = 200_000
+
+
+class _SpacingGrid:
+    """Points in square cells of side ``spacing``: "is any point closer than spacing?" looks at
+    the 5 x 5 cells around a candidate only (the same squared-distance test as against all points)."""
+
+    def __init__(self, spacing: float, pts: np.ndarray):
+        self.s = float(spacing)
+        self.cells: dict[tuple[int, int], list[np.ndarray]] = {}
+        if self.s > 0:
+            for p in pts:
+                self.add(p)
+
+    def _key(self, p) -> tuple[int, int]:
+        return (int(np.floor(p[0] / self.s)), int(np.floor(p[1] / self.s)))
+
+    def add(self, p: np.ndarray) -> None:
+        if self.s > 0:
+            self.cells.setdefault(self._key(p), []).append(np.asarray(p, float))
+
+    def too_close(self, p: np.ndarray) -> bool:
+        cx, cy = self._key(p)
+        near = [q for dx in range(-2, 3) for dy in range(-2, 3) for q in self.cells.get((cx + dx, cy + dy), ())]
+        if not near:
+            return False
+        return bool(np.min(np.sum((np.asarray(near) - p) ** 2, axis=1)) < self.s * self.s)
+
+
+def _region_area_perimeter(region: dict, bbox) -> tuple[float, float]:
+    """Area (m^2) and perimeter (m) of the convex hull of a scatter region."""
+    if "polygon" in region:
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            h = ConvexHull(np.asarray(region["polygon"], float))
+            return float(h.volume), float(h.area)
+        except (QhullError, ValueError):
+            return 0.0, 0.0
+    w, h = float(bbox[2] - bbox[0]), float(bbox[3] - bbox[1])
+    return w * h, 2 * (w + h)
+
+
+def max_points_at_spacing(area: float, perimeter: float, spacing: float) -> float:
+    """Oler's bound: at most 2A/(sqrt(3) s^2) + P/(2s) + 1 points with pairwise distances >= s
+    fit in a convex region of area A and perimeter P (an upper bound, reached by a hexagonal grid)."""
+    if spacing <= 0:
+        return float("inf")
+    return 2.0 * area / (np.sqrt(3.0) * spacing ** 2) + perimeter / (2.0 * spacing) + 1.0
+
+
+def _check_scatter_budget(scene: Scene, names, count: int, region: dict, bbox, spacing: float, source, field) -> None:
+    """Refuse, before placing anything, a count that cannot fit the region at min_spacing or
+    whose instances and triangles would not fit in memory (:mod:`sim.budget`)."""
+    from .budget import BYTES_PER_FACE, BYTES_PER_INSTANCE, check_memory, fmt_bytes
+
+    area, perim = _region_area_perimeter(region, bbox)
+    most = max_points_at_spacing(area, perim, spacing)
+    if count > most:
+        raise ConfigError(source, f"{field}.count",
+                          f"expected at most {int(most)} instances (the most that fit {area:.4g} m^2 at min_spacing "
+                          f"{spacing:g} m), got {count}")
+    faces = max(scene.prefabs[n].n_faces for n in names)
+    est = count * (BYTES_PER_INSTANCE + BYTES_PER_FACE * faces)
+    check_memory(est, source, f"{field}.count", "a count whose instances fit", f"{count} instances of up to "
+                 f"{faces} triangles ({fmt_bytes(BYTES_PER_INSTANCE + BYTES_PER_FACE * faces)} each)")
 
 
 def _scattered_xy(scene: Scene) -> np.ndarray:

@@ -8,13 +8,17 @@ ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 
 os.environ.setdefault("WARP_CACHE_PATH", str(Path.home() / ".cache" / "warp"))
+# simgen's set-up cache (sim.cache: built scenes, MuJoCo models, the GL probe) kept apart from the user's
+os.environ.setdefault("SIMGEN_CACHE", str(Path.home() / ".cache" / "simgen-tests"))
+
+
+DATA = ROOT / "tests" / "data"  # the vendor files the tests need, copied from ../shared (see its README)
 
 
 @pytest.fixture
 def shared_dir() -> Path:
-    if not SHARED.is_dir():
-        pytest.skip(f"{SHARED} is absent (the project's shared data folder is only beside a developer checkout)")
-    return SHARED
+    """The vendor data folder (``tests/data``: sensors/, realdata/), present on every checkout."""
+    return DATA
 
 
 def pytest_configure(config):

@@ -177,7 +177,7 @@ def test_impossible_rules_fail_naming_the_rule(scene):
     with pytest.raises(CaptureRulesError) as e:
         PoseSampler(scene, bad, backend="embree").sample(0, 0)
     msg = str(e.value)
-    assert msg.startswith("bad.yaml: field 'rules.clearance_min'")
+    assert msg.startswith("bad.yaml: rules.clearance_min: ")
     assert "rejected most candidates" in msg and "300 of 300" in msg
     assert e.value.stats["rejected"]["clearance_min"] == 300
     sky = CaptureRules.from_dict({**RULES, "clearance_min": None, "max_sky_fraction": 0.0, "pitch_deg": [-60, -45],
@@ -204,7 +204,7 @@ def test_polygon_region_and_z_limits(scene):
 def test_rule_config_errors():
     from sim.capture.rules import CaptureRules
 
-    with pytest.raises(ConfigError, match="field 'rules.max_sky'.*unknown rule"):
+    with pytest.raises(ConfigError, match="rules.max_sky: expected one of the fields .*, got an unknown field 'max_sky'"):
         CaptureRules.from_dict({**RULES, "max_sky": 0.3}, "r.yaml")
     with pytest.raises(ConfigError, match="height_max"):
         CaptureRules.from_dict({**RULES, "height_min": 3, "height_max": 1}, "r.yaml")
@@ -237,4 +237,4 @@ def test_cli_impossible_rules_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith("simgen: error: ") and "Traceback" not in err
-    assert "rules.yaml: field 'rules.clearance_min'" in err and "rejected most candidates" in err
+    assert "rules.yaml: rules.clearance_min: " in err and "rejected most candidates" in err

@@ -52,7 +52,7 @@ def test_nan_pose_in_scene_file(tmp_path):
         prefabs: {a: {generator: box}}
         instances: [{prefab: a, position: [0, .nan, 0]}]
     """)
-    assert_one_line_error(simgen("scene", "show", p), str(p), "instances[0].position", "NaN")
+    assert_one_line_error(simgen("scene", "show", p), str(p), "instances[0].position[1]: expected a finite", "got .nan")
 
 
 def test_nan_pose_argument():
@@ -70,8 +70,8 @@ def test_impossible_sensor_spec(tmp_path):
 
 
 def test_unknown_scene_and_sensor():
-    assert_one_line_error(simgen("scene", "show", "atlantis"), "unknown scene 'atlantis'")
-    assert_one_line_error(simgen("lidar", "--sensor", "vlp-999", "--out", "/tmp/x"), "unknown LiDAR preset")
+    assert_one_line_error(simgen("scene", "show", "atlantis"), "expected a built-in scene")
+    assert_one_line_error(simgen("lidar", "--sensor", "vlp-999", "--out", "/tmp/x"), "expected a LiDAR preset")
 
 
 def test_scenes_and_sensors_list():

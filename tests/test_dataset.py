@@ -396,4 +396,4 @@ def test_cli_placerec_from_files(tmp_path, capsys):
     argv[argv.index(str(tmp_path / "trav.yaml"))] = str(tmp_path / "bad.yaml")
     argv[argv.index(str(out))] = str(tmp_path / "pr2")
     assert run_cli(argv) == 2
-    assert "bad.yaml: field 'traversals[0].rian': unknown field" in capsys.readouterr().err
+    assert "bad.yaml: traversals[0].rian: unknown field" in capsys.readouterr().err

@@ -159,7 +159,7 @@ def test_dead_ray_address_is_one_line(tmp_path, capsys):
     out = tmp_path / "ds"
     assert run_cli(["generate", "--scene", "yard", "--frames", "2", "--workers", "2", "--ray-address", "127.0.0.1:1",
                     "--out", str(out), "--quiet"]) == 2
-    assert "field '--ray-address': no Ray cluster answers at '127.0.0.1:1'" in capsys.readouterr().err
+    assert "simgen: error: --ray-address: no Ray cluster answers at '127.0.0.1:1'" in capsys.readouterr().err
     assert not out.exists()
 
 
@@ -180,7 +180,7 @@ def test_bad_workers_is_one_line(tmp_path, capsys):
 
     assert run_cli(["generate", "--scene", "yard", "--frames", "2", "--workers", "0", "--out", str(tmp_path / "x"),
                     "--quiet"]) == 2
-    assert "field '--workers': expected a positive integer, got 0" in capsys.readouterr().err
+    assert "simgen: error: --workers: expected a positive integer, got 0" in capsys.readouterr().err
     assert run_cli(["generate", "--scene", "yard", "--frames", "2", "--gpus-per-worker", "-1",
                     "--out", str(tmp_path / "x"), "--quiet"]) == 2
-    assert "field '--gpus-per-worker'" in capsys.readouterr().err
+    assert "simgen: error: --gpus-per-worker: " in capsys.readouterr().err

@@ -287,7 +287,7 @@ def test_config_errors_name_file_and_field(tmp_path):
         p.write_text(text)
         with pytest.raises(ConfigError) as e:
             load_config(p)
-        assert str(p) in str(e.value) and f"field '{field}'" in str(e.value)
+        assert str(p) in str(e.value) and f": {field}: " in str(e.value)
     p.write_text("data: {environment: indoor}\n")
     c = load_config(p)
     assert c.data.pos_threshold_m == 1.0 and c.test_thresholds() == [1.0, 0.5, 0.25, 0.1]

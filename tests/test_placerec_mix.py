@@ -53,6 +53,24 @@ def test_mixed_set_counts_and_nesting(share):
         assert torch.equal(tr.images[40 + j], pools.sim.images[where[k]])
 
 
+def test_sim_only_cell_is_nested_in_the_largest_share():
+    from placerec.mix import MixedPKSampler, mixed_train_set
+    from placerec.sweep import cell_spec, parse_shares, sim_only_count
+
+    pools = _pools()
+    shares = parse_shares("0,0.5,0.75,1")
+    assert shares == [0.0, 0.5, 0.75, 1.0] and sim_only_count(shares, 40) == 120 and sim_only_count([1.0], 40) == 40
+    tr, dom, sel = mixed_train_set(pools, cell_spec(1.0, real=40, sim_only=120), seed=3)
+    big = mixed_train_set(pools, cell_spec(0.75, real=40), seed=3)[2]
+    assert (dom == 1).all() and len(dom) == 120 and sel.count("train", REAL) == 0 and sel.sim_share == 1.0
+    assert sel.keys("train", SIM) == big.keys("train", SIM)   # the same sim frames, real ones left out
+    s = MixedPKSampler(tr.positions, dom, 2.0, 4, 3, seed=0)
+    idx, d = s()
+    assert len(idx) == 12 and (d == 1).all()
+    with pytest.raises(ConfigError, match="--sim-share"):
+        parse_shares("0,1.5")
+
+
 def test_pool_too_small_is_one_line():
     from placerec.mix import mixed_train_set
 
@@ -68,14 +86,65 @@ def test_no_cross_domain_positives():
     p, n = pose_masks(pos, 5.0, 5.0, dom)
     assert p.tolist() == [[False, True, False, False], [True, False, False, False],
                           [False, False, False, False], [False, False, False, False]]
-    assert n[0, 2] and n[2, 0] and n[1, 2] and not n[0, 1]  # same place, other world: a negative
-    # the loss ignores cross-domain "positives": identical embeddings of a real and a sim frame at
-    # the same position give the loss of the pairs within domains only
+    # a cross-domain pair is neither a positive nor a negative, whatever the positions
+    assert n.tolist() == [[False, False, False, False], [False, False, False, False],
+                          [False, False, False, True], [False, False, True, False]]
+    # the explicit option: every cross-domain pair a negative (the rule before issue 15)
+    p2, n2 = pose_masks(pos, 5.0, 5.0, dom, cross_domain_negatives=True)
+    assert torch.equal(p2, p) and n2[0, 2] and n2[2, 0] and n2[1, 2] and n2[0, 3] and not n2[0, 1]
     from placerec.losses import PlaceRecLoss
 
     L = PlaceRecLoss("contrastive", 0.5, 5.0)
     t = L.tuples(torch.zeros(4, 3), pos, dom)
     assert all(dom[a] == dom[b] for a, b in zip(t[0].tolist(), t[1].tolist()))
+    assert all(dom[a] == dom[b] for a, b in zip(t[2].tolist(), t[3].tolist()))
+
+
+def _rotation(theta: torch.Tensor, dim: int, seed: int) -> torch.Tensor:
+    """exp(theta * A) for a fixed random skew-symmetric A: an orthogonal map, differentiable in theta."""
+    g = torch.Generator().manual_seed(seed)
+    a = torch.randn(dim, dim, generator=g, dtype=torch.float64)
+    return torch.linalg.matrix_exp(theta * (a - a.T))
+
+
+@pytest.mark.parametrize("name", ["contrastive", "triplet", "hermans", "hermans_lg", "lifted"])
+def test_mixed_loss_does_not_push_real_and_sim_apart(name):
+    """A mixed batch: 6 real frames and 6 sim frames at the same positions, each sim frame embedded
+    near its real twin (what a domain-invariant model gives). Rotating the whole sim block changes
+    every real-sim distance and no within-domain one, so a loss without real-sim terms is constant
+    along that path: its derivative (the gradient along the cross-domain distances) is 0. With
+    cross-domain negatives (the old rule) it is not: that loss pushes the twins apart."""
+    from placerec.losses import PlaceRecLoss
+
+    g = torch.Generator().manual_seed(7)
+    pos = torch.tensor([[0.0, 0, 0], [2.0, 0, 0], [4.0, 0, 0], [30.0, 0, 0], [32.0, 0, 0], [60.0, 0, 0]])
+    pos = torch.cat([pos, pos])
+    dom = torch.tensor([0] * 6 + [1] * 6)
+    real = torch.nn.functional.normalize(torch.randn(6, 8, generator=g, dtype=torch.float64), dim=1)
+    sim = torch.nn.functional.normalize(real + 0.05 * torch.randn(6, 8, generator=g, dtype=torch.float64), dim=1)
+
+    def loss_and_slope(cross, seed, at=0.0):
+        theta = torch.tensor(at, dtype=torch.float64, requires_grad=True)
+        emb = torch.cat([real, sim @ _rotation(theta, 8, seed).T])
+        loss = PlaceRecLoss(name, 0.5, 5.0, 10.0, cross_domain_negatives=cross)(emb, pos, dom)
+        (slope,) = torch.autograd.grad(loss, theta)
+        return float(loss.detach()), float(slope)
+
+    for seed in range(3):
+        base, slope = loss_and_slope(False, seed)
+        assert base > 0 and abs(slope) < 1e-5, (seed, base, slope)
+        # the same value and a zero slope after a finite rotation (not just a flat point)
+        turned, slope2 = loss_and_slope(False, seed, 0.7)
+        assert turned == pytest.approx(base, rel=1e-5) and abs(slope2) < 1e-5
+        # the old rule (cross-domain negatives): the real-sim terms move the loss
+        old_base, _ = loss_and_slope(True, seed)
+        old_turned, _ = loss_and_slope(True, seed, 0.7)
+        assert abs(old_turned - old_base) > 1e-3 * abs(old_base), (seed, old_base, old_turned)
+    L = PlaceRecLoss(name, 0.5, 5.0, 10.0)
+    # every mined tuple stays within one domain
+    t = L.tuples(torch.cat([real, sim]).float(), pos, dom)
+    pairs = [(t[0], t[1]), (t[0], t[2])] if len(t) == 3 else [(t[0], t[1]), (t[2], t[3])]
+    assert len(t[0]) and all(torch.equal(dom[i], dom[j]) for i, j in pairs)
 
 
 def test_sampler_respects_the_ratio_and_domains():
@@ -106,6 +175,15 @@ def test_sampler_respects_the_ratio_and_domains():
     assert len(idx) == P * K + 2 * P
     for a, negs in zip(idx[:P * K:K], idx[P * K:].reshape(P, 2)):
         assert np.all(np.linalg.norm(tr.positions[negs] - tr.positions[a], axis=1) > 3.0)
+        assert np.all(dom[negs] == dom[a])  # hard negatives from the anchor's own domain
+    # with cross-domain negatives: the nearest descriptors of any domain (brute force)
+    s_x = MixedPKSampler(tr.positions, dom, 2.0, P, K, seed=5, cross_domain_negatives=True)
+    s_x.attach_cache(cache, 2)
+    idx_x = s_x()[0]
+    for a, negs in zip(idx_x[:P * K:K], idx_x[P * K:].reshape(P, 2)):
+        far = np.flatnonzero(np.linalg.norm(tr.positions - tr.positions[a], axis=1) > 3.0)
+        dist = np.linalg.norm(cache.desc[far] - cache.desc[a], axis=1)
+        assert set(negs.tolist()) == set(far[np.argsort(dist, kind="stable")[:2]].tolist())
     s.attach_cache(None, 0)
     st = s.state_dict()
     nxt = s()
@@ -170,9 +248,9 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
                             "model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 4, "K": 3},
                             "train": {"epochs": 1, "steps_per_epoch": 3, "lr": 3e-3}, "eval": {"recall_n": [1]}})
     out = tmp_path / "sweep"
-    rows = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5], 2, progress=False, log=lambda s: None)
-    assert len(rows) == 4 and {r["sim_share"] for r in rows} == {0.0, 0.5}
-    assert {(r["real"], r["sim"]) for r in rows} == {(30, 0), (30, 30)} and {r["query"] for r in rows} == {"q1"}
+    rows = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5, 1.0], 2, progress=False, log=lambda s: None)
+    assert len(rows) == 6 and {r["sim_share"] for r in rows} == {0.0, 0.5, 1.0}
+    assert {(r["real"], r["sim"]) for r in rows} == {(30, 0), (30, 30), (0, 30)} and {r["query"] for r in rows} == {"q1"}
     assert (out / "results.png").stat().st_size > 10_000
     text = (out / "results.csv").read_text()
     assert text.splitlines()[0].startswith("sim_share,seed,real,sim,query,r@1_25m")
@@ -187,7 +265,7 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     gone.unlink()
     (out / "runs" / "share0.5_seed0" / "checkpoint_last.pt").unlink()
     (out / "runs" / "share0.5_seed0" / "model.pt").unlink()
-    rows2 = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5], 2, progress=False, log=lambda s: None)
+    rows2 = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5, 1.0], 2, progress=False, log=lambda s: None)
     assert (out / "runs" / "share0_seed0" / "metrics.json").stat().st_mtime_ns == stamp
     assert json.loads(gone.read_text()) == before and rows2 == rows
     # CLI: bad share is one line

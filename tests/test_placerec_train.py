@@ -174,7 +174,7 @@ def test_cli_train_eval_embed(pr_data, tmp_path):
     assert np.load(tmp_path / "e.npy").shape == (40, 32)
     (tmp_path / "bad.yaml").write_text("loss: {name: arcface}\n")
     r = _cli("placerec", "train", "--data", pr_data, "--config", tmp_path / "bad.yaml", "--out", tmp_path / "x")
-    assert r.returncode == 2 and "field 'loss.name'" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and ": loss.name: " in r.stderr and "Traceback" not in r.stderr
 
 
 def test_real_ouster_frames_through_eval(shared_dir, tmp_path):

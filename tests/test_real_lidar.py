@@ -20,9 +20,7 @@ POSES = "OS-1-128_v2.3.0_1024x10_lb_n3_poses_kitti.txt"
 
 @pytest.fixture(scope="module")
 def ouster_dir():
-    d = HERE.parent.parent / "shared" / OUSTER
-    if not d.is_dir():
-        pytest.skip(f"{d} is absent (the shared real-data folder is only beside a developer checkout)")
+    d = HERE / "data" / OUSTER  # copied from ../shared (tests/data/README.md)
     pytest.importorskip("ouster.sdk", reason="ouster-sdk is an optional extra (pip install ouster-sdk)")
     return d
 
@@ -161,10 +159,10 @@ def test_generic_folder_and_poses_csv(tmp_path):
     (tmp_path / "p2.csv").write_text("x,y,z,roll_deg,pitch_deg,yaw_deg\n0,0,0,0,0,0\n1,2,3,0,0,90\n")
     assert np.allclose(read_folder(tmp_path, spec, poses_csv=tmp_path / "p2.csv")[1].pose, T1)
     (tmp_path / "bad.csv").write_text("x,y,z,roll_deg,pitch_deg,yaw_deg\n0,0,0,0,0,0\n1,2,oops,0,0,90\n")
-    with pytest.raises(ConfigError, match="bad.csv: field 'row 3'"):
+    with pytest.raises(ConfigError, match="bad.csv: row 3: "):
         read_folder(tmp_path, spec, poses_csv=tmp_path / "bad.csv")
     (tmp_path / "bad.txt").write_text("1 0 0 0 0 1 0 0 0 0 1\n")
-    with pytest.raises(ConfigError, match="bad.txt: field 'line 1'.*12 numbers"):
+    with pytest.raises(ConfigError, match="bad.txt: line 1: .*12 numbers"):
         read_kitti_poses(tmp_path / "bad.txt")
 
 

@@ -465,7 +465,7 @@ def test_oxford_bad_inputs(oxford, tmp_path):
     assert len(seq) == 4 and len(seq.poses) == 4
     # timestamps: missing, unparsable
     (root / "velodyne_left.timestamps").write_text(f"{SCANS[0]} 1\nsoon 1\n")
-    with pytest.raises(ConfigError, match=r"velodyne_left.timestamps: field 'line 2': expected '<timestamp_us> <chunk>'"):
+    with pytest.raises(ConfigError, match=r"velodyne_left.timestamps: line 2: expected '<timestamp_us> <chunk>'"):
         read_oxford_velodyne(vdir)
     (root / "velodyne_left.timestamps").unlink()
     with pytest.raises(ConfigError, match=r"no timestamps file \(expected .*velodyne_left.timestamps\)"):
@@ -475,18 +475,18 @@ def test_oxford_bad_inputs(oxford, tmp_path):
     lines = write_ins(ins)
     bad = lines[:3] + [lines[3].rsplit(",", 1)[0] + ",north-ish"] + lines[4:]
     write_ins(ins, bad)
-    with pytest.raises(ConfigError, match=r"ins.csv: field 'row 4': column 'yaw': expected a finite number, got 'north-ish'"):
+    with pytest.raises(ConfigError, match=r"ins.csv: row 4: column 'yaw': expected a finite number, got 'north-ish'"):
         read_oxford_velodyne(vdir)
     write_ins(ins, [lines[0].replace("northing", "north")] + lines[1:])
-    with pytest.raises(ConfigError, match=r"ins.csv: field 'header': expected the INS columns .*; missing northing"):
+    with pytest.raises(ConfigError, match=r"ins.csv: header: expected the INS columns .*; missing northing"):
         read_oxford_ins(ins)
     write_ins(ins, [lines[0], lines[2], lines[1]] + lines[3:])
-    with pytest.raises(ConfigError, match=r"ins.csv: field 'row 3': timestamp .* does not increase"):
+    with pytest.raises(ConfigError, match=r"ins.csv: row 3: timestamp .* does not increase"):
         read_oxford_ins(ins)
     zone = OXFORD_INS_COLUMNS.index("utm_zone")
     crossed = lines[:5] + [",".join(c if i != zone else "31U" for i, c in enumerate(r.split(","))) for r in lines[5:]]
     write_ins(ins, crossed)
-    with pytest.raises(ConfigError, match=r"ins.csv: field 'row 6': column 'utm_zone': '31U' after '30U'"):
+    with pytest.raises(ConfigError, match=r"ins.csv: row 6: column 'utm_zone': '31U' after '30U'"):
         read_oxford_ins(ins)
     write_ins(ins)
     with pytest.raises(ConfigError, match=r"gone.csv: file not found"):
@@ -494,5 +494,5 @@ def test_oxford_bad_inputs(oxford, tmp_path):
     with pytest.raises(ConfigError, match=r"extrinsics.*expected a rigid 4x4"):
         read_oxford_velodyne(vdir, extrinsics=np.ones((3, 3)))
     (tmp_path / "ext.txt").write_text("1 2 3\n")
-    with pytest.raises(ConfigError, match=r"ext.txt: field 'line 1': expected 6 numbers"):
+    with pytest.raises(ConfigError, match=r"ext.txt: line 1: expected 6 numbers"):
         read_oxford_velodyne(vdir, extrinsics=tmp_path / "ext.txt")

@@ -153,13 +153,13 @@ def test_mesh_file_prefab(tmp_path):
     ("library: none\nprefabs: {a: {generator: box, layer: nosuchlayer}}\n", r"prefabs\.a\.layer.*unknown layer 'nosuchlayer'"),
     ("library: none\nprefabs: {a: {mesh: missing.obj}}\n", r"prefabs\.a\.mesh.*mesh file not found"),
     ("library: none\nprefabs: {a: {generator: box}}\ninstances: [{prefab: a, position: [0, .nan, 0]}]\n",
-     r"instances\[0\]\.position.*NaN"),
+     r"instances\[0\]\.position\[1\]: expected a finite .*, got \.nan"),
     ("library: none\nprefabs: [a, b\n", r"malformed YAML: line"),
-    ("library: none\nprefabz: {}\n", r"field 'prefabz': unknown field"),
+    ("library: none\nprefabz: {}\n", r"scene.yaml: prefabz: expected one of the fields .*, got an unknown field 'prefabz'"),
     ("library: none\nprefabs: {a: {generator: box}}\ninstances: [{prefab: b}]\n", r"instances\[0\]\.prefab.*unknown prefab 'b'"),
     ("library: none\nprefabs: {a: {generator: nosuch}}\n", r"unknown generator 'nosuch'"),
     ("library: none\nprefabs: {a: {generator: box}}\nscatter: [{prefabs: [a], count: 50, region: {box: [0, 0, 2, 2]}, min_spacing: 5}]\n",
-     r"scatter\[0\]\.count.*placed only"),
+     r"scatter\[0\]\.count: expected at most 1 instances .*, got 50"),
     ("library: none\nmaterials: {m: {reflectivity: 3}}\n", r"materials\.m\.reflectivity"),
 ])
 def test_bad_scene_files_name_file_and_field(tmp_path, text, match):
@@ -170,7 +170,7 @@ def test_bad_scene_files_name_file_and_field(tmp_path, text, match):
 
 
 def test_load_scene_unknown_name():
-    with pytest.raises(ConfigError, match="unknown scene"):
+    with pytest.raises(ConfigError, match="expected a built-in scene"):
         sim.load_scene("no-such-scene")
 
 

@@ -338,3 +338,49 @@ def test_model_takes_the_reference_513_size():
         x16 = torch.rand(1, 3, 48, 32)
         import segmentation_models_pytorch as smp
         assert torch.equal(m(x16), smp.DeepLabV3Plus.forward(m, x16))
+
+
+def test_fixed_real_validation_split(data_root, tmp_path):
+    """data.val_count: real train, validation and test are disjoint; validation is real only and
+    the same for every seed and mix; test and the pools are those without it; eval_test: false
+    scores validation only."""
+    from segmentation.train import Pools, make_selection
+    from sim.io.mixing import holdout_test
+
+    real = [f"r{i:03d}" for i in range(60)]
+    sim = [f"s{i:03d}" for i in range(30)]
+    pools = Pools({}, {}, {"real": real, "sim": sim}, {})
+
+    def cfg(r, s, seed, val_count=12, **data):
+        return RunConfig.from_dict({"data": {"real": "x", "test_count": 20, "val_count": val_count, **data},
+                                    "mix": {"real": r, "sim": s, "val_fraction": 0.25}, "seed": seed})
+
+    base = make_selection(cfg(20, 0, 0, val_count=None), pools)
+    ref_test, rest = holdout_test(real, 20, 0)  # the hold-out without val_count
+    vals = []
+    for r, s, seed in ((20, 0, 0), (20, 10, 0), (0, 30, 1), (28, 5, 2)):
+        sel = make_selection(cfg(r, s, seed), pools)
+        tr, va, te = (set(sel.keys(x)) for x in ("train", "val", "test"))
+        assert not (tr & va or tr & te or va & te)
+        assert {it.domain for it in sel.val} == {"real"} and len(va) == 12
+        assert sorted(te) == ref_test == sorted(base.keys("test"))
+        assert set(sel.keys("train", "real")) <= set(rest) - va
+        assert sel.count("train", "real") == r and sel.count("train", "sim") == s
+        vals.append(sorted(va))
+    assert all(v == vals[0] for v in vals)
+    # nested as before: more sim keeps the real training images
+    a, b = make_selection(cfg(20, 0, 0), pools), make_selection(cfg(20, 10, 0), pools)
+    assert a.keys("train", "real") == b.keys("train", "real")
+    with pytest.raises(ConfigError, match="data.val_count"):
+        make_selection(cfg(20, 0, 0, val_count=41), pools)
+    # defaults leave old configs' JSON unchanged
+    j = cfg(20, 0, 0, val_count=None).to_json()
+    assert "val_count" not in j["data"] and "eval_test" not in j["train"]
+    # a run with the fixed split and the test split unscored
+    c = RunConfig.from_dict({"data": {"real": str(data_root), "size": [48, 64], "test_count": 4, "val_count": 4},
+                             "mix": {"real": 12}, "model": {"encoder": "mobilenet_v2"},
+                             "train": {"steps": 2, "batch": 4, "checkpoint_every": 0, "precise_bn": 1,
+                                       "eval_test": False}})
+    m = train_run(c, tmp_path / "run", progress=False, echo=False).metrics
+    assert "test" not in m and m["val"]["images"] == 4 and m["selection"]["val"] == {"real": 4, "sim": 0}
+    assert m["selection"]["test"]["real"] == 4

@@ -125,14 +125,14 @@ def test_sick_and_cold_patterns():
 ])
 def test_impossible_specs_rejected(changes, field):
     base = lidar_preset("hdl-32e")
-    with pytest.raises(ConfigError, match=f"field '{field}'"):
+    with pytest.raises(ConfigError, match=f"<config>: {field}: "):
         base.with_(**changes)
 
 
 def test_bad_preset_options():
     with pytest.raises(ConfigError, match="columns"):
         lidar_preset("os1-128", columns=777)
-    with pytest.raises(ConfigError, match="unknown LiDAR preset"):
+    with pytest.raises(ConfigError, match="expected a LiDAR preset"):
         lidar_preset("vlp-99")
 
 
@@ -146,7 +146,7 @@ def test_custom_yaml(tmp_path):
     p.write_text("name: mine\nelevation_deg: [-2, 5, 1]\ncolumns: 100\nmin_range: 0.5\nmax_range: 80\n")
     assert load_lidar_yaml(p).elevation_deg == (5.0, 1.0, -2.0)
     p.write_text("name: bad\nelevation_deg: [1, .nan]\ncolumns: 100\nmin_range: 0.5\nmax_range: 80\n")
-    with pytest.raises(ConfigError, match=r"mine.yaml: field 'elevation_deg'.*NaN"):
+    with pytest.raises(ConfigError, match=r"mine.yaml: elevation_deg\[1\]: expected a finite elevation .*, got \.nan"):
         load_lidar_yaml(p)
     p.write_text("name: bad\nelevation_deg: [1]\ncolumns: 100\nmin_range: 90\nmax_range: 80\n")
     with pytest.raises(ConfigError, match="max_range"):

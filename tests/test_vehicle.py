@@ -135,7 +135,7 @@ def test_rig_yaml_and_sensor_poses(tmp_path):
     assert poses["top"][2, 3] == pytest.approx(1.9)
     assert rig.vehicle == {"max_speed_mps": 8}
     (tmp_path / "bad.yaml").write_text("sensors:\n  - {name: a, preset: os9}\n")
-    with pytest.raises(ConfigError, match="bad.yaml: field 'sensors.a.type'"):
+    with pytest.raises(ConfigError, match="bad.yaml: sensors.a.type: "):
         load_rig(tmp_path / "bad.yaml")
     (tmp_path / "dup.yaml").write_text("sensors:\n  - {name: a, preset: os1-64}\n  - {name: a, preset: os1-64}\n")
     with pytest.raises(ConfigError, match="unique"):

@@ -9,7 +9,9 @@ happens in this process. :func:`gl_backend` does that once:
    OSMesa -- is tried in a short subprocess (a failed EGL initialisation cannot be undone in this
    process) and the first that creates a MuJoCo render context is used;
 3. the choice is written to ``os.environ["MUJOCO_GL"]`` (and ``PYOPENGL_PLATFORM``), so child
-   processes inherit it without probing again.
+   processes inherit it without probing again, and to the set-up cache (:mod:`sim.cache`, keyed
+   by the boot id, the interpreter and the GL-related environment variables), so later processes
+   of the same boot skip the probe (a context that then fails to start clears that entry).
 
 If nothing works, :class:`sim.errors.SimgenError` says in one line which Debian packages to
 install. :func:`create_context` makes a GL context of the chosen kind (current on return).
@@ -95,16 +97,56 @@ def gl_backend() -> str:
             _chosen = plat
             os.environ["MUJOCO_GL"] = plat
             return plat
+    global _from_cache, _renderer
+    hit = _cached_probe()
+    if hit is not None and hit[0] in CANDIDATES:
+        (_chosen, _renderer), _from_cache = hit, True
+        os.environ["MUJOCO_GL"] = _chosen
+        os.environ.setdefault("PYOPENGL_PLATFORM", _chosen)
+        return _chosen
     for b in CANDIDATES:
         ok, why = probe(b)
         if ok:
-            _chosen = b
+            _chosen, _renderer = b, why
             os.environ["MUJOCO_GL"] = b
             os.environ.setdefault("PYOPENGL_PLATFORM", b)
+            _store_probe((b, why))
             return b
         _probe_errors[b] = why
     tried = "; ".join(f"{b}: {w}" for b, w in _probe_errors.items())
     raise SimgenError(f"no working headless OpenGL backend for MuJoCo rendering (tried {tried}); {_INSTALL_HINT}")
+
+
+_from_cache = False
+_renderer: str | None = None  # GL_RENDERER the probe saw (same machine, boot and environment)
+_PROBE_ENV = ("DISPLAY", "WAYLAND_DISPLAY", "EGL_PLATFORM", "MUJOCO_EGL_DEVICE_ID", "CUDA_VISIBLE_DEVICES",
+              "NVIDIA_VISIBLE_DEVICES", "LD_LIBRARY_PATH", "__EGL_VENDOR_LIBRARY_FILENAMES", "LIBGL_ALWAYS_SOFTWARE")
+
+
+def _probe_key() -> dict:
+    """What the probe's answer depends on: this boot, the interpreter and the GL-related variables."""
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as f:
+            boot = f.read().strip()
+    except OSError:
+        boot = ""
+    return {"boot": boot, "python": os.path.realpath(sys.executable), "candidates": list(CANDIDATES),
+            "env": {k: os.environ.get(k) for k in _PROBE_ENV}}
+
+
+def _cached_probe() -> tuple[str, str] | None:
+    """(backend, GL renderer string) a probe found earlier in this boot (sim.cache), or None."""
+    from .. import cache
+
+    hit = cache.load("gl", "probe", _probe_key())
+    ok = isinstance(hit, tuple) and len(hit) == 2 and all(isinstance(x, str) for x in hit)
+    return hit if ok else None
+
+
+def _store_probe(value: tuple[str, str] | None) -> None:
+    from .. import cache
+
+    cache.store("gl", "probe", _probe_key(), value, cache.dist_files(("mujoco", "PyOpenGL")))
 
 
 def _context_class(backend: str):
@@ -129,6 +171,8 @@ def create_context(width: int, height: int):
     except SimgenError:
         raise
     except Exception as e:  # ImportError, RuntimeError, OpenGL errors: one line for the user
+        if _from_cache:  # the cached probe no longer holds: the next process probes again
+            _store_probe(None)
         msg = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
         raise SimgenError(f"cannot create an OpenGL context with MUJOCO_GL={backend} ({msg}); "
                           f"install the Debian packages '{PACKAGES.get(backend, '?')}', or {_INSTALL_HINT.split(', or ')[-1]}") from None
@@ -136,7 +180,11 @@ def create_context(width: int, height: int):
 
 
 def renderer_string() -> str:
-    """GL_RENDERER of the current context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)' or an NVIDIA GPU)."""
+    """GL_RENDERER of the current context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)' or an NVIDIA GPU).
+    When this process probed (or read the probe from the cache) it is the probe's answer: the same
+    backend, machine and environment; this spares importing PyOpenGL's GL module (~0.5 s)."""
+    if _renderer:
+        return _renderer
     try:
         from OpenGL import GL
         r = GL.glGetString(GL.GL_RENDERER)

@@ -7,6 +7,7 @@ are :class:`~sim.errors.SimgenError` (the CLI prints ``simgen: error: ...``).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ..errors import ConfigError
@@ -40,33 +41,67 @@ def _appearance(args):
     return Appearance.from_seed(args.appearance_seed or 0, args.time_of_day)
 
 
+def _check_dataset_out(args, command: str) -> None:
+    """Refuse an --out that holds something other than a dataset before any work (sim.io.outdir)."""
+    from ..io.outdir import check_out, is_dataset
+
+    check_out(args.out, command=command, own=is_dataset, overwrite=args.overwrite, writes_dataset=True)
+
+
 def cmd_generate(args) -> int:
     from ..generate import generate
 
-    out = generate(args.scene, args.mode, args.rig, frames=args.frames, out=args.out, seed=args.seed,
+    _check_dataset_out(args, "generate")
+
+    out = generate(_scene_arg(args), args.mode, args.rig, frames=args.frames, out=args.out, seed=args.seed,
                    scene_seed=args.scene_seed, rules=args.rules, route=args.route, vehicle=_vehicle(args),
                    capture=_capture(args), laps=args.laps, motion_distortion=args.motion_distortion,
                    distortion_groups=args.distortion_groups, backend=args.backend, overwrite=args.overwrite,
                    progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args),
-                   workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker)
+                   workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
+                   scenario=args.scenario, disable=_disable(args), poses=_poses(args))
     _print_done(out)
     return 0
+
+
+def _poses(args):
+    """--poses read now (a bad file fails before anything is written), or None."""
+    if getattr(args, "poses", None) is None:
+        if getattr(args, "pose_convention", "body") != "body":
+            raise ConfigError(None, "--pose-convention", "goes with --mode poses --poses FILE")
+        return None
+    from ..io.pose_files import read_pose_file
+    return read_pose_file(args.poses, convention=args.pose_convention)
+
+
+def _scene_arg(args):
+    """--scene, else the scenario's scene (None), else town."""
+    return args.scene if args.scene is not None else (None if args.scenario else "town")
+
+
+def _disable(args):
+    if not args.disable:
+        return None
+    if not args.scenario:
+        raise ConfigError(None, "--disable", "needs --scenario (groups or randomizers of the scenario to leave out)")
+    return [x.strip() for x in args.disable.split(",") if x.strip()]
 
 
 def cmd_generate_placerec(args) -> int:
     from ..generate import generate_placerec
 
+    _check_dataset_out(args, "generate-placerec")
     pe = None
     if args.pose_error is not None:
         pe = {"sigma_xy_m": args.pose_error, "sigma_z_m": args.pose_error / 4, "sigma_yaw_deg": args.pose_error,
               "tau_s": args.pose_error_tau}
-    out = generate_placerec(args.scene, args.traversals, args.out, rig=args.rig, route=args.route,
+    out = generate_placerec(_scene_arg(args), args.traversals, args.out, rig=args.rig, route=args.route,
                             vehicle=_vehicle(args), capture=_capture(args), frames=args.frames, seed=args.seed,
                             scene_seed=args.scene_seed, laps=args.laps, pose_error=pe,
                             motion_distortion=args.motion_distortion, distortion_groups=args.distortion_groups,
                             backend=args.backend, overwrite=args.overwrite, progress=not args.quiet,
                             kitti=args.kitti, batch=args.batch, workers=args.workers, ray_address=args.ray_address,
-                            gpus_per_worker=args.gpus_per_worker)
+                            gpus_per_worker=args.gpus_per_worker, scenario=args.scenario, disable=_disable(args))
     _print_done(out)
     return 0
 
@@ -100,7 +135,12 @@ def cmd_verify(args) -> int:
 def cmd_export_kitti(args) -> int:
     from ..io.dataset import export_kitti
 
-    out = export_kitti(args.dir, args.out, lidar=args.lidar, camera=args.camera, noisy_poses=args.noisy_poses)
+    if getattr(args, "objects", False):  # the object-detection layout: sim.io.exporters.kitti_objects
+        from ..io.exporters.cli import cmd_export_kitti_objects
+        return cmd_export_kitti_objects(args)
+
+    out = export_kitti(args.dir, args.out, lidar=args.lidar, camera=args.camera, noisy_poses=args.noisy_poses,
+                       overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0
 
@@ -115,16 +155,22 @@ def cmd_import_real(args) -> int:
         raise ConfigError(None, "--ins", "--ins goes with --oxford")
     if args.extrinsics is not None and args.oxford is None:
         raise ConfigError(None, "--extrinsics", "--extrinsics goes with --oxford")
+    if getattr(args, "sequence", None) is not None and args.kitti is None:
+        raise ConfigError(None, "--sequence", "--sequence goes with --kitti")
     if args.revisit_m is not None and args.split_revisit is None:
         raise ConfigError(None, "--revisit-m", "--revisit-m goes with --split-revisit GAP_S")
+    _check_dataset_out(args, "dataset import-real")
     spec = None
     if args.sensor:
         from ..cli import _lidar_spec
         spec = _lidar_spec(argparse.Namespace(sensor=args.sensor, columns=args.columns, resolution=None, noise=False))
     if args.kitti:
-        seq = real.read_kitti_sequence(args.kitti, spec)
+        seq = real.read_kitti_sequence(args.kitti, spec, poses=args.poses, sequence=args.sequence)
     elif args.ouster:
-        seq = real.read_ouster(args.ouster, args.meta, poses=args.poses, spec=spec)
+        import warnings
+        with warnings.catch_warnings():  # its notes are printed below, as one line each
+            warnings.simplefilter("ignore")
+            seq = real.read_ouster(args.ouster, args.meta, poses=args.poses, spec=spec, timestamps=args.timestamps)
     elif args.oxford:
         if spec is None and args.columns is not None:
             from ..sensors import lidar_preset
@@ -134,8 +180,12 @@ def cmd_import_real(args) -> int:
         if spec is None:
             raise ConfigError(None, "--sensor", "a folder of clouds needs --sensor (preset or YAML) for the panorama")
         seq = real.read_folder(args.folder, spec, poses_csv=args.poses)
+    for note in getattr(seq, "notes", []):
+        print(f"simgen: warning: {note}", file=sys.stderr)
     split = None
     if args.split_revisit is not None:
+        if getattr(seq, "timestamp_source", None):
+            print(f"timestamps: {seq.timestamp_source}")
         split = real.revisit_split(seq, gap_s=args.split_revisit,
                                    revisit_m=args.revisit_m if args.revisit_m is not None else 5.0)
     out = real.import_real(seq, args.out, overwrite=args.overwrite, progress=not args.quiet, split=split)
@@ -238,6 +288,14 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
 def cmd_preview(args) -> int:
     sheet, traj = preview(args.dir, args.out, max_frames=args.max_frames)
     print(f"wrote {sheet} and {traj}")
+    from ..io.preview_labels import preview_labels  # boxes on images, BEV / polar scans, layer legends
+    extra = preview_labels(args.dir, args.out, max_frames=min(args.max_frames, 4))
+    if extra:
+        print(f"wrote {len(extra)} label previews: {', '.join(p.name for p in extra)}")
+    from ..io.preview_draws import preview_draws  # histograms of a randomized dataset's draws (sim.randomize)
+    dp = preview_draws(args.dir, args.out)
+    if dp is not None:
+        print(f"wrote {dp}")
     return 0
 
 
@@ -245,7 +303,10 @@ def cmd_preview(args) -> int:
 # registration
 # ---------------------------------------------------------------------------------------------
 def _common(p, mode_default: str | None) -> None:
-    p.add_argument("--scene", default="town", help="built-in scene name or scene YAML")
+    p.add_argument("--scene", default=None, help="built-in scene name or scene YAML (default: the scenario's, else town)")
+    p.add_argument("--scenario", default=None,
+                   help="domain randomization: a scenario YAML or a built-in name (dr-town, neutral-town)")
+    p.add_argument("--disable", default=None, help="comma-separated randomizer groups or names of the scenario to leave out")
     p.add_argument("--scene-seed", type=int, default=0, help="seed of the scene's procedural content")
     p.add_argument("--rig", default=None, help="rig YAML (default: OS1-64 + 640x480 camera)")
     p.add_argument("--out", required=True, help="dataset folder (re-running resumes)")
@@ -273,7 +334,14 @@ def _common(p, mode_default: str | None) -> None:
 def register(sub) -> None:
     """Add ``generate``, ``generate-placerec`` and ``dataset`` to simgen's subparsers."""
     p = sub.add_parser("generate", help="generate a dataset: random poses under rules, or a driven vehicle")
-    p.add_argument("--mode", choices=["random", "drive"], default="random")
+    p.add_argument("--mode", choices=["random", "drive", "poses"], default="random",
+                   help="random: poses drawn under capture rules; drive: a vehicle on a route; poses: exactly the "
+                        "poses of --poses FILE")
+    p.add_argument("--poses", default=None, metavar="FILE",
+                   help="poses mode: world_from_rig poses, KITTI 3x4 rows, TUM (t x y z qx qy qz qw) or CSV")
+    p.add_argument("--pose-convention", choices=["body", "camera"], default="body",
+                   help="poses mode: body = rig frame x forward, y left, z up (default); camera = KITTI/OpenCV "
+                        "camera poses (x right, y down, z forward), turned into body poses")
     p.add_argument("--frames", type=int, default=None, help="frames to write (drive: default the whole drive; random: required)")
     p.add_argument("--rules", default=None, help="capture-rules YAML (random mode; default: scene-derived rules)")
     p.add_argument("--appearance-seed", type=int, default=None, help="camera lighting/colour variation seed")
@@ -311,7 +379,11 @@ def register(sub) -> None:
     q.add_argument("--lidar", default=None)
     q.add_argument("--camera", default=None)
     q.add_argument("--noisy-poses", action="store_true", help="write the noisy ground truth")
+    q.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (never a dataset)")
+    from ..io.exporters.cli import add_kitti_objects, register as register_exports
+    add_kitti_objects(q)
     q.set_defaults(fn=cmd_export_kitti)
+    register_exports(ds)  # export-coco, -rosbag, -pcd, -las, -rerun, stats
     q = ds.add_parser("import-real", help="real LiDAR scans (KITTI, Ouster, Oxford, folder) as a simgen dataset")
     q.add_argument("--kitti", default=None, help="KITTI odometry sequence folder")
     q.add_argument("--ouster", default=None, help="Ouster pcap/OSF (needs ouster-sdk)")
@@ -322,7 +394,13 @@ def register(sub) -> None:
     q.add_argument("--ins", default=None, metavar="FILE", help="Oxford INS CSV (default DIR/../gps/ins.csv)")
     q.add_argument("--extrinsics", default=None,
                    help="Oxford ins_from_velodyne: the SDK's extrinsics/ folder or a file 'x y z roll pitch yaw'")
-    q.add_argument("--poses", default=None, help="poses: KITTI file (Ouster) or CSV (folder)")
+    q.add_argument("--poses", default=None,
+                   help="poses: KITTI 3x4 file (KITTI: replaces poses.txt / dataset/poses/NN.txt; Ouster) or CSV (folder)")
+    q.add_argument("--sequence", default=None, metavar="NN",
+                   help="KITTI odometry: the sequence when --kitti is the dataset root (dataset/sequences/NN)")
+    q.add_argument("--timestamps", default="auto", choices=("auto", "column", "packet"),
+                   help="Ouster frame times: column = first valid column's sensor timestamp, packet = capture "
+                        "time of the first packet; auto = column when every frame has one (default)")
     q.add_argument("--sensor", default=None, help="panorama spec: LiDAR preset or YAML")
     q.add_argument("--columns", type=int, default=None)
     q.add_argument("--split-revisit", type=float, default=None, metavar="GAP_S",

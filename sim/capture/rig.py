@@ -181,6 +181,10 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
     if not isinstance(name, str) or not _NAME.match(name):
         raise ConfigError(src, f"{fld}.name", f"expected a name of letters, digits, '_' or '-', got {name!r}")
     fld = f"sensors.{name}"
+    from ..schema import check
+    from ..schemas import RIG_SENSOR
+
+    check(d, RIG_SENSOR, src, fld)
     preset = d.get("preset")
     kind = d.get("type")
     if kind is None:
@@ -210,7 +214,7 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
             if preset is not None:
                 spec = lidar_preset(str(preset), noise=bool(d.get("noise", False)), **opts)
             elif d.get("spec") is not None:
-                spec = spec_from_dict(d["spec"], src)
+                spec = _inline(spec_from_dict, d["spec"], src, f"{fld}.spec")
             else:
                 f = Path(d["file"])
                 spec = load_lidar_yaml(f if f.is_absolute() or base_dir is None else base_dir / f)
@@ -222,7 +226,7 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
             if preset is not None:
                 spec = camera_preset(str(preset), **opts)
             elif d.get("spec") is not None:
-                spec = camera_from_dict(d["spec"], src)
+                spec = _inline(camera_from_dict, d["spec"], src, f"{fld}.spec")
             else:
                 from ..yamlio import read_yaml
                 f = Path(d["file"])
@@ -245,10 +249,24 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
     return RigSensor(name, kind, spec, _extrinsic(d, src, fld), tuple(outputs))
 
 
+def _inline(parse, spec: dict, src, prefix: str):
+    """Parse a sensor spec given inside the rig file; its errors name the rig field path."""
+    try:
+        return parse(spec, src)
+    except ConfigError as e:
+        if e.source != src:
+            raise
+        raise e.rerooted(src, prefix) from None
+
+
 def rig_from_dict(d: dict, source: str | None = None, base_dir: Path | None = None) -> Rig:
     """A :class:`Rig` from a mapping (the rig YAML's content)."""
+    from ..schema import check
+    from ..schemas import RIG
+
     if not isinstance(d, dict):
-        raise ConfigError(source, None, "expected a mapping with sensors: [...]")
+        raise ConfigError(source, None, f"expected a mapping with sensors: [...], got {type(d).__name__}")
+    check(d, RIG, source)
     for k in d:
         if k not in ("name", "sensors", "vehicle", "description"):
             raise ConfigError(source, k, "unknown field (expected one of: description, name, sensors, vehicle)")

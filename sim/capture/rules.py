@@ -237,6 +237,10 @@ class CaptureRules:
             view: {width: 40, height: 30, fovy_deg: 60, max_distance: 1000}
             ground_layers: [ground, road, sidewalk]    max_attempts: 2000
         """
+        from ..schema import check
+        from ..schemas import RULES
+
+        check(d or {}, RULES, source, prefix.rstrip("."))
         d = dict(d or {})
         for k in d:
             if k not in _RULE_KEYS:
@@ -356,6 +360,7 @@ class PoseSampler:
         if wm.n_faces == 0:
             raise ConfigError(src, "scene", "the scene has no geometry to sample poses in")
         b = wm.bounds() if hasattr(wm, "bounds") else np.stack([wm.vertices.min(0), wm.vertices.max(0)])
+        check_region_in_scene(rules, scene)
         self._top = float(b[1][2]) + 1.0
         self._depth = float(b[1][2] - b[0][2]) + 2.0
 
@@ -571,6 +576,18 @@ class PoseSampler:
             poses.append(s.pose)
             add_stats(stats, s)
         return np.array(poses).reshape(-1, 4, 4), stats
+
+
+def check_region_in_scene(rules: CaptureRules, scene) -> None:
+    """Refuse rules whose region's xy limits lie wholly outside the scene's geometry (world metres)."""
+    wm = scene.world_mesh()
+    if wm.n_faces == 0 or rules.region.xy_bounds() is None:
+        return
+    lo, hi = wm.vertices.min(0), wm.vertices.max(0)
+    (rx0, rx1), (ry0, ry1) = rules.region.xy_bounds()
+    if rx1 < lo[0] or rx0 > hi[0] or ry1 < lo[1] or ry0 > hi[1]:
+        raise ConfigError(rules.source, "rules.region", f"expected a region overlapping the scene (x {lo[0]:.1f}..{hi[0]:.1f}, "
+                          f"y {lo[1]:.1f}..{hi[1]:.1f} m), got x {rx0:g}..{rx1:g}, y {ry0:g}..{ry1:g} m")
 
 
 def new_stats() -> dict:

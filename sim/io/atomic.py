@@ -162,12 +162,18 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     """Read a PNG written by :func:`atomic_save_png` back to its array (uint8 or uint16)."""
     from PIL import Image
 
-    with Image.open(path) as img:
-        if img.mode in ("I;16", "I;16B", "I;16L"):
-            return np.frombuffer(img.tobytes("raw", "I;16"), "<u2").reshape(img.height, img.width).copy()
-        if img.mode == "I":
-            return np.asarray(img).astype(np.uint16)
-        return np.asarray(img).copy()
+    try:
+        with Image.open(path) as img:
+            if img.mode in ("I;16", "I;16B", "I;16L"):
+                return np.frombuffer(img.tobytes("raw", "I;16"), "<u2").reshape(img.height, img.width).copy()
+            if img.mode == "I":
+                return np.asarray(img).astype(np.uint16)
+            return np.asarray(img).copy()
+    except (OSError, ValueError, SyntaxError) as e:  # PIL: truncated / not a PNG (OSError without errno)
+        if isinstance(e, OSError) and e.errno is not None:
+            raise
+        from ..errors import ConfigError
+        raise ConfigError(os.fspath(path), None, f"truncated or damaged image ({e})") from None
 
 
 # -- atomic file writes ---------------------------------------------------------------------
@@ -262,9 +268,11 @@ def atomic_dir(path: str | os.PathLike, *, overwrite: bool = True, fsync: bool =
             (tmp / "range.npy").write_bytes(...)
 
     Yields a fresh temp folder ``<path>.tmp-XXXXXXXX`` next to ``path``. When the block ends
-    normally the temp folder replaces ``path`` (an existing ``path`` is moved aside to
-    ``<path>.old-XXXXXXXX`` and deleted after the swap; with ``overwrite=False`` an existing
-    ``path`` raises :class:`FileExistsError`). When the block raises, the temp folder is deleted
+    normally the temp folder replaces ``path``: an existing ``path`` is swapped with it in one
+    atomic step (:func:`sim.io.outdir.exchange`), then the old content is deleted, so a crash
+    leaves the old or the new folder; with ``overwrite=False`` an existing ``path`` raises
+    :class:`FileExistsError`. This is the writer's primitive: which ``--out`` a command may
+    replace is decided by :func:`sim.io.outdir.check_out` before anything is written. When the block raises, the temp folder is deleted
     and ``path`` is left as it was. Leftover temp/old folders of earlier, interrupted writes to the
     same ``path`` are deleted on entry.
     """
@@ -280,20 +288,20 @@ def atomic_dir(path: str | os.PathLike, *, overwrite: bool = True, fsync: bool =
         yield tmp
         if fsync:
             _fsync_tree(tmp)
-        old = None
         if path.exists() or path.is_symlink():
             if not overwrite:
                 raise FileExistsError(f"{path} already exists")
-            if path.is_dir() and not path.is_symlink():
-                old = path.with_name(f"{path.name}{_OLD_TAG}{secrets.token_hex(4)}")
-                os.replace(path, old)
+            from .outdir import exchange
+
+            exchange(tmp, path)  # one atomic step: ``path`` is the old or the new folder, never neither
+            if tmp.is_dir() and not tmp.is_symlink():  # tmp now holds the old content
+                shutil.rmtree(tmp, ignore_errors=True)
             else:
-                path.unlink()
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+                tmp.unlink()
+        else:
+            os.replace(tmp, path)
         if fsync:
             _fsync_dir(path.parent)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(tmp, ignore_errors=True)  # the unfinished new folder (or, after the swap, the old one)
         raise

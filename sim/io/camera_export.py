@@ -35,6 +35,11 @@ from ..sensors.camera import (CAMERA_FRAME_CONVENTION, DEPTH_CONVENTION, PIXEL_C
                               CameraSpec, Frames)
 from .atomic import atomic_dir, atomic_write_bytes, json_bytes, npy_bytes, png_bytes, read_png
 
+# OpenCV camera axes (x right, y down, z forward) in simgen's camera frame (x forward, y left, z up)
+BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+OPENCV_FRAME_CONVENTION = ("world_from_camera_opencv = world_from_camera @ [[0,0,1,0],[-1,0,0,0],[0,-1,0,0],[0,0,0,1]]: "
+                           "x right, y down, z forward; pixel = (K @ p)[:2] / p[2], no distortion")
+
 FORMAT = "simgen-camera-frame"
 FORMAT_VERSION = 1
 FILES = {
@@ -105,6 +110,10 @@ def frame_meta(frames: Frames, i: int, *, binary_class: str | None = None, binar
                        "near": spec.near, "far": spec.far, "pixel_convention": PIXEL_CONVENTION},
         "world_from_camera": np.asarray(frames.poses[i], np.float64).tolist(),
         "camera_frame": CAMERA_FRAME_CONVENTION,
+        # the same camera in the OpenCV convention (x right, y down, z forward), K above, no distortion
+        "world_from_camera_opencv": (np.asarray(frames.poses[i], np.float64) @ BODY_FROM_OPTICAL).tolist(),
+        "camera_frame_opencv": OPENCV_FRAME_CONVENTION,
+        "distortion": {"model": "plumb_bob", "coefficients": [0.0, 0.0, 0.0, 0.0, 0.0]},
         "depth_convention": DEPTH_CONVENTION,
         "files": files,
         "layers": _layers(frames).to_json(),
@@ -192,3 +201,10 @@ def read_frame(path: str | os.PathLike) -> Frames:
                   layers=LayerTable.from_json(meta["layers"]),
                   appearance=Appearance(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in app.items()}),
                   seed=meta.get("seed"), scene_name=meta.get("scene", ""), scene_seed=meta.get("scene_seed"))
+
+
+def own_frame(path: str | os.PathLike) -> bool:
+    """True if ``path`` is a frame folder :func:`write_frame` wrote (only its files; meta.json's
+    format says so): what ``simgen render --out`` may replace without ``--overwrite``."""
+    from .outdir import own_scan_folder
+    return own_scan_folder(FORMAT, FILES)(Path(path))

@@ -101,6 +101,14 @@ def jsonl_line(obj: Any) -> bytes:
                        allow_nan=False) + "\n").encode("utf-8")
 
 
+def _read_json_dict(path: Path) -> dict:
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+    return d if isinstance(d, dict) else {}
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -136,41 +144,74 @@ class DatasetWriter:
     """
 
     def __init__(self, root: str | os.PathLike, header: dict, *, fingerprint_of: dict | None = None,
-                 overwrite: bool = False, check_hashes: bool = True):
+                 overwrite: bool = False, check_hashes: bool = True, command: str = "generate",
+                 frames: int | None = None):
         import sim
 
-        self.root = Path(root)
+        from .outdir import WriterLock, check_out, is_dataset
+
+        self.target = self.root = Path(root)
         self.header = plain(header)
         # what decides the bytes of a frame: the config, the format and the code version
         self.fingerprint = _sha256(jsonl_line({"format_version": FORMAT_VERSION, "simgen_version": sim.__version__,
                                                "content": self.header if fingerprint_of is None else fingerprint_of}))
         self.check_hashes = check_hashes
-        ds = self.root / "dataset.json"
-        if self.root.exists() and not self.root.is_dir():
-            raise ConfigError(None, "--out", f"{self.root} exists and is not a folder")
-        if ds.is_file():
-            try:
-                old = json.loads(ds.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                old = {}
-            if old.get("fingerprint") != self.fingerprint:
-                if not overwrite:
-                    raise ConfigError(str(self.root), "dataset.json",
-                                      "this folder holds a dataset made with another scene, seed or config; "
-                                      "use another --out folder or --overwrite to replace it")
-                self._clear()
-        elif self.root.is_dir() and any(self.root.iterdir()) and not (self.root / "frames").is_dir():
-            if not overwrite:
-                raise ConfigError(None, "--out", f"{self.root} is not empty and holds no simgen dataset; "
-                                  "use an empty or new folder (or --overwrite)")
-        self.root.mkdir(parents=True, exist_ok=True)
-        self._write_header(complete=False, n_frames=None, stats=None, index_sha=None)
+        self.staged = False
+        policy = dict(command=command, own=is_dataset, overwrite=overwrite, writes_dataset=True)
+        check_out(self.target, **policy)  # refuse before taking the lock (nothing written)
+        self._lock = WriterLock(self.target, command).acquire()
+        try:
+            state = check_out(self.target, **policy)  # again, now that no other writer can change it
+            if state == "replace":
+                self._stage()
+            elif state == "own":
+                old = _read_json_dict(self.target / "dataset.json")
+                if old.get("fingerprint") != self.fingerprint:
+                    if not overwrite:
+                        raise ConfigError(str(self.target), "dataset.json",
+                                          "this folder holds a dataset made with another scene, seed or config; "
+                                          "use another --out folder or --overwrite to replace it")
+                    self._stage()
+                elif frames is not None and self._frames_present(old) > frames:
+                    if not overwrite:
+                        n = self._frames_present(old)
+                        raise ConfigError(None, "--frames", f"{self.target} holds a dataset of {n} frames and this "
+                                          f"run asks for {frames}; re-run with --frames {n} or more to resume or "
+                                          "extend it, or use --overwrite (or another --out) for a smaller one")
+                    self._stage()
+            self.root.mkdir(parents=True, exist_ok=True)
+            self._write_header(complete=False, n_frames=None, stats=None, index_sha=None)
+        except BaseException:
+            self.close()
+            raise
 
-    def _clear(self) -> None:
-        for name in ("frames", "kitti"):
-            shutil.rmtree(self.root / name, ignore_errors=True)
-        for name in ("frames.jsonl", "dataset.json"):
-            (self.root / name).unlink(missing_ok=True)
+    def _frames_present(self, info: dict) -> int:
+        """Frames the folder holds: the index's count if complete, else frame folders on disk."""
+        if info.get("complete") and isinstance(info.get("frames"), int):
+            return int(info["frames"])
+        fdir = self.root / "frames"
+        ids = [int(p.name) for p in fdir.iterdir() if p.is_dir() and p.name.isdigit()] if fdir.is_dir() else []
+        return max(ids) + 1 if ids else 0
+
+    def _stage(self) -> None:
+        """Write the new dataset beside the old one (``.NAME.simgen-new``, resumable: a re-run of
+        the same command continues it); :meth:`finish` swaps it in atomically."""
+        from .outdir import is_dataset, staging_path
+
+        st = staging_path(self.target)
+        if not (is_dataset(st) and _read_json_dict(st / "dataset.json").get("fingerprint") == self.fingerprint):
+            if st.is_dir() and not st.is_symlink():
+                shutil.rmtree(st)  # an earlier, other --overwrite's unfinished staging folder (simgen's own)
+            elif st.exists() or st.is_symlink():
+                st.unlink()
+        self.root = st
+        self.staged = True
+
+    def close(self) -> None:
+        """Release the writer lock (:meth:`finish` does; call this when giving up)."""
+        lock = getattr(self, "_lock", None)
+        if lock is not None:
+            lock.release()
 
     def _write_header(self, *, complete: bool, n_frames, stats, index_sha, extra: dict | None = None) -> None:
         import sim
@@ -245,6 +286,19 @@ class DatasetWriter:
         index = b"".join(lines)
         atomic_write_bytes(self.root / "frames.jsonl", index)
         self._write_header(complete=True, n_frames=n_frames, stats=stats, index_sha=_sha256(index), extra=extra)
+        if self.staged:  # --overwrite: swap the finished new dataset in (one atomic step), then drop the old
+            from .outdir import exchange
+
+            if self.target.exists() or self.target.is_symlink():
+                exchange(self.root, self.target)
+                if self.root.is_dir() and not self.root.is_symlink():
+                    shutil.rmtree(self.root)
+                else:
+                    self.root.unlink()
+            else:
+                os.replace(self.root, self.target)
+            self.root, self.staged = self.target, False
+        self.close()
         return self.root
 
 
@@ -285,6 +339,9 @@ def verify(root: str | os.PathLike, *, hashes: bool = True, progress: bool = Fal
     except (OSError, ValueError) as e:
         rep.problems.append(f"{dsj}: unreadable JSON ({e})")
         return rep
+    if not isinstance(info, dict):
+        rep.problems.append(f"{dsj}: expected a JSON object, got {type(info).__name__}")
+        return rep
     if info.get("format") != FORMAT:
         rep.problems.append(f"{dsj}: format is {info.get('format')!r}, expected {FORMAT!r}")
         return rep
@@ -298,19 +355,26 @@ def verify(root: str | os.PathLike, *, hashes: bool = True, progress: bool = Fal
     want = (info.get("index") or {}).get("sha256")
     if want and _sha256(data) != want:
         rep.problems.append(f"{idx}: sha256 differs from the one recorded in dataset.json")
-    recs = []
+    recs, lines_of = [], []
     for n, line in enumerate(data.splitlines()):
         try:
-            recs.append(json.loads(line))
+            r = json.loads(line)
         except ValueError:
-            rep.problems.append(f"{idx}: line {n + 1} is not valid JSON")
+            rep.problems.append(f"{idx}: line {n + 1} is not valid JSON (truncated or damaged)")
+            continue
+        bad = _record_problem(r)
+        if bad:
+            rep.problems.append(f"{idx}: line {n + 1}: {bad}")
+            continue
+        recs.append(r)
+        lines_of.append(n)
     rep.frames = len(recs)
     if info.get("frames") is not None and info["frames"] != len(recs):
         rep.problems.append(f"{idx}: {len(recs)} frames listed, dataset.json says {info['frames']}")
-    for k, r in enumerate(recs):
-        if r.get("frame") != k:
-            rep.problems.append(f"{idx}: line {k + 1} is frame {r.get('frame')!r}, expected {k}")
-    items = [(rel, fi) for r in recs for rel, fi in r.get("files", {}).items()]
+    for k, (r, n) in enumerate(zip(recs, lines_of)):
+        if r.get("frame") != n:
+            rep.problems.append(f"{idx}: line {n + 1} is frame {r.get('frame')!r}, expected {n}")
+    items = [(rel, fi if isinstance(fi, dict) else {}) for r in recs for rel, fi in r.get("files", {}).items()]
     kitti = root / "kitti" / "manifest.json"
     if kitti.is_file():
         try:
@@ -350,6 +414,19 @@ def verify(root: str | os.PathLike, *, hashes: bool = True, progress: bool = Fal
 # reader
 # ---------------------------------------------------------------------------------------------
 def _load_file(path: Path) -> Any:
+    """A dataset file's content; a truncated or damaged file is a one-line error naming it."""
+    try:
+        return _load_file_raw(path)
+    except FileNotFoundError:
+        raise ConfigError(str(path), None, "missing (listed in the index); run 'simgen dataset verify'") from None
+    except (ValueError, EOFError, OSError, SyntaxError) as e:  # truncated .npy / .png / .json
+        if isinstance(e, OSError) and e.errno is not None:
+            raise  # a real I/O error (permission, disk): the CLI names it
+        raise ConfigError(str(path), None, f"truncated or damaged file ({type(e).__name__}: {e}); "
+                          "run 'simgen dataset verify' on the dataset") from None
+
+
+def _load_file_raw(path: Path) -> Any:
     suf = path.suffix.lower()
     if suf == ".npy":
         return np.load(path, allow_pickle=False)
@@ -591,8 +668,10 @@ def open(path: str | os.PathLike) -> Dataset:  # noqa: A001  (sim.dataset.open i
         raise ConfigError(str(root), None, "not a simgen dataset folder (no dataset.json)")
     try:
         info = json.loads(dsj.read_text(encoding="utf-8"))
-    except ValueError as e:
+    except (ValueError, UnicodeDecodeError) as e:
         raise ConfigError(str(dsj), None, f"unreadable JSON ({e})") from None
+    if not isinstance(info, dict):
+        raise ConfigError(str(dsj), None, f"expected a JSON object, got {type(info).__name__}")
     if info.get("format") != FORMAT:
         raise ConfigError(str(dsj), "format", f"expected {FORMAT!r}, got {info.get('format')!r}")
     if int(info.get("format_version", 0)) > FORMAT_VERSION:
@@ -604,8 +683,37 @@ def open(path: str | os.PathLike) -> Dataset:  # noqa: A001  (sim.dataset.open i
     idx = root / "frames.jsonl"
     if not idx.is_file():
         raise ConfigError(str(idx), None, "missing")
-    records = [json.loads(l) for l in idx.read_text(encoding="utf-8").splitlines() if l.strip()]
+    records = []
+    try:
+        lines = idx.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as e:
+        raise ConfigError(str(idx), None, f"not UTF-8 text ({e}); run 'simgen dataset verify {root}'") from None
+    for n, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            r = json.loads(line)
+        except ValueError:
+            raise ConfigError(str(idx), f"line {n + 1}", "expected a JSON frame record, got a truncated or damaged "
+                              f"line; run 'simgen dataset verify {root}'") from None
+        bad = _record_problem(r)
+        if bad:
+            raise ConfigError(str(idx), f"line {n + 1}", f"{bad}; run 'simgen dataset verify {root}'")
+        records.append(r)
+    if isinstance(info.get("frames"), int) and info["frames"] != len(records):
+        raise ConfigError(str(idx), None, f"{len(records)} frames listed, dataset.json says {info['frames']} "
+                          f"(truncated?); run 'simgen dataset verify {root}'")
     return Dataset(root, info, records)
+
+
+def _record_problem(r: Any) -> str | None:
+    """What is wrong with a frames.jsonl record (None: it has what the reader needs)."""
+    if not isinstance(r, dict):
+        return f"expected a JSON object (a frame record), got {type(r).__name__}"
+    for k, typ in (("frame", int), ("id", str), ("pose", list), ("sensors", dict), ("files", dict)):
+        if not isinstance(r.get(k), typ) or isinstance(r.get(k), bool):
+            return f"frame record field '{k}' is missing or not a{'n' if typ is int else ''} {typ.__name__}"
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -619,8 +727,19 @@ def _kitti_row(T: np.ndarray) -> str:
     return " ".join(f"{v:.12e}" for v in np.asarray(T, np.float64)[:3, :4].reshape(-1))
 
 
+def own_kitti(path: str | os.PathLike) -> bool:
+    """True if ``path`` holds a KITTI export :func:`export_kitti` wrote (only its manifest's files)."""
+    from .outdir import own_tree
+
+    def check(root: Path, rels: list[str]) -> bool:
+        man = json.loads((root / "manifest.json").read_text(encoding="utf-8"))
+        return man.get("format") == "kitti-odometry" and set(rels) <= set(man["files"]) | {"manifest.json"}
+
+    return own_tree(check)(Path(path))
+
+
 def export_kitti(root: str | os.PathLike, out: str | os.PathLike | None = None, *, lidar: str | None = None,
-                 camera: str | None = None, noisy_poses: bool = False) -> Path:
+                 camera: str | None = None, noisy_poses: bool = False, overwrite: bool = False) -> Path:
     """Write the KITTI odometry layout of a dataset (default ``DIR/kitti``), one sequence per
     traversal (``sequences/00``, ``01``, ... in order; ``sequences.json`` maps them to names)::
 
@@ -635,9 +754,14 @@ def export_kitti(root: str | os.PathLike, out: str | os.PathLike | None = None, 
     the LiDAR with optical axes. So ``inv(Tr) @ P_i @ Tr`` is LiDAR frame i in LiDAR frame 0, as
     SemanticKITTI tools compute it. ``noisy_poses`` writes the noisy ground truth instead.
     The export is written atomically with a ``manifest.json`` (sizes + sha256) that
-    ``simgen dataset verify`` checks.
+    ``simgen dataset verify`` checks. An earlier export at ``out`` is replaced; anything else
+    there only with ``overwrite`` (:func:`sim.io.outdir.check_out`; never a dataset).
     """
+    from .outdir import check_out, claimed
+
     ds = open(root)
+    policy = dict(own=own_kitti, overwrite=overwrite)
+    check_out(out if out is not None else ds.root / "kitti", command="dataset export-kitti", **policy)
     lidar = lidar or ds._first("lidar")
     try:
         camera = camera or ds._first("camera")
@@ -679,7 +803,7 @@ def export_kitti(root: str | os.PathLike, out: str | os.PathLike | None = None, 
                                           "noisy_poses": noisy_poses, "sequences": seqs})
     manifest = {"format": "kitti-odometry", "files": {k: {"bytes": len(v), "sha256": _sha256(v)}
                                                       for k, v in sorted(files.items())}}
-    with atomic_dir(out) as tmp:
+    with claimed(out, "dataset export-kitti", **policy), atomic_dir(out) as tmp:
         for rel, data in sorted(files.items()):
             p = tmp / rel
             p.parent.mkdir(parents=True, exist_ok=True)

@@ -37,6 +37,7 @@ for those few pixels (ranges below ``max_range / 510``, resp. at or above
 """
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from pathlib import Path
@@ -57,8 +58,37 @@ PANORAMA_CONVENTION = (
     "(+y), W/2 forward (+x), 3W/4 right (-y); column_azimuth_deg gives each column's mean "
     "sensor-frame azimuth. Ouster panoramas are destaggered (pixel (i, j) = the shot of beam i at "
     "encoder column j - column_shift[i]), so Ouster's per-beam azimuth offsets shift every column "
-    "by about +4 deg. range is metres from the lidar origin, 0 = no return."
+    "by a few degrees (each file's meta.json says by how much: panorama_convention). range is metres "
+    "from the lidar origin, 0 = no return."
 )
+
+
+
+def panorama_convention(spec) -> str:
+    """:data:`PANORAMA_CONVENTION` with this spec's actual numbers: the elevation of the first and
+    last row, the sensor-frame azimuth of columns 0, W/4, W/2 and 3W/4 and the step per column
+    (per-beam azimuth offsets and ``lidar_to_sensor`` included), and the destagger note for
+    specs with a ``column_shift``."""
+    az = spec.column_azimuth_deg()
+    el = spec.row_elevation_deg()
+    H, W = spec.shape
+    step = float(spec.azimuth_step_deg)
+    cols = ", ".join(f"column {j} looks at {az[j]:+.2f} deg" for j in sorted({0, W // 4, W // 2, 3 * W // 4}) if j < W)
+    text = (f"{H} x {W} panorama in the sensor frame (x forward, y left, z up). Row 0 = the highest beam "
+            f"({el[0]:+.2f} deg), rows in descending elevation to {el[-1]:+.2f} deg (row_elevation_deg). "
+            f"Azimuth {'decreases' if step < 0 else 'increases'} with the column index by {abs(step):.4g} deg a column "
+            f"({'clockwise' if step < 0 else 'counter-clockwise'} seen from above): {cols} "
+            f"(+90 = left, 0 = forward, -90 = right); column_azimuth_deg gives each column's mean sensor-frame azimuth.")
+    if spec.column_shift is not None:
+        a = np.deg2rad(spec.azimuth_start_deg)
+        v = spec.lidar_to_sensor_matrix[:3, :3] @ np.array([np.cos(a), np.sin(a), 0.0])
+        enc = float(np.degrees(np.arctan2(v[1], v[0])))
+        enc = 180.0 if np.isclose(enc, -180.0) else enc
+        text += (f" Destaggered (pixel (i, j) = the shot of beam i at encoder column j - column_shift[i]); the "
+                 f"per-beam azimuth offsets put column 0 at {az[0]:+.2f} deg instead of the encoder's "
+                 f"{enc:+.2f} deg.")
+    return text + " range is metres from the lidar origin, 0 = no return."
+
 
 SEMANTICKITTI_LABEL = ("uint32 per point = (instance & 0xFFFF) << 16 | layer; instance ids above "
                        "65535 wrap (only their lower 16 bits are kept)")
@@ -161,11 +191,22 @@ def read_semantickitti_label(path: str | os.PathLike) -> tuple[np.ndarray, np.nd
 
 
 # -- visualisation --------------------------------------------------------------------------
+@functools.lru_cache(maxsize=16)
 def _lut(cmap: str) -> np.ndarray:
-    import matplotlib
+    """(256, 3) uint8 colours of a matplotlib colormap (through the set-up cache, :mod:`sim.cache`:
+    importing matplotlib costs more than writing a scan)."""
+    from .. import cache
 
-    return (np.asarray(matplotlib.colormaps[cmap].resampled(256)(np.arange(256)))[:, :3] * 255.0
-            + 0.5).astype(np.uint8)
+    def build() -> np.ndarray:
+        import matplotlib
+
+        return (np.asarray(matplotlib.colormaps[cmap].resampled(256)(np.arange(256)))[:, :3] * 255.0
+                + 0.5).astype(np.uint8)
+
+    lut = cache.get_or_build("lut", cmap, {"cmap": cmap}, build, lambda: cache.dist_files(("matplotlib",)))
+    lut = np.array(lut, np.uint8).reshape(256, 3)
+    lut.flags.writeable = False
+    return lut
 
 
 def _vis_scale(shape: tuple[int, int], vis_scale: int | str) -> int:
@@ -272,7 +313,7 @@ def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = No
         "row_elevation_deg": spec.row_elevation_deg().tolist(),
         "column_azimuth_deg": spec.column_azimuth_deg().tolist(),
         "min_range": float(spec.min_range), "max_range": max_range,
-        "panorama_convention": PANORAMA_CONVENTION,
+        "panorama_convention": panorama_convention(spec),
         "returns": int(flat.size),
         "depth_png": {
             "file": "depth.png", "bits": 8, "encoding": "linear", "max_range_m": max_range,
@@ -394,3 +435,10 @@ def spec_from_meta(meta: dict):
     """The :class:`~sim.sensors.spec.LidarSpec` stored in a scan's meta.json."""
     from ..sensors.spec import LidarSpec
     return LidarSpec.from_json(meta["spec"])
+
+
+def own_scan(path: str | os.PathLike) -> bool:
+    """True if ``path`` is a scan folder :func:`write_scan` wrote (only its files; meta.json's
+    format says so): what ``simgen lidar --out`` may replace without ``--overwrite``."""
+    from .outdir import own_scan_folder
+    return own_scan_folder(FORMAT, FILES)(Path(path))

@@ -227,16 +227,22 @@ def glb_bytes(scene, *, y_up: bool = True) -> bytes:
 
 
 # -- entry point ----------------------------------------------------------------------------
+def check_mesh_path(path: str | os.PathLike) -> Path:
+    """``path`` as a Path if its suffix is a supported mesh format, else :class:`ConfigError`."""
+    path = Path(path)
+    if path.suffix.lower() not in SUFFIXES:
+        raise ConfigError(str(path), None, f"unsupported mesh export format '{path.suffix or '(none)'}' "
+                                           f"(supported: {', '.join(SUFFIXES)})")
+    return path
+
+
 def export_scene_mesh(scene, path: str | os.PathLike, *, y_up: bool = True, fsync: bool = False) -> Path:
     """Write ``scene.world_mesh()`` to ``path`` (.ply, .obj (+ .mtl) or .glb; see the module doc).
 
     ``y_up`` applies to .glb only. Unsupported suffixes raise :class:`~sim.errors.ConfigError`.
     """
-    path = Path(path)
+    path = check_mesh_path(path)
     suffix = path.suffix.lower()
-    if suffix not in SUFFIXES:
-        raise ConfigError(str(path), None, f"unsupported mesh export format '{path.suffix or '(none)'}' "
-                                           f"(supported: {', '.join(SUFFIXES)})")
     if suffix == ".ply":
         atomic_write_bytes(path, ply_bytes(scene), fsync=fsync)
     elif suffix == ".obj":

@@ -167,13 +167,21 @@ class CameraSpec:
         if self.far / self.near > 1e7:
             raise ConfigError(src, "near", f"far/near ratio {self.far / self.near:.3g} is too large for a depth "
                               "buffer (max 1e7): raise near or lower far")
+        from ..budget import BYTES_PER_PIXEL, check_memory
+
+        check_memory(float(self.width) * self.height * BYTES_PER_PIXEL, src, "width",
+                     "an image whose frame fits", f"{self.width} x {self.height} pixels")
         return self
 
 
 def camera_from_dict(d: dict, source: str | None = None) -> CameraSpec:
     """A camera spec from a mapping (``base`` names a preset whose fields the others replace)."""
+    from ..schema import check
+    from ..schemas import CAMERA
+
     if not isinstance(d, dict):
-        raise ConfigError(source, None, "expected a mapping of camera fields")
+        raise ConfigError(source, None, f"expected a mapping of camera fields, got {type(d).__name__}")
+    check(d, CAMERA, source)
     fields = set(CameraSpec.__dataclass_fields__)
     for k in d:
         if k not in fields | {"base"}:

@@ -150,7 +150,8 @@ def lidar_preset(name: str, *, noise: bool | NoiseModel = False, **options) -> L
     """
     key = name.lower()
     if key not in LIDAR_PRESETS:
-        raise ConfigError(None, "sensor", f"unknown LiDAR preset '{name}' (presets: {', '.join(LIDAR_PRESETS)})")
+        raise ConfigError(None, "sensor", f"expected a LiDAR preset ({', '.join(LIDAR_PRESETS)}) or a sensor "
+                          f".yaml file, got '{name}'")
     p = LIDAR_PRESETS[key]
     make_args = {}
     for opt, allowed in p.options.items():
@@ -158,7 +159,7 @@ def lidar_preset(name: str, *, noise: bool | NoiseModel = False, **options) -> L
         if v is None:
             v = allowed[0]
         elif v not in allowed:
-            raise ConfigError(None, opt, f"preset '{key}' supports {opt} in {list(allowed)}, got {v!r}")
+            raise ConfigError(None, opt, f"expected one of {list(allowed)} (preset '{key}'), got {v!r}")
         make_args[opt] = v
     spec = p.make(**make_args)
     if noise is True:

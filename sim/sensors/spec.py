@@ -210,6 +210,7 @@ class LidarSpec:
         if T.size != 16 or not np.all(np.isfinite(T)):
             raise ConfigError(source, "lidar_to_sensor", "expected 16 finite numbers (row-major 4x4)")
         self.noise.validate(source)
+        check_cast_memory(self.rows, int(self.columns), source)
         return self
 
     def to_json(self) -> dict:
@@ -241,6 +242,17 @@ class LidarSpec:
         return cls(**d).validate()
 
 
+def check_cast_memory(rows: int, columns: int, source: str | None, field: str | None = None) -> None:
+    """Refuse a sensor whose one-frame cast would not fit the memory limit (:mod:`sim.budget`)."""
+    from ..budget import BYTES_PER_RAY, check_memory
+
+    if field is None:
+        field = "columns" if columns >= rows else "elevation_deg"
+    check_memory(float(rows) * float(columns) * BYTES_PER_RAY, source, field,
+                 "beams x columns whose one-frame cast fits",
+                 f"{rows} x {columns} = {rows * columns:,} rays")
+
+
 def _num_list(v, source, field) -> tuple[float, ...]:
     if not isinstance(v, (list, tuple)):
         raise ConfigError(source, field, f"expected a list of numbers, got {type(v).__name__}")
@@ -267,8 +279,12 @@ def _num(d: dict, key: str, source, default=None, prefix="") -> float:
 
 def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
     """A custom LiDAR from a mapping (see :func:`load_lidar_yaml` for the fields)."""
+    from ..schema import check
+    from ..schemas import LIDAR
+
     if not isinstance(d, dict):
-        raise ConfigError(source, None, "expected a mapping of sensor fields")
+        raise ConfigError(source, None, f"expected a mapping of sensor fields, got {type(d).__name__}")
+    check(d, LIDAR, source)
     known = {"name", "elevation_deg", "beams", "azimuth_offset_deg", "columns", "azimuth",
              "min_range", "max_range", "rate_hz", "beam_origin_offset_m", "lidar_to_sensor",
              "attenuation_per_m", "noise", "source", "base", "column_shift"}
@@ -286,6 +302,8 @@ def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
         count = int(_num(b, "count", source, prefix="beams."))
         if count < 1:
             raise ConfigError(source, "beams.count", f"expected >= 1, got {count}")
+        cols = int(d["columns"]) if isinstance(d.get("columns"), int) else 1
+        check_cast_memory(count, cols, source, "columns" if cols >= count else "beams.count")
         lo, hi = _num(b, "min_deg", source, prefix="beams."), _num(b, "max_deg", source, prefix="beams.")
         el = (float(hi),) if count == 1 else tuple(np.linspace(hi, lo, count).tolist())
         order = None

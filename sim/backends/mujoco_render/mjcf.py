@@ -1,0 +1,344 @@
+"""Building the MuJoCo model (MjSpec) of a scene: meshes, geoms, materials, textures, lights and
+sky; cached per scene content and texture size."""
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+import time
+import weakref
+
+import numpy as np
+
+from ...errors import ConfigError, SimgenError
+from ...scene import MeshData, Scene
+from ...transforms import is_rigid
+from ._mj import _MODEL_LOCK, _mujoco
+from .tables import CompiledScene
+from .textures import N_TEXTURE_VARIANTS, _image_texture, _resolve_image, procedural_texture
+
+_CACHE: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
+
+
+
+def scene_fingerprint(scene: Scene) -> str:
+    """A content hash of everything that changes the compiled model (meshes, poses, layers, materials)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr(scene.layers.to_json()).encode())
+    for name in sorted(scene.materials):
+        m = scene.materials[name]
+        h.update(repr((name, m.color, m.texture, m.texture_scale)).encode())
+    seen: set[int] = set()
+    for name in sorted(scene.prefabs):
+        pf = scene.prefabs[name]
+        h.update(repr((name, pf.layer, pf.material, len(pf.parts))).encode())
+        for p in pf.parts:
+            h.update(repr((p.name, p.layer, p.material)).encode())
+            h.update(np.ascontiguousarray(p.transform, np.float64).tobytes())
+            if id(p.mesh) not in seen:
+                seen.add(id(p.mesh))
+                h.update(p.mesh.vertices.tobytes())
+                h.update(p.mesh.faces.tobytes())
+                if p.mesh.uv is not None:
+                    h.update(p.mesh.uv.tobytes())
+    if scene.instances:
+        h.update(np.stack([i.pose for i in scene.instances]).tobytes())
+        h.update(np.stack([i.scale for i in scene.instances]).tobytes())
+        h.update(repr([(i.prefab, i.layer, i.material, sorted(i.part_layers.items()),
+                        sorted(i.part_materials.items())) for i in scene.instances]).encode())
+    return h.hexdigest()
+
+
+def _box_uv(v: np.ndarray, f: np.ndarray, scale: float) -> np.ndarray:
+    """(F*3, 2) per-corner texture coordinates: each face projected on the plane most facing it."""
+    tri = v[f]  # (F, 3, 3)
+    n = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    axis = np.argmax(n, axis=1)
+    u_idx = np.where(axis == 0, 1, 0)
+    v_idx = np.where(axis == 2, 1, 2)
+    rows = np.arange(len(f))[:, None]
+    uu = tri[rows, np.arange(3)[None, :], u_idx[:, None]]
+    vv = tri[rows, np.arange(3)[None, :], v_idx[:, None]]
+    return (np.stack([uu, vv], axis=-1).reshape(-1, 2) * scale).astype(np.float32)
+
+
+def _mat2quat_batch(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 4) unit quaternions (w, x, y, z)."""
+    N = len(R)
+    q = np.empty((N, 4))
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    m0 = tr > 0
+    s = np.sqrt(np.maximum(tr + 1.0, 1e-300)) * 2
+    q[:, 0] = 0.25 * s
+    q[:, 1] = (R[:, 2, 1] - R[:, 1, 2]) / s
+    q[:, 2] = (R[:, 0, 2] - R[:, 2, 0]) / s
+    q[:, 3] = (R[:, 1, 0] - R[:, 0, 1]) / s
+    for i in np.flatnonzero(~m0):
+        r = R[i]
+        if r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+            s2 = math.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 1e-300)) * 2
+            q[i] = [(r[2, 1] - r[1, 2]) / s2, 0.25 * s2, (r[0, 1] + r[1, 0]) / s2, (r[0, 2] + r[2, 0]) / s2]
+        elif r[1, 1] > r[2, 2]:
+            s2 = math.sqrt(max(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 1e-300)) * 2
+            q[i] = [(r[0, 2] - r[2, 0]) / s2, (r[0, 1] + r[1, 0]) / s2, 0.25 * s2, (r[1, 2] + r[2, 1]) / s2]
+        else:
+            s2 = math.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 1e-300)) * 2
+            q[i] = [(r[1, 0] - r[0, 1]) / s2, (r[0, 2] + r[2, 0]) / s2, (r[1, 2] + r[2, 1]) / s2, 0.25 * s2]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def compile_scene(scene: Scene, *, texture_size: int = 256) -> CompiledScene:
+    """The scene's MuJoCo model and geom tables (cached per scene content and texture size)."""
+    if not isinstance(texture_size, int) or not 4 <= texture_size <= 4096:
+        raise ConfigError(None, "texture_size", f"expected an integer in 4..4096, got {texture_size!r}")
+    fp = scene_fingerprint(scene)
+    with _MODEL_LOCK:
+        per_scene = _CACHE.get(scene)
+        if per_scene is not None:
+            hit = per_scene.get(texture_size)
+            if hit is not None and hit.fingerprint == fp:
+                return hit
+        cs = _cached_compile(scene, fp, texture_size)
+        if per_scene is None:
+            per_scene = {}
+            _CACHE[scene] = per_scene
+        per_scene[texture_size] = cs
+        return cs
+
+
+def _cached_compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene:
+    """:func:`_compile` through the set-up cache (:mod:`sim.cache`): keyed by the scene's content
+    fingerprint and the texture size, stale when this package's code, MuJoCo or an image texture
+    file changes."""
+    from ... import cache
+
+    key = {"fingerprint": fingerprint, "texture_size": int(texture_size)}
+    hit = cache.load("mjmodel", scene.name, key)
+    if isinstance(hit, CompiledScene) and hit.fingerprint == fingerprint:
+        return hit
+    cs = _compile(scene, fingerprint, texture_size)
+    images = [_resolve_image(m.texture, scene) for m in scene.materials.values() if m.texture]
+    cache.store("mjmodel", scene.name, key, cs,
+                cache.module_files(("sim.backends.mujoco_render", "sim.backends.gl", "sim.transforms"))
+                + cache.dist_files(("mujoco",)) + [p for p in images if p is not None])
+    return cs
+
+
+def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene:
+    mujoco = _mujoco()
+    t0 = time.perf_counter()
+    spec = mujoco.MjSpec()
+    spec.modelname = "simgen_" + "".join(c if c.isalnum() else "_" for c in scene.name)[:40]
+    spec.compiler.usethread = True
+    vis = spec.visual
+    vis.quality.offsamples = 0       # no MSAA: label pixels must never blend two ids
+    vis.quality.shadowsize = 2048
+    vis.headlight.active = 1         # ambient only; the sun and sky lights are set per appearance
+    vis.headlight.ambient = [0.3, 0.3, 0.3]
+    vis.headlight.diffuse = [0.0, 0.0, 0.0]
+    vis.headlight.specular = [0.0, 0.0, 0.0]
+    vis.global_.offwidth = 640
+    vis.global_.offheight = 480
+
+    # sky (texture data replaced per appearance) -- first texture, so its id is 0
+    sky = spec.add_texture()
+    sky.name = "sky"
+    sky.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    sky.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    sky.rgb1 = [0.26, 0.46, 0.80]
+    sky.rgb2 = [0.72, 0.83, 0.95]
+    sky.width = sky.height = 64
+
+    # textures and materials
+    mat_names = sorted(scene.materials)
+    mat_index = {n: k for k, n in enumerate(mat_names)}
+    tex_cache: dict[tuple[str, int], str] = {}
+
+    def texture(name: str, variant: int) -> str:
+        key = (name, variant)
+        if key in tex_cache:
+            return tex_cache[key]
+        path = _resolve_image(name, scene)
+        if path is not None:
+            img = _image_texture(str(path.resolve()), path.stat().st_mtime, texture_size)
+        else:
+            img = procedural_texture(name, variant, texture_size)
+        t = spec.add_texture()
+        t.name = f"tex{len(tex_cache)}"
+        t.type = mujoco.mjtTexture.mjTEXTURE_2D
+        t.width, t.height = int(img.shape[1]), int(img.shape[0])
+        t.nchannel = 3
+        t.data = img.tobytes()
+        tex_cache[key] = t.name
+        return t.name
+
+    model_mats: list[str] = []
+    variants: dict[str, list[int]] = {}
+    colors: list[np.ndarray] = []
+    for name in mat_names:
+        m = scene.materials[name]
+        ids = []
+        if m.texture:
+            nvar = 1 if _resolve_image(m.texture, scene) is not None else N_TEXTURE_VARIANTS
+        else:
+            nvar = 1
+        rgba = np.array(m.color, float)
+        for var in range(nvar):
+            mm = spec.add_material()
+            mm.name = f"mat{len(model_mats)}"
+            c = rgba.copy()
+            if m.texture:
+                tname = texture(m.texture, var)
+                mm.textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = tname
+                img = (procedural_texture(m.texture, var, texture_size) if _resolve_image(m.texture, scene) is None
+                       else None)
+                mean = float(img.mean()) / 255.0 if img is not None else 1.0
+                c[:3] = np.clip(c[:3] / max(mean, 0.5), 0.0, 1.0)  # keep the average colour
+            c[3] = max(c[3], 0.02)  # MuJoCo skips fully transparent geoms; the LiDAR does not
+            mm.rgba = c.tolist()
+            mm.specular = 0.15
+            mm.shininess = 0.2
+            mm.reflectance = 0.0
+            ids.append(len(model_mats))
+            model_mats.append(mm.name)
+            if var == 0:
+                colors.append(c)
+        variants[name] = ids
+
+    # meshes and geoms
+    mesh_names: dict[tuple, str] = {}
+    g_layer, g_inst, g_mat, g_pos, g_R, g_mesh = [], [], [], [], [], []
+    layer_id = {}
+    n_faces = 0
+
+    def add_mesh(md: MeshData, uv_scale: float | None) -> str | None:
+        tri = md.vertices[md.faces]
+        if 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum() < 1e-10:
+            return None  # no area (MuJoCo refuses it; no camera or LiDAR ray can hit it either)
+        me = spec.add_mesh()
+        me.name = f"mesh{len(mesh_names)}"
+        v = md.vertices
+        if len(v) < 4:  # MuJoCo wants >= 4 vertices: pad with unreferenced ones next to the first
+            v = np.vstack([v, v[0] + 1e-6 * np.eye(3)[: 4 - len(v)]])
+        me.uservert = v.astype(np.float32).ravel()
+        me.userface = md.faces.astype(np.int32).ravel()
+        me.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        if uv_scale is not None:
+            if md.uv is not None:
+                me.usertexcoord = md.uv.astype(np.float32).ravel()
+                me.userfacetexcoord = md.faces.astype(np.int32).ravel()
+            else:
+                me.usertexcoord = _box_uv(md.vertices, md.faces, uv_scale).ravel()
+                me.userfacetexcoord = np.arange(3 * md.n_faces, dtype=np.int32)
+        return me.name
+
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for iid, inst in enumerate(scene.instances, start=1):
+        prefab = scene.prefabs[inst.prefab]
+        rigid = is_rigid(inst.pose, tol=1e-6)
+        for k, part in enumerate(prefab.parts):
+            if part.mesh.n_faces == 0:
+                continue
+            lname = scene.part_layer(inst, part)
+            if lname not in layer_id:
+                layer_id[lname] = scene.layers.id_of(lname)
+            mname = scene.part_material(inst, part)
+            mat = scene.materials[mname]
+            uv_scale = float(mat.texture_scale) if mat.texture else None
+            if rigid:
+                key = (inst.prefab, k, inst.scale.tobytes(), uv_scale)
+                if key not in mesh_names:
+                    T = np.diag([*inst.scale, 1.0]) @ part.transform
+                    md = part.mesh.transformed(T)
+                    mesh_names[key] = add_mesh(md, uv_scale)
+                    n_faces += md.n_faces
+                pos, R = inst.pose[:3, 3], inst.pose[:3, :3]
+            else:
+                key = ("__inst", iid, k, uv_scale)
+                md = part.mesh.transformed(inst.world_from_part(part))
+                mesh_names[key] = add_mesh(md, uv_scale)
+                n_faces += md.n_faces
+                pos, R = np.zeros(3), np.eye(3)
+            if mesh_names[key] is None:
+                continue
+            g_mesh.append(mesh_names[key])
+            g_pos.append(pos)
+            g_R.append(R)
+            g_layer.append(layer_id[lname])
+            g_inst.append(iid)
+            g_mat.append(mat_index[mname])
+            wb = part.mesh.bounds() if rigid else None
+            if wb is not None:
+                c = (wb[0] + wb[1]) / 2 * inst.scale
+                r = np.linalg.norm((wb[1] - wb[0]) / 2 * inst.scale)
+                wc = inst.pose[:3, :3] @ c + inst.pose[:3, 3]
+                lo = np.minimum(lo, wc - r)
+                hi = np.maximum(hi, wc + r)
+    if g_pos:
+        quats = _mat2quat_batch(np.asarray(g_R))
+        geom_type = mujoco.mjtGeom.mjGEOM_MESH
+        wb = spec.worldbody
+        for j in range(len(g_pos)):
+            g = wb.add_geom()
+            g.type = geom_type
+            g.meshname = g_mesh[j]
+            g.pos = g_pos[j]
+            g.quat = quats[j]
+            g.contype = 0
+            g.conaffinity = 0
+            g.material = model_mats[variants[mat_names[g_mat[j]]][0]]
+    if not np.all(np.isfinite(lo)):
+        lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    center = (lo + hi) / 2
+    extent = float(max(np.linalg.norm(hi - lo) / 2, 1.0))
+    spec.stat.center = center.tolist()
+    spec.stat.extent = extent
+    # the sun and a soft sky fill light (directional; directions set per appearance)
+    for name in ("sun", "fill"):
+        li = spec.worldbody.add_light()
+        li.name = name
+        li.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+        li.dir = [0.0, 0.0, -1.0]
+        li.pos = (center + [0, 0, extent]).tolist()
+        li.castshadow = name == "sun"
+    t1 = time.perf_counter()
+    try:
+        model = spec.compile()
+    except Exception as e:
+        raise SimgenError(f"MuJoCo could not compile scene '{scene.name}': {str(e).strip().splitlines()[0]}") from None
+    t2 = time.perf_counter()
+    return CompiledScene(
+        model=model,
+        geom_layer=np.asarray(g_layer, np.uint16),
+        geom_instance=np.asarray(g_inst, np.uint32),
+        geom_material=np.asarray(g_mat, np.int32),
+        material_names=mat_names,
+        material_colors=np.asarray(colors, np.float64).reshape(-1, 4),
+        material_variants=variants,
+        sky_texid=0,
+        fingerprint=fingerprint,
+        texture_size=texture_size,
+        n_meshes=sum(v is not None for v in mesh_names.values()),
+        n_faces=n_faces,
+        build_s=t1 - t0,
+        compile_s=t2 - t1,
+        center=center,
+        extent=extent,
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _sky_data(zenith: tuple, horizon: tuple, size: int) -> bytes:
+    """Skybox texture bytes from MuJoCo's own gradient builtin (compiled in a tiny model)."""
+    mujoco = _mujoco()
+    spec = mujoco.MjSpec()
+    t = spec.add_texture()
+    t.name = "sky"
+    t.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    t.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    t.rgb1 = list(zenith)
+    t.rgb2 = list(horizon)
+    t.width = t.height = size
+    m = spec.compile()
+    return bytes(m.tex_data[: int(m.tex_width[0]) * int(m.tex_height[0]) * int(m.tex_nchannel[0])])

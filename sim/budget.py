@@ -1,0 +1,67 @@
+"""Memory estimates and the memory limit: refuse a scene, cast or frame that would not fit.
+
+The limit is ``SIMGEN_MEMORY_LIMIT`` (bytes, or a number with K/M/G/T, e.g. ``8G``) or, unset,
+half of this machine's physical memory. Estimates are made from the config alone, before
+anything is allocated, so a refusal is instant and costs no memory.
+"""
+from __future__ import annotations
+
+import os
+
+from .errors import ConfigError
+
+__all__ = ["memory_limit", "check_memory", "fmt_bytes", "BYTES_PER_RAY", "BYTES_PER_PIXEL",
+           "BYTES_PER_INSTANCE", "BYTES_PER_FACE"]
+
+ENV = "SIMGEN_MEMORY_LIMIT"
+# bytes per unit, measured on the numpy/embree paths (rounded up): a LiDAR ray of one frame
+# (ray pattern in float64, caster buffers, range/label/intensity/points outputs and the export
+# copies), a camera pixel (render buffers plus rgb/depth/semantic/instance outputs), a scene
+# instance (the Python object, its pose and name), a world-mesh face (float32 soup, ids, the
+# float64 transform temporaries and the BVH).
+BYTES_PER_RAY = 240
+BYTES_PER_PIXEL = 48
+BYTES_PER_INSTANCE = 1600
+BYTES_PER_FACE = 220
+
+
+def fmt_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1024 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PB"
+
+
+def _parse(text: str) -> int:
+    t = text.strip().upper().removesuffix("B")
+    mult = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(t[-1:], 1)
+    num = t[:-1] if t[-1:] in "KMGT" and t else t
+    try:
+        v = float(num) * mult
+    except ValueError:
+        v = -1.0
+    if not v > 0 or v != v or v == float("inf"):
+        raise ConfigError(None, ENV, f"expected a positive size such as 8G or 500M, got '{text}'")
+    return int(v)
+
+
+def memory_limit() -> int:
+    """The memory limit in bytes (``SIMGEN_MEMORY_LIMIT`` or half of the physical memory)."""
+    env = os.environ.get(ENV)
+    if env:
+        return _parse(env)
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 8 << 30
+    return int(total // 2)
+
+
+def check_memory(estimate: float, source: str | None, field: str | None, expected: str, got: str) -> None:
+    """Raise a :class:`ConfigError` when ``estimate`` (bytes) is above :func:`memory_limit`."""
+    limit = memory_limit()
+    if estimate > limit:
+        how = f"{ENV}={os.environ[ENV]}" if os.environ.get(ENV) else f"half of this machine's memory; set {ENV} to change"
+        raise ConfigError(source, field, f"expected {expected} within the memory limit of {fmt_bytes(limit)} ({how}), "
+                          f"got {got}: about {fmt_bytes(estimate)}")

@@ -1,0 +1,128 @@
+"""Per-scene instance geometry the labelers share (numpy only; cached per world mesh).
+
+For every instance (id = 1-based index into ``Scene.instances``): its world-frame mesh vertices
+and faces (from :meth:`~sim.scene.Scene.world_mesh`), its class layer and its oriented 3D box.
+
+The **oriented box** of an instance is the tightest box aligned with the instance's own axes:
+``R`` = the rotation of its pose (the rigid part of ``world_from_object``: polar decomposition,
+so a sheared or mirrored pose still gives a proper rotation), ``size`` = the extent of its
+world vertices along R's columns, ``center`` = the middle of that extent (world, metres). Box
+axes: x = length (the object's forward), y = width, z = height (up for an upright object).
+``yaw`` = ``atan2(R[1, 0], R[0, 0])`` (rad, about world z).
+
+The **class layer** of an instance: the instance's layer override, else its prefab's layer, else
+the layer most of its faces carry (ties: the lowest id).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+# camera optical axes (x right, y down, z forward) in simgen's body frame (x forward, y left, z up)
+BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0],
+                              [0.0, 0.0, 0.0, 1.0]])
+
+
+@dataclass
+class InstanceGeometry:
+    """All instances of one scene. Arrays are indexed by instance id (row 0 unused).
+
+    vertices/faces: the world mesh; ``vrange``/``frange`` (n+1, 2) [start, stop) per instance.
+    center (n+1, 3) m, size (n+1, 3) m, rotation (n+1, 3, 3) world_from_box, layer (n+1,) class
+    layer id; names, prefabs: per instance (index 0 = "").
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    vrange: np.ndarray
+    frange: np.ndarray
+    center: np.ndarray
+    size: np.ndarray
+    rotation: np.ndarray
+    layer: np.ndarray
+    names: list[str]
+    prefabs: list[str]
+
+    @property
+    def count(self) -> int:
+        return len(self.names) - 1
+
+    def instance_vertices(self, iid: int) -> np.ndarray:
+        a, b = self.vrange[iid]
+        return self.vertices[a:b]
+
+    def instance_edges(self, iid: int) -> np.ndarray:
+        """(E, 2) vertex index pairs (into :attr:`vertices`) of the instance's triangle edges."""
+        a, b = self.frange[iid]
+        f = self.faces[a:b]
+        return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+    def corners(self, iid: int) -> np.ndarray:
+        """(8, 3) world corners of the box of instance ``iid``."""
+        s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+        return self.center[iid] + (s * self.size[iid] / 2) @ self.rotation[iid].T
+
+
+def rigid_rotation(M: np.ndarray) -> np.ndarray:
+    """The proper rotation nearest ``M`` (3x3): polar decomposition via SVD, det +1."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, float))
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return R
+
+
+_LOCK = threading.Lock()
+
+
+def instance_geometry(scene) -> InstanceGeometry:
+    """The :class:`InstanceGeometry` of ``scene`` (computed once per world mesh, thread-safe)."""
+    wm = scene.world_mesh()
+    with _LOCK:  # kept on the world mesh itself: rebuilt when the scene's mesh is
+        g = getattr(wm, "_label_geometry", None)
+        if g is None:
+            g = _build(scene, wm)
+            wm._label_geometry = g
+    return g
+
+
+def _build(scene, wm) -> InstanceGeometry:
+    n = len(scene.instances)
+    V = wm.vertices.astype(np.float64)
+    vr = np.zeros((n + 1, 2), np.int64)
+    fr = np.zeros((n + 1, 2), np.int64)
+    vr[1:] = wm.instance_vertices
+    fr[1:] = wm.instance_faces
+    center = np.zeros((n + 1, 3))
+    size = np.zeros((n + 1, 3))
+    rot = np.tile(np.eye(3), (n + 1, 1, 1))
+    layer = np.zeros(n + 1, np.int64)
+    names, prefabs = [""], [""]
+    for iid, inst in enumerate(scene.instances, start=1):
+        names.append(inst.name)
+        prefabs.append(inst.prefab)
+        R = rigid_rotation(inst.pose[:3, :3])
+        a, b = vr[iid]
+        v = V[a:b]
+        if len(v):
+            loc = (v - inst.pose[:3, 3]) @ R
+            lo, hi = loc.min(0), loc.max(0)
+            center[iid] = inst.pose[:3, 3] + R @ ((lo + hi) / 2)
+            size[iid] = hi - lo
+        rot[iid] = R
+        explicit = inst.layer or scene.prefabs[inst.prefab].layer
+        if explicit is not None:
+            layer[iid] = scene.layers.id_of(explicit)
+        else:
+            fa, fb = fr[iid]
+            fl = wm.face_layer[fa:fb]
+            layer[iid] = int(np.argmax(np.bincount(fl))) if len(fl) else 0
+    return InstanceGeometry(V, wm.faces, vr, fr, center, size, rot, layer, names, prefabs)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Heading (rad) of a box rotation about the frame's z axis."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))

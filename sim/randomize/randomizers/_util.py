@@ -1,0 +1,135 @@
+"""Helpers shared by the randomizers: copying a scene, footprints, ground height, free spots."""
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+
+from ...scene import Instance, Scene
+
+GROUND_LAYERS = ("ground", "sidewalk", "floor")
+
+
+def copy_scene(scene: Scene, *, layers: bool = False) -> Scene:
+    """A new scene holding copies of ``scene``'s instances (and its material/prefab dicts, whose
+    entries are shared: randomizers replace entries, never change them). ``layers``: also copy
+    the layer table (to add layers)."""
+    new = Scene(scene.name, scene.seed, copy.deepcopy(scene.layers) if layers else scene.layers)
+    new.materials = dict(scene.materials)
+    new.prefabs = dict(scene.prefabs)
+    new.routes = dict(scene.routes)
+    new.ground_layers = list(scene.ground_layers)
+    new.source = scene.source
+    new.meta = copy.deepcopy(scene.meta)
+    new.instances = [replace(i, pose=i.pose.copy(), scale=i.scale.copy(), part_layers=dict(i.part_layers),
+                             part_materials=dict(i.part_materials)) for i in scene.instances]
+    return new
+
+
+def prefab_radius(scene: Scene, prefab: str, scale=1.0) -> float:
+    """Horizontal bounding radius (m) of a prefab around its origin at ``scale``."""
+    r = 0.0
+    s = np.broadcast_to(np.asarray(scale, float), (3,))
+    for part in scene.prefabs[prefab].parts:
+        T = np.diag([*s, 1.0]) @ part.transform
+        v = part.mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        if len(v):
+            r = max(r, float(np.sqrt((v[:, :2] ** 2).sum(1)).max()))
+    return r
+
+
+class Surface:
+    """The scene's instances as xy boxes: ground pieces (whose top face gives the height) and
+    obstacles (everything else). Built once per scene."""
+
+    def __init__(self, scene: Scene, ground_layers=GROUND_LAYERS, surface_layers=("road",)):
+        wm = scene.world_mesh()
+        self.wm = wm
+        gids = {scene.layers.id_of(n) for n in ground_layers if n in scene.layers}
+        sids = gids | {scene.layers.id_of(n) for n in surface_layers if n in scene.layers}
+        n = len(scene.instances)
+        self.lo = np.zeros((n, 3))
+        self.hi = np.zeros((n, 3))
+        self.kind = np.zeros(n, np.int8)  # 0 obstacle, 1 allowed ground, 2 other surface (road)
+        for k in range(n):
+            v0, v1 = wm.instance_vertices[k]
+            f0, f1 = wm.instance_faces[k]
+            if v1 <= v0:
+                self.kind[k] = -1
+                continue
+            v = wm.vertices[v0:v1]
+            self.lo[k], self.hi[k] = v.min(0), v.max(0)
+            lay = set(np.unique(wm.face_layer[f0:f1]).tolist())
+            self.kind[k] = 1 if lay <= gids else (2 if lay <= sids else 0)
+        self.obst = np.flatnonzero(self.kind == 0)
+        self.surf = np.flatnonzero(self.kind >= 1)
+        self.gids = gids
+
+    def height(self, xy: np.ndarray) -> float | None:
+        """Height (m) of the topmost surface face above point ``xy`` if it is allowed ground, else None."""
+        x, y = float(xy[0]), float(xy[1])
+        cand = self.surf[(self.lo[self.surf, 0] <= x) & (self.hi[self.surf, 0] >= x)
+                         & (self.lo[self.surf, 1] <= y) & (self.hi[self.surf, 1] >= y)]
+        best_z, best_ok = -np.inf, False
+        wm = self.wm
+        for k in cand:
+            f0, f1 = wm.instance_faces[k]
+            tri = wm.vertices[wm.faces[f0:f1]].astype(np.float64)  # (F, 3, 3)
+            a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+            d = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+            ok = np.abs(d) > 1e-12
+            with np.errstate(divide="ignore", invalid="ignore"):
+                l1 = ((b[:, 1] - c[:, 1]) * (x - c[:, 0]) + (c[:, 0] - b[:, 0]) * (y - c[:, 1])) / d
+                l2 = ((c[:, 1] - a[:, 1]) * (x - c[:, 0]) + (a[:, 0] - c[:, 0]) * (y - c[:, 1])) / d
+            l3 = 1 - l1 - l2
+            inside = ok & (l1 >= -1e-9) & (l2 >= -1e-9) & (l3 >= -1e-9)
+            if not inside.any():
+                continue
+            z = (l1[inside] * a[inside, 2] + l2[inside] * b[inside, 2] + l3[inside] * c[inside, 2])
+            j = int(np.argmax(z))
+            if z[j] > best_z:
+                best_z = float(z[j])
+                best_ok = int(wm.face_layer[f0 + np.flatnonzero(inside)[j]]) in self.gids
+        return best_z if best_ok else None
+
+    def blocked(self, xy: np.ndarray, r: float, gap: float) -> bool:
+        """True if a disc of radius ``r`` at ``xy`` comes within ``gap`` of an obstacle's xy box."""
+        o = self.obst
+        m = r + gap
+        return bool(np.any((self.lo[o, 0] - m <= xy[0]) & (self.hi[o, 0] + m >= xy[0])
+                           & (self.lo[o, 1] - m <= xy[1]) & (self.hi[o, 1] + m >= xy[1])))
+
+
+def route_distance(scene: Scene, xy: np.ndarray) -> float:
+    """Horizontal distance (m) from ``xy`` to the nearest route polyline of the scene (inf: none)."""
+    best = np.inf
+    for pts in scene.routes.values():
+        p = np.asarray(pts, float)[:, :2]
+        if len(p) < 2:
+            continue
+        a, b = p[:-1], p[1:]
+        ab = b - a
+        t = np.clip(((xy - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+        d = np.linalg.norm(a + t[:, None] * ab - xy, axis=1)
+        best = min(best, float(d.min()))
+    return best
+
+
+def scene_region(scene: Scene, margin: float = 2.0) -> tuple[float, float, float, float]:
+    wm = scene.world_mesh()
+    lo, hi = wm.vertices.min(0), wm.vertices.max(0)
+    return (float(lo[0] + margin), float(lo[1] + margin), float(hi[0] - margin), float(hi[1] - margin))
+
+
+def yaw_pose(x: float, y: float, z: float, yaw_deg: float) -> np.ndarray:
+    a = np.radians(yaw_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def add_instances(scene: Scene, insts: list[Instance]) -> None:
+    for i in insts:
+        scene.add_instance(i)

@@ -1,0 +1,53 @@
+"""Bad-input rows (issue 14) for size limits: scenes, casts and frames too large for memory, and
+placements that cannot fit. Each is refused from the config alone (the estimate is in the message);
+tests/test_config_bounds.py measures that such refusals take < 2 s and < 500 MB."""
+from __future__ import annotations
+
+from bad_inputs._case import BadCase
+from bad_inputs.cases_config import BOX, TINY, files
+
+_LIDAR = "name: big\nbeams: {min_deg: -10, max_deg: 10, count: %d}\ncolumns: %d\nmin_range: 0.1\nmax_range: 50\n"
+
+
+def _scatter(count, box, spacing=0):
+    return BOX + f"scatter: [{{prefabs: a, count: {count}, region: {{box: {box}}}, min_spacing: {spacing}}}]\n"
+
+
+def _lidar_case(key, beams, columns, fragment, env=None):
+    return BadCase(f"bounds-{key}", "bounds", ("lidar", "--sensor", "{tmp}/l.yaml", "--out", "{tmp}/o"), fragment,
+                   files(l_yaml=_LIDAR % (beams, columns)), env=env or {})
+
+
+CASES = [
+    BadCase("bounds-scatter-1e8", "bounds", ("scene", "show", "{tmp}/s.yaml"),
+            "scatter[0].count: expected a count whose instances fit within the memory limit",
+            files(s_yaml=_scatter(100_000_000, "[-1000, -1000, 1000, 1000]"))),
+    BadCase("bounds-scatter-1e6-no-room", "bounds", ("scene", "show", "{tmp}/s.yaml"),
+            "scatter[0].count: expected at most 11748 instances (the most that fit 1e+04 m^2 at min_spacing 1 m), "
+            "got 1000000", files(s_yaml=_scatter(1_000_000, "[0, 0, 100, 100]", 1))),
+    BadCase("bounds-scatter-attempts", "bounds", ("scene", "show", "{tmp}/s.yaml"),
+            "scatter[0].count: expected a count that fits the region at min_spacing 1 m, got 500: only",
+            files(s_yaml=_scatter(500, "[0, 0, 20, 20]", 1))),
+    _lidar_case("lidar-1e7-columns", 64, 10_000_000, "l.yaml: columns: expected beams x columns whose one-frame cast fits"),
+    _lidar_case("lidar-1e6-beams", 1_000_000, 1024, "l.yaml: beams.count: expected beams x columns whose one-frame cast "
+                "fits within the memory limit"),
+    _lidar_case("lidar-low-limit", 64, 1024, "l.yaml: columns: expected beams x columns whose one-frame cast fits within "
+                "the memory limit of 1.0 MB (SIMGEN_MEMORY_LIMIT=1M), got 64 x 1024 = 65,536 rays: about 15.0 MB",
+                env={"SIMGEN_MEMORY_LIMIT": "1M"}),
+    BadCase("bounds-preset-low-limit", "bounds", ("lidar", "--sensor", "os1-128", "--out", "{tmp}/o"),
+            "--sensor: expected beams x columns whose one-frame cast fits", env={"SIMGEN_MEMORY_LIMIT": "4M"}),
+    BadCase("bounds-camera-frame", "bounds", ("generate", "--rig", "{tmp}/r.yaml", "--scene", "{tmp}/s.yaml",
+                                               "--frames", "1", "--out", "{tmp}/o", "--quiet"),
+            "r.yaml: sensors.cam.spec.width: expected an image whose frame fits within the memory limit of 1.0 GB",
+            files(r_yaml="sensors:\n  - {name: cam, spec: {width: 8192, height: 8192, fovy_deg: 60}}\n", s_yaml=TINY),
+            env={"SIMGEN_MEMORY_LIMIT": "1G"}),
+    BadCase("bounds-terrain-grid", "bounds", ("scene", "show", "{tmp}/s.yaml"),
+            "prefabs.t.params.cell: expected a cell giving at most 4,000,000 grid cells",
+            files(s_yaml="library: none\nprefabs: {t: {generator: terrain, params: {size: [1000, 1000], cell: 0.01}}}\n")),
+    BadCase("bounds-sphere-subdivisions", "bounds", ("scene", "show", "{tmp}/s.yaml"),
+            "prefabs.b.params.subdivisions: expected an integer in [0, 6], got 12",
+            files(s_yaml="library: none\nprefabs: {b: {generator: sphere, params: {subdivisions: 12}}}\n")),
+    BadCase("bounds-limit-env-bad", "bounds", ("lidar", "--sensor", "os1-64", "--out", "{tmp}/o"),
+            "SIMGEN_MEMORY_LIMIT: expected a positive size such as 8G or 500M, got 'lots'",
+            env={"SIMGEN_MEMORY_LIMIT": "lots"}),
+]

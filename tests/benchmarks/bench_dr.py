@@ -1,0 +1,56 @@
+"""Generation speed with every randomizer of ``dr-town`` on vs the neutral town, in one run.
+
+``python tests/benchmarks/bench_dr.py [--frames 48] [--size 96] [--frames-per-iteration K]``: the
+segmentation demo's capture (town, random poses under the demo's rules, a SIZE x SIZE RGB +
+semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"``,
+alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x).
+The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=48)
+    ap.add_argument("--size", type=int, default=96)
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--scenario", default="dr-town")
+    ap.add_argument("--frames-per-iteration", type=int, default=None, help="override the scenario's")
+    a = ap.parse_args()
+    scenario = a.scenario if a.frames_per_iteration is None else {"extends": a.scenario,
+                                                                  "frames_per_iteration": a.frames_per_iteration}
+    from segmentation.demo import _rig, _rules
+    from sim.generate import generate
+    from sim.registry import load_scene
+
+    town = load_scene("town", 0)
+    rig = _rig(a.size)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_dr_"))
+    times: dict[str, list[float]] = {"neutral": [], a.scenario: []}
+    try:
+        for r in range(a.rounds):
+            for name, sc in (("neutral", None), (a.scenario, scenario)):
+                out = tmp / f"{name}_{r}"
+                t = time.perf_counter()
+                generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
+                times[name].append(time.perf_counter() - t)
+                shutil.rmtree(out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"load average {os.getloadavg()[0]:.2f}; {a.frames} frames, {a.size}x{a.size} camera, "
+          f"frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}")
+    best = {k: min(v) for k, v in times.items()}
+    for k, v in best.items():
+        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s")
+    print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x (target >= 0.8x)")
+
+
+if __name__ == "__main__":
+    main()

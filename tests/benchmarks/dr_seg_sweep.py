@@ -1,0 +1,258 @@
+"""Issue 15, segmentation: does randomized sim (``dr-town``) help when mixed with real data?
+
+One command, resumable (every training run is a :func:`segmentation.train.train_run` folder under
+``--out``; finished runs are skipped, interrupted ones resume from their checkpoint)::
+
+    python tests/benchmarks/dr_seg_sweep.py --out /tmp/segdr all
+
+Phases (``all`` = data, sweep, plot; ``converge``, ``tune`` and ``ablate`` are run on their own):
+
+- ``data``: the stand-in real domain exactly as :func:`segmentation.demo.make_domains` makes it
+  (park scene, random appearance, seed 0) with a larger pool, the neutral town sim domain and the
+  randomized one (:func:`segmentation.demo.make_sim_domain` with ``--scenario``), all at
+  ``--render-size`` px (the demo's 96; the loader resizes to ``--size``), rendered in a spawned child process (MuJoCo and torch never share one).
+- real splits: ``--test`` real images held out (fixed seed), then ``--val`` (fixed seed,
+  ``data.val_count``), training draws the rest; all three disjoint, the same for every run.
+- ``converge``: real-only for increasing steps, validation only (``train.eval_test: false``).
+- ``tune``: randomized-sim variants (``--disable`` groups / scenario files) sim-only, validation only.
+- ``sweep``: real-only, sim-only and real + sim at several shares for neutral and randomized sim,
+  ``--seeds`` seeds, at ``--steps``; the test split is scored once per run (final settings only).
+- ``ablate``: randomized sim at one share with one randomizer group left out at a time (``--disable``).
+- ``plot``: ``--results``/seg_dr_mix.csv and .png (test tree IoU vs sim share, both sim kinds,
+  mean over seeds with the min-max band and the single seeds).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+GROUPS = ("placement", "shape", "appearance", "lighting", "camera")
+
+
+def _gen_child(out: str, size: int, n_real: int, n_sim: int, n_dr: int, scenario, disable) -> None:
+    from segmentation.demo import make_domains, make_sim_domain
+
+    out = Path(out)
+    make_domains(out, size=size, n_real=n_real, n_sim=n_sim, seed=0, progress=False)
+    if n_dr and scenario:
+        make_sim_domain(out / sim_folder(scenario, disable), size=size, n=n_dr, seed=0, scenario=scenario,
+                        disable=list(disable) if disable else None, progress=False)
+
+
+def sim_folder(scenario, disable=()) -> str:
+    """The randomized sim dataset's folder name (under ``OUT/data``)."""
+    name = Path(str(scenario)).stem if scenario else "town"
+    return f"sim_{name}" + "".join(f"_no-{d}" for d in sorted(disable or ()))
+
+
+def generate_data(args, scenario=None, disable=(), n_dr: int | None = None) -> None:
+    import multiprocessing as mp
+
+    p = mp.get_context("spawn").Process(target=_gen_child, args=(
+        str(args.out / "data"), args.render_size, args.real_pool, args.sim_pool,
+        args.sim_pool if n_dr is None else n_dr, scenario, tuple(disable)))
+    p.start()
+    p.join()
+    if p.exitcode != 0:
+        raise SystemExit(f"data generation failed (exit code {p.exitcode})")
+
+
+def base_cfg(args, sim: str | None, steps: int, eval_test: bool):
+    from segmentation.train import RunConfig
+
+    data = {"real": str(args.out / "data" / "real_standin_park"), "test_count": args.test, "val_count": args.val,
+            "target": ["tree"], "size": [args.size, args.size]}
+    if sim:
+        data["sim"] = str(args.out / "data" / sim)
+    return RunConfig.from_dict({
+        "data": data, "mix": {"real": 0, "val_fraction": 0.0}, "model": {"encoder": "mobilenet_v2"},
+        "train": {"steps": steps, "batch": 4, "lr": args.lr, "checkpoint_every": 50, "log_every": 10,
+                  "precise_bn": 8, "device": "cpu", "eval_test": eval_test},
+        "seed": 0})
+
+
+def run_cells(args, folder: str, sim: str | None, cells, steps: int, eval_test: bool, seeds) -> list[dict]:
+    """Train (or skip) every (real, sim, seed) cell in ``OUT/folder``; the sweep machinery's rows."""
+    from segmentation.sweep import run_sweep
+
+    cfg = base_cfg(args, sim, steps, eval_test)
+    rows = []
+    for r, s in cells:
+        rows += [x for x in run_sweep(cfg, args.out / folder, [r], [s], list(seeds), progress=False,
+                                      log=lambda m: None, plot_title=folder)
+                 if (x["real"], x["sim"]) == (r, s) and x["seed"] in seeds]
+    return rows
+
+
+def _table(rows, key="val_iou_tree", by=("real", "sim")):
+    out = {}
+    for r in rows:
+        out.setdefault(tuple(r[b] for b in by), []).append(r[key])
+    return {k: (float(np.mean(v)), float(np.min(v)), float(np.max(v)), len(v)) for k, v in sorted(out.items())}
+
+
+def converge(args) -> None:
+    rows = []
+    for steps in args.converge_steps:
+        for row in run_cells(args, f"converge/steps{steps}", None, [(args.real, 0)], steps, False,
+                             range(args.converge_seeds)):
+            rows.append({"steps": steps, **row})
+        m = _table([r for r in rows if r["steps"] == steps])[(args.real, 0)]
+        print(f"real-only {args.real} real, {steps} steps: validation tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, "
+              f"{m[3]} seeds)", flush=True)
+    from sim.io.atomic import atomic_write_csv
+    atomic_write_csv(args.out / "converge.csv", rows)
+
+
+def sweep_plan(args):
+    """[(kind, folder, sim dataset, [(real, sim), ...])] of the final sweep."""
+    dr = sim_folder(args.scenario)
+    mix = [(args.real, s) for s in args.sim_counts]
+    plan = [("real-only", "sweep/real", None, [(args.real, 0)])]
+    for kind, ds in (("neutral", "sim_town"), ("randomized", dr)):
+        plan.append((kind, f"sweep/{kind}", ds, mix + [(0, args.sim_only)]))
+    return plan
+
+
+def sweep(args) -> list[dict]:
+    rows = []
+    for kind, folder, ds, cells in sweep_plan(args):
+        if ds and not (args.out / "data" / ds / "dataset.json").is_file():
+            print(f"skipping {kind}: no dataset {ds} yet", flush=True)
+            continue
+        for row in run_cells(args, folder, ds, cells, args.steps, True, range(args.seeds)):
+            rows.append({"sim_kind": kind if row["sim"] else "real-only", **row})
+        print(f"{kind}: done", flush=True)
+    return rows
+
+
+def tune(args) -> None:
+    """Sim-only on randomized variants, validation only (1..n seeds): picks the scenario settings."""
+    rows = []
+    for spec in args.variants:
+        disable = [d for d in spec.split("+") if d and d != "all"]
+        ds = sim_folder(args.scenario, disable)
+        if not (args.out / "data" / ds / "dataset.json").is_file():
+            generate_data(args, args.scenario, disable, n_dr=args.sim_only)
+        for row in run_cells(args, f"tune/{ds}", ds, [(0, args.sim_only), (args.real, args.tune_sim)],
+                             args.steps, False, range(args.tune_seeds)):
+            rows.append({"variant": ds, **row})
+    for (v, r, s), m in _table(rows, by=("variant", "real", "sim")).items():
+        print(f"{v:40s} real {r:3d} sim {s:3d}: validation tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]})")
+    from sim.io.atomic import atomic_write_csv
+    atomic_write_csv(args.out / "tune.csv", rows)
+
+
+def ablate(args) -> None:
+    rows = []
+    for g in GROUPS:
+        ds = sim_folder(args.scenario, [g])
+        if not (args.out / "data" / ds / "dataset.json").is_file():
+            generate_data(args, args.scenario, [g], n_dr=max(args.ablate_sim, args.sim_only))
+        cells = [(args.real, args.ablate_sim)] + ([(0, args.sim_only)] if args.ablate_sim_only else [])
+        for row in run_cells(args, f"ablate/{ds}", ds, cells, args.steps, True, range(args.ablate_seeds)):
+            rows.append({"left_out": g, **row})
+        for (r, s), m in _table([x for x in rows if x["left_out"] == g], key="test_iou_tree").items():
+            print(f"without {g:10s} real {r} sim {s}: test tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]})",
+                  flush=True)
+    from sim.io.atomic import atomic_write_csv
+    atomic_write_csv(args.out / "ablate.csv", rows)
+
+
+def plot(args, rows: list[dict]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim.io.atomic import atomic_save_figure, atomic_write_csv
+
+    args.results.mkdir(parents=True, exist_ok=True)
+    cols = ["sim_kind", "real", "sim", "sim_share", "seed", "steps", "val_iou_tree", "test_iou_tree", "val_miou",
+            "test_miou", "final_loss", "run"]
+    atomic_write_csv(args.results / "seg_dr_mix.csv", [{c: r.get(c) for c in cols} for r in rows], cols)
+    base = [r for r in rows if r["sim_kind"] == "real-only"]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for k, kind in enumerate(("neutral", "randomized")):
+        sub = base + [r for r in rows if r["sim_kind"] == kind]
+        if len(sub) == len(base):
+            continue
+        xs = sorted({r["sim_share"] for r in sub})
+        vals = [[r["test_iou_tree"] for r in sub if r["sim_share"] == x] for x in xs]
+        mean = np.array([np.mean(v) for v in vals])
+        c = f"C{k}"
+        ax.plot(xs, mean, "-o", color=c, label=f"{kind} town sim (mean of {max(map(len, vals))} seeds)")
+        ax.fill_between(xs, [min(v) for v in vals], [max(v) for v in vals], color=c, alpha=0.2, linewidth=0)
+        for x, v in zip(xs, vals):
+            ax.plot([x] * len(v), v, ".", color=c, alpha=0.6, markersize=4)
+    if base:
+        m = np.mean([r["test_iou_tree"] for r in base])
+        ax.axhline(m, color="gray", ls="--", lw=0.8, label=f"real only ({args.real} real)")
+    ax.set_xlabel(f"sim share of training images ({args.real} real + sim added; 1 = {args.sim_only} sim only)")
+    ax.set_ylabel("test tree IoU (stand-in real)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"segmentation: neutral vs randomized sim, MobileNetV2 from scratch, {args.size}px, "
+                 f"{args.steps} steps\n(STAND-IN real: simulated park, random appearance; band: min-max over seeds)",
+                 fontsize=9)
+    fig.tight_layout()
+    atomic_save_figure(args.results / "seg_dr_mix.png", fig)
+    plt.close(fig)
+    for (kind, s), m in _table(rows, key="test_iou_tree", by=("sim_kind", "sim")).items():
+        share = next(r["sim_share"] for r in rows if r["sim_kind"] == kind and r["sim"] == s)
+        print(f"{kind:10s} sim {s:3d} (share {share:.2f}): test tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]} seeds)")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("phase", choices=("data", "converge", "tune", "sweep", "ablate", "plot", "all"))
+    p.add_argument("--out", type=Path, default=Path("/tmp/segdr"))
+    p.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
+    p.add_argument("--render-size", type=int, default=96, help="rendered px (the demo's 96)")
+    p.add_argument("--size", type=int, default=64, help="training px (the loader resizes)")
+    p.add_argument("--real-pool", type=int, default=96, help="stand-in real images generated")
+    p.add_argument("--sim-pool", type=int, default=80, help="sim images generated per sim kind")
+    p.add_argument("--test", type=int, default=40, help="real test images (fixed hold-out)")
+    p.add_argument("--val", type=int, default=24, help="real validation images (fixed hold-out)")
+    p.add_argument("--real", type=int, default=20, help="real training images")
+    p.add_argument("--sim-counts", type=lambda t: [int(x) for x in t.split(",")], default=[20, 60])
+    p.add_argument("--sim-only", type=int, default=60, help="sim images of the sim-only runs")
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--lr", type=float, default=0.002)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--scenario", default="dr-town", help="the randomized sim's scenario (file or built-in name)")
+    p.add_argument("--converge-steps", type=lambda t: [int(x) for x in t.split(",")], default=[100, 200, 400, 800])
+    p.add_argument("--converge-seeds", type=int, default=2)
+    p.add_argument("--variants", type=lambda t: t.split(","), default=["all"],
+                   help="tune: comma-separated variants, each 'all' or groups to disable joined by '+'")
+    p.add_argument("--tune-seeds", type=int, default=1)
+    p.add_argument("--tune-sim", type=int, default=20, help="tune: the sim count of the mixed cell")
+    p.add_argument("--ablate-sim", type=int, default=20)
+    p.add_argument("--ablate-seeds", type=int, default=1)
+    p.add_argument("--ablate-sim-only", action="store_true")
+    args = p.parse_args(argv)
+    args.out = args.out.resolve()
+    if args.phase in ("data", "all"):
+        generate_data(args)
+        generate_data(args, args.scenario)
+    if args.phase == "converge":
+        converge(args)
+    if args.phase == "tune":
+        tune(args)
+    if args.phase == "ablate":
+        ablate(args)
+    if args.phase in ("sweep", "plot", "all"):
+        rows = sweep(args)
+        plot(args, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,364 @@
+"""Domain randomization (issue 15): samplers against scipy.stats, the per-randomizer streams,
+scenarios, and what each randomizer may and may not change. Uses test_dataset's mini town."""
+import copy
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_dataset import make_town, tree_bytes  # noqa: E402
+
+from sim.errors import ConfigError  # noqa: E402
+from sim.randomize import samplers as S  # noqa: E402
+from sim.randomize.scenario import ScenarioRun, load_scenario, show  # noqa: E402
+
+N = 4000
+
+
+def _rng():
+    return np.random.default_rng(12345)
+
+
+# -- samplers vs scipy ------------------------------------------------------------------------
+@pytest.mark.parametrize("spec,dist", [
+    ({"uniform": [-2.0, 5.0]}, stats.uniform(-2.0, 7.0)),
+    ({"normal": [1.5, 0.7]}, stats.norm(1.5, 0.7)),
+    ({"truncated_normal": [1.0, 2.0, 0.0, 2.5]}, stats.truncnorm((0.0 - 1.0) / 2.0, (2.5 - 1.0) / 2.0, 1.0, 2.0)),
+    ({"truncated_normal": [0.0, 1.0, 1.0, 3.0]}, stats.truncnorm(1.0, 3.0, 0.0, 1.0)),  # tail-only truncation
+    ({"log_uniform": [0.1, 20.0]}, stats.loguniform(0.1, 20.0)),
+])
+def test_continuous_samplers_match_scipy(spec, dist):
+    x = S.sampler_from_spec(spec).draw(_rng(), N)
+    assert stats.kstest(x, dist.cdf).pvalue > 1e-3
+    lo, hi = S.sampler_from_spec(spec).support()
+    assert x.min() >= lo and x.max() <= hi
+
+
+def test_discrete_samplers_chi_square():
+    x = S.sampler_from_spec({"int_range": [3, 9]}).draw(_rng(), N)
+    obs = np.bincount(x - 3, minlength=7)
+    assert x.min() >= 3 and x.max() <= 9
+    assert stats.chisquare(obs, np.full(7, N / 7)).pvalue > 1e-3
+    c = S.sampler_from_spec({"categorical": ["a", "b", "c"], "weights": [1, 3, 6]})
+    y = c.draw(_rng(), N)
+    obs = np.array([(y == v).sum() for v in "abc"])
+    assert stats.chisquare(obs, N * np.array([0.1, 0.3, 0.6])).pvalue > 1e-3
+    assert S.sampler_from_spec(4.5).draw(_rng(), 3).tolist() == [4.5] * 3
+
+
+@pytest.mark.parametrize("spec,frag", [
+    ({"uniform": [3, 1]}, "min <= max"),
+    ({"normal": [0, -1]}, "std >= 0"),
+    ({"truncated_normal": [0, 1, 2, 1]}, "min <= max"),
+    ({"log_uniform": [0, 1]}, "min > 0"),
+    ({"categorical": ["a", "b"], "weights": [0, 0]}, "positive sum"),
+    ({"categorical": ["a", "b"], "weights": [1]}, "one per value"),
+    ({"int_range": [1.5, 3]}, "integers"),
+    ({"gamma": [1, 2]}, "expected a value or a sampler"),
+])
+def test_bad_samplers(spec, frag):
+    with pytest.raises(ConfigError, match=frag) as e:
+        S.sampler_from_spec(spec, "f.yaml", "randomizers.x.params.p")
+    assert e.value.source == "f.yaml" and e.value.field.startswith("randomizers.x.params.p")
+
+
+# -- scenarios and streams --------------------------------------------------------------------
+def _scenario(extra=None, drop=()):
+    rs = {"light": {"type": "sun_sky"},
+          "fx": {"type": "camera_effects", "params": {"jpeg_quality": 100}},
+          "trees": {"type": "scatter", "params": {"prefab": {"categorical": ["tree", "person"]}, "count": 3,
+                                                  "region": [-40, -10, -25, 10], "route_clearance_m": 1.0}},
+          "noise": {"type": "lidar_noise"}}
+    rs.update(extra or {})
+    for d in drop:
+        rs.pop(d)
+    return load_scenario({"name": "t", "frames_per_iteration": 2, "randomizers": rs})
+
+
+def test_streams_independent_of_other_randomizers():
+    a = ScenarioRun(_scenario(), 7)
+    b = ScenarioRun(_scenario(extra={"zz": {"type": "fog"}, "aa": {"type": "camera_pose"}}, drop=["fx"]), 7)
+    for lab in ("light", "trees", "noise"):
+        ra = next(r for r in a.rs if r.label == lab)
+        rb = next(r for r in b.rs if r.label == lab)
+        for where in [(0, 0, 0), (5, 2, 1), (11, 5, 0)]:
+            assert a.draws(ra, where)[0] == b.draws(rb, where)[0]
+    r = a.rs[0]
+    assert a.draws(r, (0, 0, 0))[0] != a.draws(r, (1, 0, 0))[0]  # frame scope: a new draw each frame
+    assert ScenarioRun(_scenario(), 8).draws(r, (0, 0, 0))[0] != a.draws(r, (0, 0, 0))[0]
+
+
+def test_builtin_scenarios_and_show():
+    dr = load_scenario("dr-town")
+    assert set(dr.groups()) == {"placement", "shape", "appearance", "lighting", "camera", "lidar", "traversal"}
+    assert load_scenario("neutral-town").randomizers == ()
+    txt = show(dr)
+    for r in dr.randomizers:
+        assert r.label in txt
+        for k in r.params:
+            assert k in txt
+    assert "lighting" not in dr.without(["lighting"]).groups()
+
+
+def test_extends_override_and_disable(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("extends: dr-town\nframes_per_iteration: 5\ndisable: [camera]\nrandomizers:\n"
+                 "  extra_trees: {params: {count: 7}}\n  fog: null\n")
+    s = load_scenario(str(f))
+    labels = {r.label for r in s.randomizers}
+    assert "fog" not in labels and "camera_pose" not in labels and "sun_sky" in labels
+    tr = next(r for r in s.randomizers if r.label == "extra_trees")
+    assert tr.samplers["count"].to_json() == {"constant": 7} and s.frames_per_iteration == 5
+    assert tr.samplers["prefab"].values()[0] == "tree_oak"  # the rest of the base's parameters kept
+
+
+@pytest.mark.parametrize("d,frag", [
+    ({"randomizers": {"a": {"type": "nope"}}}, "unknown randomizer 'nope'"),
+    ({"randomizers": {"a": {"type": "fog", "params": {"dens": 1}}}}, "unknown parameter"),
+    ({"randomizers": {"a": {"type": "fog", "params": {"density": {"normal": [0, 1]}}}}}, "truncated_normal"),
+    ({"randomizers": {"a": {"type": "scatter", "scope": "frame"}}}, "scope"),
+    ({"randomizers": {"a": {"type": "sun_sky", "params": {"time_of_day": "teatime"}}}}, "expected one of"),
+    ({"bogus": 1}, "unknown scenario field"),
+])
+def test_bad_scenarios(d, frag):
+    with pytest.raises(ConfigError, match=frag):
+        load_scenario(d)
+
+
+# -- scene randomizers ------------------------------------------------------------------------
+def scene_hash(sc) -> str:
+    h = hashlib.sha256()
+    for i in sc.instances:
+        h.update(repr((i.prefab, i.name, i.layer, i.material, sorted(i.part_layers.items()))).encode())
+        h.update(i.pose.tobytes() + i.scale.tobytes())
+    for n in sorted(sc.materials):
+        m = sc.materials[n]
+        h.update(repr((n, m.color, m.reflectivity, m.texture, m.texture_scale)).encode())
+    h.update(repr(sorted(sc.prefabs)).encode() + repr([l.name for l in sc.layers]).encode())
+    return h.hexdigest()
+
+
+def _mini_with_library_tree():
+    from sim.randomize.randomizers.shape import library_specs
+    from sim.scene import Instance
+    from sim.scenefile import load_builtin_library, parse_prefab
+    from sim.transforms import pose_matrix
+
+    sc = make_town()
+    load_builtin_library(sc)  # materials of the library prefabs
+    spec, path = library_specs()["tree_oak"]
+    sc.add_prefab(parse_prefab("tree_oak", spec, path.parent, str(path)))
+    sc.add_instance(Instance("tree_oak", pose_matrix((-30, -5, 0), (0, 0, 0))))
+    return sc
+
+
+ALL_SCENE = {"trees": {"type": "scatter", "params": {"prefab": "tree", "count": 4, "region": [-40, -10, -25, 10],
+                                                     "route_clearance_m": 1.0, "min_spacing_m": 0.5}},
+             "dis": {"type": "distractors", "params": {"count": 3, "region": [-40, -10, -25, 10],
+                                                       "route_clearance_m": 1.0, "min_spacing_m": 0.5}},
+             "ts": {"type": "tree_shape"}, "bs": {"type": "building_shape"}, "vs": {"type": "vehicle_shape"},
+             "tex": {"type": "texture", "params": {"probability": 1.0}}, "refl": {"type": "reflectivity"},
+             "oc": {"type": "object_changes"}, "fov": {"type": "camera_fov"}, "mount": {"type": "lidar_mount"}}
+
+
+def test_scene_randomizers_never_touch_the_base_scene():
+    from sim.capture.rig import rig_from_dict
+    from test_dataset import RIG
+
+    base = _mini_with_library_tree()
+    rig = rig_from_dict(RIG)
+    before, rig_before = scene_hash(base), json.dumps(rig.to_json(), sort_keys=True)
+    run = ScenarioRun(load_scenario({"randomizers": copy.deepcopy(ALL_SCENE)}), 3)
+    rec: dict = {}
+    sc, rg = run.derive(base, rig, (0, 0, 0), {}, rec)
+    assert scene_hash(base) == before and json.dumps(rig.to_json(), sort_keys=True) == rig_before
+    assert scene_hash(sc) != before
+    # what each claims
+    new = [i for i in sc.instances if i.name.startswith("trees_")]
+    assert len(new) == 4 and rec["trees"]["report"]["placed"] == 4
+    xy = np.array([i.pose[:2, 3] for i in new])
+    assert np.all((xy[:, 0] >= -40) & (xy[:, 0] <= -25) & (np.abs(xy[:, 1]) <= 10))
+    assert np.allclose([i.pose[2, 3] for i in new], 0.0, atol=1e-6)  # on the ground box's top face
+    assert "distractor" in sc.layers and sum(i.prefab.startswith("dis_") for i in sc.instances) == 3
+    assert any("~ts" in i.prefab for i in sc.instances)  # the library tree got a new variant
+    assert all(m.texture for n, m in sc.materials.items() if n != "default")
+    bld = [i for i in sc.instances if i.prefab == "bld"]
+    assert bld and all(i.scale[0] <= 1.0 and 0.7 - 1e-9 <= i.scale[2] <= 1.4 + 1e-9 for i in bld)
+    cam0, cam1 = rig["cam"].spec, rg["cam"].spec
+    assert cam1.fovy_deg == pytest.approx(cam0.fovy_deg * rec["fov"]["fov_scale"])
+    assert rg["lidar"].rig_from_sensor[2, 3] == pytest.approx(rig["lidar"].rig_from_sensor[2, 3] + rec["mount"]["height_m"])
+
+
+def test_placement_that_cannot_fit_says_how_many_fitted():
+    run = ScenarioRun(load_scenario({"randomizers": {"t": {"type": "scatter", "params": {
+        "prefab": "tree", "count": 500, "region": [-40, -10, -25, 10], "min_spacing_m": 3.0, "max_attempts": 300}}}}), 0)
+    with pytest.raises(ConfigError, match=r"placed only \d+ of 500"):
+        run.derive(make_town(), None, (0, 0, 0), {}, {})
+
+
+def test_unknown_prefab_and_texture():
+    sc = make_town()
+    s = load_scenario({"randomizers": {"t": {"type": "scatter", "params": {"prefab": "unicorn"}}}})
+    with pytest.raises(ConfigError, match="unknown prefab 'unicorn'"):
+        s.check_scene(sc)
+    s = load_scenario({"randomizers": {"t": {"type": "texture", "params": {"texture": {"categorical": ["lava"]}}}}})
+    with pytest.raises(ConfigError, match="unknown texture 'lava'"):
+        s.check_scene(sc)
+
+
+# -- frame-level randomizers: pixels only -----------------------------------------------------
+def test_lighting_and_camera_effects_change_pixels_not_labels_or_depth():
+    from sim.backends.mujoco_render import MujocoRenderer
+    from sim.sensors.camera import Appearance, CameraSpec
+    from sim.transforms import pose_matrix
+
+    sc = make_town()
+    spec = CameraSpec("t", 64, 48, fovy_deg=60)
+    P = pose_matrix((-20, -20, 1.7), (0, 5, 45))[None]
+    run = ScenarioRun(load_scenario({"randomizers": {
+        "light": {"type": "sun_sky"}, "col": {"type": "material_color"}, "ic": {"type": "instance_color"},
+        "fog": {"type": "fog", "params": {"density": 0.05}},
+        "fx": {"type": "camera_effects", "params": {"blur_px": 3, "noise_std": 4.0, "jpeg_quality": 50}}}}), 1)
+    with MujocoRenderer(sc, spec, Appearance.default()) as r:
+        f0 = r.render(P, rgb=True, depth=True, segmentation=True)
+        rec: dict = {}
+        app = run.appearance(Appearance.default(), (3, 0, 0), {"scene": sc}, rec)
+        r.set_appearance(app)
+        f1 = r.render(P, rgb=True, depth=True, segmentation=True)
+    f2 = run.image(f1, (3, 0, 0), {"appearance": app}, rec)
+    for f in (f1, f2):
+        assert np.array_equal(f.semantic, f0.semantic) and np.array_equal(f.instance, f0.instance)
+        assert np.array_equal(f.depth, f0.depth)
+    assert not np.array_equal(f1.rgb, f0.rgb) and not np.array_equal(f2.rgb, f1.rgb)
+    assert set(rec) == {"light", "col", "ic", "fog", "fx"}
+
+
+# -- generation -------------------------------------------------------------------------------
+GEN_RIG = {"name": "dr-rig", "sensors": [
+    {"name": "lidar", "spec": {"name": "l8", "beams": {"min_deg": -15, "max_deg": 15, "count": 8}, "columns": 128,
+                               "min_range": 0.3, "max_range": 80}, "xyz": [0.0, 0.0, 1.8]},
+    {"name": "cam", "spec": {"name": "tiny", "width": 48, "height": 32, "fovy_deg": 60}, "xyz": [1.5, 0, 1.5]}]}
+RULES = {"region": {"x": [-30, 30], "y": [-30, 30]}, "height_min": 1.0, "height_max": 2.5, "clearance_min": 1.0,
+         "pitch_deg": [-5, 15], "max_sky_fraction": 0.8, "min_distinct_layers": 1}
+GEN_SCENARIO = {"name": "gen", "frames_per_iteration": 2, "randomizers": {
+    "trees": ALL_SCENE["trees"], "bs": {"type": "building_shape"}, "light": {"type": "sun_sky"},
+    "fx": {"type": "camera_effects"}, "pose": {"type": "camera_pose"}, "noise": {"type": "lidar_noise"}}}
+
+
+def _gen(out, scenario=GEN_SCENARIO, frames=4, **kw):
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate
+
+    return generate(make_town(), "random", rig_from_dict(GEN_RIG), frames, out, seed=2, rules=RULES,
+                    scenario=copy.deepcopy(scenario) if isinstance(scenario, dict) else scenario, progress=False,
+                    backend="embree", batch=2, **kw)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    return _gen(tmp_path_factory.mktemp("dr") / "full")
+
+
+def _records(root):
+    return [json.loads(l) for l in Path(root, "frames.jsonl").read_text().splitlines()]
+
+
+def test_generate_deterministic_records_draws_and_scenario(full_run, tmp_path):
+    again = _gen(tmp_path / "again")
+    assert tree_bytes(again) == tree_bytes(full_run)
+    recs = _records(full_run)
+    assert all(set(r["draws"]) == set(GEN_SCENARIO["randomizers"]) for r in recs)
+    assert recs[0]["draws"]["trees"] == recs[1]["draws"]["trees"] != recs[2]["draws"]["trees"]  # per iteration
+    assert recs[0]["draws"]["light"] != recs[1]["draws"]["light"]  # per frame
+    assert "trees" in Path(full_run, "scenario.yaml").read_text()
+    info = json.loads(Path(full_run, "dataset.json").read_text())
+    assert info["config"]["scenario"]["randomizers"]["noise"]["type"] == "lidar_noise"
+
+
+def test_frame_alone_equals_frame_of_full_run(full_run):
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import _plan_generate, run_chunk
+
+    plan = _plan_generate(make_town(), "random", rig_from_dict(GEN_RIG), 4, 2, scene_seed=0, rules=RULES, route=None,
+                          vehicle=None, capture=None, laps=1.0, motion_distortion=False, distortion_groups=64,
+                          appearance=None, backend="embree", batch=2, scenario=copy.deepcopy(GEN_SCENARIO))
+    try:
+        (rec, files), = run_chunk(plan, [3])
+    finally:
+        plan.close()
+    full = _records(full_run)[3]
+    assert rec["draws"] == full["draws"]
+    for name, data in files.items():
+        assert Path(full_run, "frames/000003", name).read_bytes() == data, name
+
+
+def test_adding_a_randomizer_keeps_the_others_recorded_draws(full_run, tmp_path):
+    more = copy.deepcopy(GEN_SCENARIO)
+    more["randomizers"] = {"aa_fog": {"type": "fog"}, **more["randomizers"]}
+    recs = _records(_gen(tmp_path / "more", more, frames=2))
+    base = _records(full_run)[:2]
+    for a, b in zip(base, recs):
+        assert {k: v for k, v in b["draws"].items() if k != "aa_fog"} == a["draws"]
+
+
+def test_lidar_randomizer_never_changes_the_camera(tmp_path):
+    sc = {"name": "l", "randomizers": {"noise": {"type": "lidar_noise", "params": {
+        "particle_fraction": 0.05, "lost_beams": 1, "range_sigma_m": 0.05}}}}
+    a, b = _gen(tmp_path / "a", None, frames=2), _gen(tmp_path / "b", sc, frames=2)
+    ta, tb = tree_bytes(a), tree_bytes(b)
+    cam = [k for k in ta if "/cam/" in k]
+    lid = [k for k in ta if "/lidar/range.npy" in k]
+    assert cam and all(ta[k] == tb[k] for k in cam)
+    assert lid and all(ta[k] != tb[k] for k in lid)
+
+
+def test_placerec_with_scenario(tmp_path):
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate_placerec
+
+    sc = {"name": "p", "randomizers": {"oc": {"type": "object_changes"}, "drive": {"type": "traversal_drive"},
+                                       "trees": ALL_SCENE["trees"], "noise": {"type": "lidar_noise"}}}
+    rig = rig_from_dict({"name": "l", "sensors": [GEN_RIG["sensors"][0]]})
+    out = generate_placerec(make_town(), ["train", "q1"], tmp_path / "p", rig=rig, frames=2, seed=4,
+                            capture={"mode": "distance", "interval": 6.0}, scenario=sc, progress=False, backend="embree")
+    recs = _records(out)
+    t0 = [r for r in recs if r["sequence"] == "train"]
+    t1 = [r for r in recs if r["sequence"] == "q1"]
+    assert t0[0]["draws"]["trees"] == t1[0]["draws"]["trees"]  # iteration scope: one place for all traversals
+    assert t0[0]["draws"]["drive"] != t1[0]["draws"]["drive"]  # traversal scope
+    assert t0[0]["draws"]["drive"] == t0[1]["draws"]["drive"]
+
+
+def test_two_ray_workers_give_the_serial_bytes(full_run, tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        pytest.skip("ray is not installed (the optional 'distributed' extra)")
+    import logging
+
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
+    try:
+        out = _gen(tmp_path / "ray", workers=2)
+    finally:
+        if started:
+            ray.shutdown()
+    assert tree_bytes(out) == tree_bytes(full_run)
+
+
+def test_preview_histograms_of_the_draws(full_run, tmp_path):
+    from sim.io.preview_draws import collect_draws, preview_draws
+
+    d = collect_draws(_records(full_run))
+    assert len(d["light.sun_azimuth_deg"]) == 4  # frame scope: one draw per frame
+    assert len(d["fx.gamma"]) == 4 and "trees.count" not in d  # constants are left out
+    p = preview_draws(full_run, tmp_path)
+    assert p.is_file() and p.stat().st_size > 1000
