@@ -168,7 +168,8 @@ def cmd_demo_mix(a):
     _log()
     out = run_demo_mix(a.out, shares=parse_shares(a.sim_share), seeds=a.seeds, columns=a.columns, frames=a.frames,
                        epochs=a.epochs, steps=a.steps, device=a.device, progress=not a.quiet, split=a.split,
-                       scenario=a.scenario)
+                       scenario=a.scenario, disable=[g.strip() for g in a.disable.split(",") if g.strip()]
+                       if a.disable else None, width=a.width, height=a.height, tiny_width=a.tiny_width)
     print(f"results: {out / 'results.csv'}, plot: {out / 'results.png'}")
     return 0
 
@@ -236,11 +237,16 @@ def register(sub) -> None:
                    help="score on the test query q1 (once, at the end) or the validation queries v1, v2 (every epoch)")
     q.add_argument("--scenario", default=None, help="randomize the sim traversals with this scenario "
                    "(a file or a built-in name such as dr-town); default: neutral sim")
+    q.add_argument("--disable", default=None, help="with --scenario: comma-separated randomizer groups or names "
+                   "left out (e.g. lidar)")
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--columns", type=int, default=512, help="OS1-64 columns")
     q.add_argument("--frames", type=int, default=60, help="frames per traversal (every 2 m)")
     q.add_argument("--epochs", type=int, default=2)
     q.add_argument("--steps", type=int, default=30, help="steps per epoch")
+    q.add_argument("--width", type=int, default=None, help="panorama width fed to the net (default min(256, columns))")
+    q.add_argument("--height", type=int, default=None, help="panorama height fed to the net (default as scanned, 64)")
+    q.add_argument("--tiny-width", type=int, default=8, help="channels of the tiny backbone's first stage")
     q.add_argument("--device", default="auto")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(fn=cmd_demo_mix)

@@ -17,6 +17,7 @@ over the sim shares (1 = sim only), scored on the real gallery and the split's q
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), not real data"
 REAL_TRAVERSALS = ("train", "gallery", "q1", "v1", "v2")
@@ -36,18 +37,20 @@ def _rig(noise: bool, columns: int) -> dict:
     return d
 
 
-def sim_dir_name(scenario: str | None) -> str:
-    """``sim`` (neutral) or ``sim_<scenario name>`` (one folder per scenario)."""
+def sim_dir_name(scenario: str | None, disable: Sequence[str] | None = None) -> str:
+    """``sim`` (neutral) or ``sim_<scenario name>[_no-<group>...]`` (one folder per setting)."""
     if scenario is None:
         return "sim"
-    return "sim_" + "".join(c if c.isalnum() or c in "-_" else "_" for c in Path(str(scenario)).stem)
+    name = "sim_" + "".join(c if c.isalnum() or c in "-_" else "_" for c in Path(str(scenario)).stem)
+    return name + "".join(f"_no-{g}" for g in sorted(disable or ()))
 
 
 def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = 2.0,
                      seed: int = 0, backend: str = "auto", progress: bool = True,
-                     scenario: str | None = None) -> tuple[Path, Path]:
+                     scenario: str | None = None, disable: Sequence[str] | None = None) -> tuple[Path, Path]:
     """Generate (or resume) the stand-in real and the sim place-recognition datasets
-    (``out/real_standin_val``, ``out/`` :func:`sim_dir_name`)."""
+    (``out/real_standin_val``, ``out/`` :func:`sim_dir_name`); ``disable``: randomizer groups
+    or names of the scenario left out (leave-one-group-out ablations)."""
     from sim.capture.rig import rig_from_dict
     from sim.generate import generate_placerec
 
@@ -57,8 +60,8 @@ def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None 
                              rig=rig_from_dict(_rig(True, columns)),
                              capture=cap, frames=frames, seed=seed + 11, scene_seed=seed + 1, backend=backend,
                              progress=progress)
-    kw = {} if scenario is None else {"scenario": scenario}
-    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / sim_dir_name(scenario),
+    kw = {} if scenario is None else {"scenario": scenario, "disable": list(disable) if disable else None}
+    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / sim_dir_name(scenario, disable),
                             rig=rig_from_dict(_rig(False, columns)),
                             capture=cap, frames=frames, seed=seed + 22, scene_seed=seed, backend=backend,
                             progress=progress, **kw)
@@ -87,12 +90,14 @@ def make_mix_domains_in_child(out: str | Path, **kw) -> tuple[Path, Path]:
     p.join()
     if p.exitcode != 0:
         raise SimgenError(f"placerec demo-mix: generating the demo datasets in {out} failed (exit code {p.exitcode})")
-    return Path(out) / "real_standin_val", Path(out) / sim_dir_name(kw.get("scenario"))
+    return Path(out) / "real_standin_val", Path(out) / sim_dir_name(kw.get("scenario"), kw.get("disable"))
 
 
-def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny", split: str = "test"):
-    """The demo's training config; ``split``: score on the test query (``q1``, evaluated once at
-    the end) or the validation queries (``v1``, ``v2``, evaluated every epoch: ``log.csv``)."""
+def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny", split: str = "test",
+                height: int | None = None, tiny_width: int = 8):
+    """The demo's training config: panoramas resized to ``height`` (None: as scanned, 64) x
+    ``width``; ``split``: score on the test query (``q1``, evaluated once at the end) or the
+    validation queries (``v1``, ``v2``, evaluated every epoch: ``log.csv``)."""
     from sim.errors import ConfigError
 
     from .config import config_from_dict
@@ -100,8 +105,9 @@ def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: st
     if split not in QUERIES:
         raise ConfigError(None, "--split", f"expected one of {', '.join(QUERIES)}, got {split!r}")
     return config_from_dict({
-        "data": {"train": ["train"], "gallery": "gallery", "queries": QUERIES[split], "width": int(width)},
-        "model": {"backbone": backbone, "tiny_width": 8, "pool": "gem"},
+        "data": {"train": ["train"], "gallery": "gallery", "queries": QUERIES[split], "width": int(width),
+                 "height": None if height is None else int(height)},
+        "model": {"backbone": backbone, "tiny_width": int(tiny_width), "pool": "gem"},
         "loss": {"name": "triplet", "margin": 0.3},
         "batch": {"P": 8, "K": 3},
         "augment": {"roll": True},
@@ -112,18 +118,22 @@ def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: st
 
 def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25, 0.5, 0.75), seeds: int = 2,
                  columns: int = 512, frames: int | None = 60, epochs: int = 2, steps: int = 30, device=None,
-                 progress: bool = True, log=print, split: str = "test", scenario: str | None = None) -> Path:
-    """Generate the domains and run the sweep in ``out/sweep[_<scenario>][_val]``; returns it."""
+                 progress: bool = True, log=print, split: str = "test", scenario: str | None = None,
+                 disable: Sequence[str] | None = None, width: int | None = None, height: int | None = None,
+                 tiny_width: int = 8) -> Path:
+    """Generate the domains and run the sweep in ``out/sweep[_<scenario>[_no-<group>]][_val]``."""
     from .sweep import run_sweep, summary_table
 
     out = Path(out)
     log(f"placerec demo-mix: {STAND_IN}")
-    cfg = demo_config(width=min(256, columns), epochs=epochs, steps=steps, split=split)
-    kw = {} if scenario is None else {"scenario": scenario}
+    cfg = demo_config(width=width or min(256, columns), epochs=epochs, steps=steps, split=split, height=height,
+                      tiny_width=tiny_width)
+    kw = {} if scenario is None else {"scenario": scenario, "disable": list(disable) if disable else None}
     real, sim = make_mix_domains_in_child(out / "data", columns=columns, frames=frames, progress=progress, **kw)
-    name = "sweep" + ("" if scenario is None else sim_dir_name(scenario)[3:]) + ("_val" if split == "val" else "")
+    name = "sweep" + ("" if scenario is None else sim_dir_name(scenario, disable)[3:]) + ("_val" if split == "val" else "")
     # a fixed real amount (the train traversal, all of it), sim added to reach each share
-    what = "neutral sim" if scenario is None else f"sim randomized by {scenario}"
+    what = "neutral sim" if scenario is None else f"sim randomized by {scenario}" + (
+        f" without {', '.join(disable)}" if disable else "")
     rows = run_sweep(real, sim, cfg, out / name, shares, seeds, device=device, progress=progress, log=log,
                      title=f"recall@1 on the {split} queries vs sim share ({what}; mean and min-max over seeds)\n"
                      + STAND_IN)

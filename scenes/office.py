@@ -25,7 +25,9 @@ CW = 2.4                              # corridor width
 OX, OY = HX - BAND, HY - BAND         # corridor outer walls x = +-18, y = +-9
 KX, KY = OX - CW, OY - CW             # core walls x = +-15.6, y = +-6.6
 XC = CW / 2                           # cross corridor walls x = +-1.2
-DOOR_W, DOOR_H = 1.0, 2.15
+# door openings are 1 cm lower than the door frames' heads (2.1 m leaf + 5 cm head), so the head
+# sits in the lintel instead of sharing its face (no label flicker between door and wall)
+DOOR_W, DOOR_H = 1.0, 2.14
 
 
 class _Plan:
@@ -115,7 +117,7 @@ def _plan() -> tuple[_Plan, list[dict]]:
             if any(abs(x - w) < 0.9 or abs(y - w) < 0.9 for w in (-OX, OX, -OY, OY, -3.0, 3.0, -12.0, 12.0, -4.0, 4.0, -6.0, 0.0, 6.0)):
                 continue  # keep partition joints solid
             p.opening(x, y, 1.6, 1.5, 0.9)
-    p.opening(0.0, -HY, 2.0, 2.3)
+    p.opening(0.0, -HY, 2.1, 2.24)  # the glass doors' jambs (x = +-1.0 .. 1.06) and head (2.25) reach into the wall
     return p, rooms
 
 

@@ -273,3 +273,28 @@ def test_projection_into_the_image_body_frame_and_kitti_calib_agree(ds):
         agree += int(np.count_nonzero(inst_img[row[ok], col[ok]] == inst_pts[ok]))
     assert total > 100
     assert agree / total > 0.99, (agree, total)
+
+
+def test_rays_on_box_match_trimesh_ray_casts(ds):
+    """The rays meeting each box (the labeler casts only the box's window of the panorama) equal
+    a ray cast of all the LiDAR's rays against the box as a trimesh mesh (Embree via trimesh)."""
+    import trimesh
+
+    d, _ = ds
+    spec = d.spec("lidar")
+    o, dirs = spec.ray_pattern()
+    o, dirs = o.reshape(-1, 3), dirs.reshape(-1, 3)
+    f = d[0]
+    checked = 0
+    for b in _labels(f)["boxes_3d"]:
+        rec = b["sensors"]["lidar"]
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = np.asarray(rec["rotation"]), np.asarray(rec["center"])
+        box = trimesh.creation.box(extents=b["world"]["size"], transform=T)
+        loc, idx, _ = box.ray.intersects_location(o, dirs, multiple_hits=False)
+        dist = np.linalg.norm(loc - o[idx], axis=1)
+        inside = np.all(np.abs((o - T[:3, 3]) @ T[:3, :3]) <= np.asarray(b["world"]["size"]) / 2, axis=1)
+        want = len(set(idx[dist <= spec.max_range].tolist()) | set(np.flatnonzero(inside).tolist()))
+        assert abs(rec["rays_on_box"] - want) <= max(2, 0.01 * want), (b["instance"], rec["rays_on_box"], want)
+        checked += want > 0
+    assert checked >= 5

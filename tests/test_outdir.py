@@ -364,9 +364,9 @@ def test_truncated_npy_names_the_file_and_frame(tmp_path, ref_ds):
 def _seg_cfg(root, steps):
     from segmentation.train import RunConfig
 
-    return RunConfig.from_dict({"data": {"real": str(root), "size": [48, 64]}, "mix": {"real": 8, "val_fraction": 0.25},
+    return RunConfig.from_dict({"data": {"real": str(root), "size": [32, 32]}, "mix": {"real": 4, "val_fraction": 0.25},
                                 "model": {"encoder": "mobilenet_v2"},
-                                "train": {"steps": steps, "batch": 4, "lr": 0.003, "checkpoint_every": 2,
+                                "train": {"steps": steps, "batch": 2, "lr": 0.003, "checkpoint_every": 2,
                                           "eval_every": 0, "log_every": 1, "precise_bn": 0},
                                 "seed": 0})
 
@@ -380,8 +380,8 @@ def test_erofs_mid_training_then_resume_equals_uninterrupted(tmp_path, monkeypat
 
     from segmentation.train import train_run
 
-    root = make_folder(tmp_path / "real", 12, seed=3)
-    cfg = _seg_cfg(root, 6)
+    root = make_folder(tmp_path / "real", 7, seed=3)
+    cfg = _seg_cfg(root, 4)
     train_run(cfg, tmp_path / "a", progress=False, echo=False)
     real_open = open
     calls = {"n": 0}
@@ -402,10 +402,11 @@ def test_erofs_mid_training_then_resume_equals_uninterrupted(tmp_path, monkeypat
     train_run(cfg, tmp_path / "b", progress=False, echo=False)  # the same command resumes (from step 2)
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
-    assert a["step"] == b["step"] == 6
+    assert a["step"] == b["step"] == 4
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
-    for name in ("train_log.csv", "selection.json", "config.json"):
+    assert [r["loss"] for r in a["rows"]] == [r["loss"] for r in b["rows"]]  # (images_per_s is a timing)
+    for name in ("selection.json", "config.json", "metrics.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     # a truncated checkpoint is one line naming it
     ck = tmp_path / "b" / "checkpoint.pt"

@@ -95,6 +95,17 @@ class FaceData:
 
 
 @wp.struct
+class FaceRec:
+    """One face's post-processing inputs packed together (24 bytes, one cache line): the
+    :class:`FaceData` columns of a face side by side, so a hit reads one record, not three
+    scattered arrays (the CPU post step is bound by these random reads)."""
+
+    nr: wp.vec4
+    layer: wp.uint32
+    instance: wp.uint32
+
+
+@wp.struct
 class ScanParams:
     """Per-cast scalars (metres, 1/m). ``noise`` is 0 or 1; ``pose_offset`` is added to the pose
     index of the batch to key the noise (so a batch split in pieces reproduces the whole)."""
@@ -157,7 +168,27 @@ def finish_ray(
     if t < 0.0 or face < 0 or rng < prm.min_range or rng > prm.max_range:
         write_no_return(i, out)
         return
-    nr = faces.normal_refl[face]
+    finish_hit(i, p, r, rng, faces.normal_refl[face], faces.layer[face], faces.instance[face], d_world,
+               ray_o, ray_d, prm, out)
+
+
+@wp.func
+def finish_hit(
+    i: int,
+    p: int,
+    r: int,
+    rng: float,
+    nr: wp.vec4,
+    layer: wp.uint16,
+    instance: wp.uint32,
+    d_world: wp.vec3,
+    ray_o: wp.array(dtype=wp.vec3),
+    ray_d: wp.array(dtype=wp.vec3),
+    prm: ScanParams,
+    out: ScanOut,
+):
+    """The rest of :func:`finish_ray` for a return at range ``rng`` (within the limits) on a
+    face with normal + reflectivity ``nr`` and ids ``layer`` / ``instance``."""
     n = wp.vec3(nr[0], nr[1], nr[2])
     c = wp.dot(n, d_world)
     if c > 0.0:
@@ -181,8 +212,8 @@ def finish_ray(
     out.points[i] = ray_o[r] + (rng - prm.beam_offset) * ray_d[r]
     out.normal[i] = n
     out.intensity[i] = intensity
-    out.label[i] = faces.layer[face]
-    out.instance[i] = faces.instance[face]
+    out.label[i] = layer
+    out.instance[i] = instance
     out.hit[i] = True
 
 
@@ -227,6 +258,36 @@ def finish_kernel(
     r = order[k0 + k]
     d_world = wp.normalize(wp.transform_vector(poses[p], ray_d[r]))
     finish_ray(p * prm.n_rays + r, p, r, hit_t[k], hit_face[k], d_world, ray_o, ray_d, faces, prm, out)
+
+
+@wp.kernel
+def finish_records_kernel(
+    p: int,
+    k0: int,
+    ray_o: wp.array(dtype=wp.vec3),
+    ray_d: wp.array(dtype=wp.vec3),
+    order: wp.array(dtype=wp.int32),
+    hit_t: wp.array(dtype=wp.float32),
+    hit_face: wp.array(dtype=wp.int32),
+    d_world: wp.array(dtype=wp.vec3),
+    recs: wp.array(dtype=FaceRec),
+    prm: ScanParams,
+    out: ScanOut,
+):
+    """:data:`finish_kernel` with packed face records and the world directions that
+    :data:`world_rays_kernel` already wrote (``d_world``, indexed like ``hit_t``) instead of
+    recomputing them: the same expressions on the same inputs, so the same bits."""
+    k = wp.tid()
+    r = order[k0 + k]
+    i = p * prm.n_rays + r
+    t = hit_t[k]
+    face = hit_face[k]
+    rng = prm.beam_offset + t
+    if t < 0.0 or face < 0 or rng < prm.min_range or rng > prm.max_range:
+        write_no_return(i, out)
+        return
+    fr = recs[face]
+    finish_hit(i, p, r, rng, fr.nr, wp.uint16(fr.layer), fr.instance, d_world[k], ray_o, ray_d, prm, out)
 
 
 # -- host-side helpers -------------------------------------------------------------------------
@@ -349,6 +410,16 @@ def face_data(normal_refl: np.ndarray, layer: np.ndarray, instance: np.ndarray, 
     fd.layer = wp.array(np.ascontiguousarray(layer, np.uint16), dtype=wp.uint16, device=device, copy=copy)
     fd.instance = wp.array(np.ascontiguousarray(instance, np.uint32), dtype=wp.uint32, device=device, copy=copy)
     return fd
+
+
+def face_records(normal_refl: np.ndarray, layer: np.ndarray, instance: np.ndarray) -> tuple[np.ndarray, wp.array]:
+    """(F,) :class:`FaceRec` records on the CPU from (F, 4) float32 normal+reflectivity and (F,)
+    ids: the numpy structured array and its zero-copy Warp view (update the numpy side in place)."""
+    rec = np.empty(len(normal_refl), dtype=FaceRec.numpy_dtype())
+    rec["nr"] = normal_refl
+    rec["layer"] = np.asarray(layer, np.uint16)
+    rec["instance"] = np.asarray(instance, np.uint32)
+    return rec, wp.array(rec, dtype=FaceRec, device="cpu", copy=False)
 
 
 def chunks(total: int, n_chunks: int) -> list[tuple[int, int]]:

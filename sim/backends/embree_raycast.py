@@ -6,7 +6,8 @@ run 1.7-1.9x faster than one, at 1.9 CPU-seconds per second), and Warp releases 
 kernel runs. So a cast cuts its rays into pose-aligned chunks of ``chunk_rays`` and a thread pool
 runs, per chunk (an azimuth sector of one pose, see :func:`sim.backends._post.sector_chunks`):
 world rays (Warp kernel), trace (Embree), post-processing (the shared
-:data:`sim.backends._post.finish_kernel`). Large ``cast_rays`` batches are split the same way.
+:func:`sim.backends._post.finish_hit`, through :data:`~sim.backends._post.finish_records_kernel`:
+packed face records and the world directions of the first kernel reused). Large ``cast_rays`` batches are split the same way.
 Results do not depend on the thread count or the chunking. (Chunks much smaller than ~16k rays
 lose parallel efficiency to the per-call work embreex does with the GIL held.)
 
@@ -89,11 +90,8 @@ class EmbreeRaycaster(RaycasterBase):
         # zero-copy Warp views of this caster's arrays (the post step and closest_point read them)
         self._points = wp.array(self.vertices, dtype=wp.vec3, device=self._cpu, copy=False)
         self._indices = wp.array(self.faces.reshape(-1), dtype=wp.int32, device=self._cpu, copy=False)
-        if self.n_faces:
-            self._faces = _post.face_data(self.face_normal_refl, self.face_layer, self.face_instance, self._cpu)
-        else:
-            from .warp_raycast import _empty_faces
-            self._faces = _empty_faces(self._cpu)
+        # packed per-face records for the post step (refreshed by _geometry_changed)
+        self._rec, self._recs = _post.face_records(self.face_normal_refl, self.face_layer, self.face_instance)
         self._build()
 
     # -- BVH ---------------------------------------------------------------------------
@@ -116,6 +114,7 @@ class EmbreeRaycaster(RaycasterBase):
             super().set_instance_pose(instance_id, pose)
 
     def _geometry_changed(self, v0: int, v1: int, f0: int, f1: int) -> None:
+        self._rec["nr"][f0:f1] = self.face_normal_refl[f0:f1]
         self._version += 1  # rebuilt lazily by the next query
 
     def _thread_pool(self) -> ThreadPoolExecutor | None:
@@ -189,9 +188,9 @@ class EmbreeRaycaster(RaycasterBase):
                 t1 = time.perf_counter()
                 buf.t[s:s + n], buf.face[s:s + n] = self._trace_built(buf.o[s:s + n], buf.d[s:s + n], max_t)
                 t2 = time.perf_counter()
-                wp.launch(_post.finish_kernel, dim=n, device=cpu,
-                          inputs=[p, k0, Pw, pat.origins, pat.directions, order, buf.wt[s:s + n],
-                                  buf.wf[s:s + n], self._faces, prm, out.struct])
+                wp.launch(_post.finish_records_kernel, dim=n, device=cpu,
+                          inputs=[p, k0, pat.origins, pat.directions, order, buf.wt[s:s + n],
+                                  buf.wf[s:s + n], buf.wd[s:s + n], self._recs, prm, out.struct])
                 t3 = time.perf_counter()
                 with self._stats_lock:
                     stats["prep_s"] += t1 - t0

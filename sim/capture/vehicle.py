@@ -27,7 +27,6 @@ import csv
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -670,58 +669,5 @@ def capture_times(traj: Trajectory, schedule: CaptureSchedule, max_frames: int |
     return times
 
 
-# ---------------------------------------------------------------------------------------------
-# LiDAR motion distortion
-# ---------------------------------------------------------------------------------------------
-def sweep_column_times(spec, t0: float = 0.0) -> np.ndarray:
-    """(W,) firing time (s) of each *encoder* column of one sweep starting at ``t0``: encoder
-    column m fires at ``t0 + m / (W * rate_hz)`` (a 360 deg sensor spends one period per sweep; a
-    sensor with a smaller field of view, the fraction ``columns x |step| / 360`` of it). Pixel
-    (i, j) of a destaggered panorama was fired at encoder column ``spec.encoder_columns()[i, j]``."""
-    W = spec.columns
-    period = 1.0 / spec.rate_hz
-    frac = min(abs(spec.azimuth_step_deg) * W / 360.0, 1.0)
-    return t0 + np.arange(W) * (period * frac / W)
-
-
-def column_group_spec(spec, m0: int, m1: int):
-    """The rays of encoder columns ``[m0, m1)`` as a spec of ``m1 - m0`` columns, in encoder
-    (staggered) order: column k of it is encoder column ``m0 + k`` of ``spec`` for every row."""
-    from dataclasses import replace
-
-    return replace(spec, columns=int(m1 - m0), column_shift=None,
-                   azimuth_start_deg=float(spec.azimuth_start_deg + m0 * spec.azimuth_step_deg))
-
-
-def cast_with_motion(raycaster, spec, pose_at: Callable[[np.ndarray], np.ndarray], t0: float, *,
-                     groups: int = 64, seed: int = 0):
-    """One sweep with motion distortion: the encoder columns are cast in ``groups`` contiguous
-    groups, each from the sensor pose at the group's mid firing time (``pose_at(times) ->
-    (K, 4, 4)`` world_from_sensor), and put back in the spec's (destaggered) panorama layout.
-    Points are in the sensor frame *at their own firing time*, as a real spinning LiDAR reports
-    them; the returned batch's pose is the pose at ``t0`` (sweep start).
-
-    ``groups = spec.columns`` casts every encoder column from its own pose (exact; slower).
-    """
-    from ..scan import ScanBatch
-
-    W, H = spec.columns, spec.rows
-    groups = int(max(1, min(groups, W)))
-    edges = np.linspace(0, W, groups + 1).round().astype(int)
-    tcol = sweep_column_times(spec, t0)
-    tmid = np.array([0.5 * (tcol[a] + tcol[b - 1]) for a, b in zip(edges[:-1], edges[1:])])
-    poses = pose_at(tmid)
-    shift = np.zeros(H, int) if spec.column_shift is None else np.asarray(spec.column_shift, int)
-    rows = np.arange(H)[:, None]
-    out = {k: None for k in ("range", "points", "normal", "intensity", "label", "instance", "hit")}
-    ss = np.random.SeedSequence([int(seed), 0x6D6F74])
-    gseeds = ss.generate_state(groups, dtype=np.uint32)
-    for g, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
-        part = raycaster.cast(column_group_spec(spec, a, b), poses[g][None], seed=int(gseeds[g]))
-        cols = (np.arange(a, b)[None, :] + shift[:, None]) % W  # encoder column -> panorama column
-        for k in out:
-            v = getattr(part, k)[0]
-            if out[k] is None:
-                out[k] = np.zeros((1, H, W) + v.shape[2:], v.dtype)
-            out[k][0, rows, cols] = v
-    return ScanBatch(spec=spec, poses=pose_at(np.array([t0])), seed=int(seed), **out)
+# LiDAR motion distortion lives in sim.capture.motion (re-exported here for old imports)
+from .motion import cast_with_motion, column_group_spec, sweep_column_times  # noqa: E402,F401

@@ -30,6 +30,10 @@ _RAYS: dict[int, object] = {}
 _RAYS_LOCK = threading.Lock()
 
 
+def _wrap_arr(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
 def _wrap(a: float) -> float:
     a = float((a + np.pi) % (2 * np.pi) - np.pi)
     return np.pi if a == -np.pi else a
@@ -72,8 +76,8 @@ class _Pattern:
         if rho_min <= 0.0:  # the footprint may hold the z axis: every azimuth
             return rows, np.arange(len(self.col_az))
         az_c = np.arctan2(center[1], center[0])
-        da = np.angle(np.exp(1j * (np.arctan2(cor[:, 1], cor[:, 0]) - az_c)))
-        dc = np.angle(np.exp(1j * (self.col_az - az_c)))
+        da = _wrap_arr(np.arctan2(cor[:, 1], cor[:, 0]) - az_c)
+        dc = _wrap_arr(self.col_az - az_c)
         m = self.az_dev + 1e-3
         cols = np.flatnonzero((dc >= da.min() - m) & (dc <= da.max() + m))
         return rows, cols
@@ -90,21 +94,14 @@ def _ray_pattern(spec) -> _Pattern:
 
 
 def points_in_box(points: np.ndarray, center: np.ndarray, size: np.ndarray, R: np.ndarray,
-                  order: np.ndarray | None = None, xs: np.ndarray | None = None, tol: float = None) -> int:
+                  tol: float | None = None) -> int:
     """Number of (N, 3) ``points`` inside the oriented box (all in one frame) grown by ``tol``
-    metres on every side (default :data:`BOX_TOLERANCE_M`: points on the faces count).
-    ``order``/``xs``: ``argsort(points[:, 0])`` and the sorted x values, to skip far points."""
-    half = np.asarray(size, float) / 2
-    tol = BOX_TOLERANCE_M if tol is None else float(tol)
-    if order is not None:
-        ext = np.abs(R) @ (half + tol)
-        lo = np.searchsorted(xs, center[0] - ext[0] - 1e-9)
-        hi = np.searchsorted(xs, center[0] + ext[0] + 1e-9, side="right")
-        points = points[order[lo:hi]]
+    metres on every side (default :data:`BOX_TOLERANCE_M`: points on the faces count)."""
+    half = np.asarray(size, float) / 2 + (BOX_TOLERANCE_M if tol is None else float(tol))
     if len(points) == 0:
         return 0
-    loc = (points - center) @ R
-    return int(np.count_nonzero(np.all(np.abs(loc) <= half + tol, axis=1)))
+    loc = np.abs((points - center) @ R)
+    return int(np.count_nonzero((loc[:, 0] <= half[0]) & (loc[:, 1] <= half[1]) & (loc[:, 2] <= half[2])))
 
 
 def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarray, R: np.ndarray,
@@ -125,12 +122,17 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
     return int(np.count_nonzero((tmax >= np.maximum(tmin, 0.0)) & (tmin <= max_range)))
 
 
-def _rays_on_box(pat: _Pattern, center: np.ndarray, size: np.ndarray, R: np.ndarray, max_range: float) -> int:
+def _scan_box(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, center: np.ndarray, size: np.ndarray,
+              R: np.ndarray, max_range: float) -> tuple[int, int]:
+    """(returns inside the box, rays meeting the box) of one scan: only the rays of the box's
+    window are looked at (a return inside the box lies on a ray that meets it)."""
     rows, cols = pat.candidates(center, size, R)
     if len(rows) == 0 or len(cols) == 0:
-        return 0
+        return 0, 0
     ix = np.ix_(rows, cols)
-    return rays_on_box(pat.o[ix].reshape(-1, 3), pat.d[ix].reshape(-1, 3), center, size, R, max_range)
+    h = hit[ix]
+    n_in = points_in_box(pts[ix][h].astype(np.float64), center, size, R)
+    return n_in, rays_on_box(pat.o[ix].reshape(-1, 3), pat.d[ix].reshape(-1, 3), center, size, R, max_range)
 
 
 def _in_frame(T_world_from_frame: np.ndarray, c: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,12 +161,9 @@ def boxes_3d(scene, frame) -> dict:
     scans = []
     for s in frame.lidars:
         sb = s.data
-        hit = np.asarray(sb.hit[0]).ravel()
-        P = np.asarray(sb.points[0], np.float64).reshape(-1, 3)[hit]
-        order = np.argsort(P[:, 0], kind="stable")
-        inst = np.asarray(sb.instance[0]).ravel()[hit]
-        counts = np.bincount(inst, minlength=g.count + 1)
-        scans.append((s, P, order, P[order, 0], counts, _ray_pattern(s.spec)))
+        hit = np.asarray(sb.hit[0])
+        counts = np.bincount(np.asarray(sb.instance[0])[hit], minlength=g.count + 1)
+        scans.append((s, np.asarray(sb.points[0]), hit, counts, _ray_pattern(s.spec)))
     kit = kitti_camera(frame)
     world_from_cam0 = frame.world_from_rig @ kit[1] if kit is not None else None
     recs = []
@@ -176,12 +175,11 @@ def boxes_3d(scene, frame) -> dict:
         for s in frame.cameras:
             cs, Rs = _in_frame(s.world_from_sensor, c, R)
             rec["sensors"][s.name] = {"center": cs, "rotation": Rs, "yaw": yaw_of(Rs)}
-        for s, P, order, xs, counts, pat in scans:
+        for s, pts, hit, counts, pat in scans:
             cs, Rs = _in_frame(s.world_from_sensor, c, R)
             n_inst = int(counts[iid]) if iid < len(counts) else 0
-            n_rays = _rays_on_box(pat, cs, size, Rs, float(s.spec.max_range))
-            rec["sensors"][s.name] = {"center": cs, "rotation": Rs, "yaw": yaw_of(Rs),
-                                      "points_in_box": points_in_box(P, cs, size, Rs, order, xs),
+            n_in, n_rays = _scan_box(pat, pts, hit, cs, size, Rs, float(s.spec.max_range))
+            rec["sensors"][s.name] = {"center": cs, "rotation": Rs, "yaw": yaw_of(Rs), "points_in_box": n_in,
                                       "instance_points": n_inst, "rays_on_box": n_rays,
                                       "visible_share": min(1.0, n_inst / n_rays) if n_rays else 0.0}
         if world_from_cam0 is not None:
@@ -193,4 +191,4 @@ def boxes_3d(scene, frame) -> dict:
     return {"boxes_3d": recs}
 
 
-__all__ = ["boxes_3d", "points_in_box", "rays_on_box", "kitti_box", "BODY_FROM_OPTICAL"]
+__all__ = ["boxes_3d", "points_in_box", "rays_on_box", "kitti_box", "BOX_TOLERANCE_M"]

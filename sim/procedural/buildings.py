@@ -24,6 +24,9 @@ def _slots(length: float, spacing: float, margin: float) -> np.ndarray:
     return -usable / 2 + s * (np.arange(n) + 0.5)
 
 
+_DOOR_PROUD = 0.11  # m in front of the facade: clear of plinths (0.08 m), never coplanar with a wall face
+
+
 def _facade_panels(W: float, D: float, facade: str, u, zc, w, h, proud: float = 0.06,
                    depth: float = 0.14) -> MeshData:
     """Panels (windows/doors) of width w and height h centred at facade coordinates u (from the
@@ -96,9 +99,10 @@ def building_block(rng: np.random.Generator, width: float = 20.0, depth: float =
                     win.append(_facade_panels(W, D, fac, uu, 1.55, sw, 2.3))
                     continue
             win.append(_facade_panels(W, D, fac, uu, k * fh + 0.9 + window_height / 2, window_width, window_height))
-    door.append(_facade_panels(W, D, "front", door_slots, 1.2, 1.7, 2.4, proud=0.08))
+    # doors stand 0.11 m proud: 3 cm in front of the 0.08 m plinth, so no door face is coplanar with it
+    door.append(_facade_panels(W, D, "front", door_slots, 1.2, 1.7, 2.4, proud=_DOOR_PROUD))
     if int(doors) > 1:
-        door.append(_facade_panels(W, D, "back", [0.0], 1.05, 1.0, 2.1, proud=0.08))
+        door.append(_facade_panels(W, D, "back", [0.0], 1.05, 1.0, 2.1, proud=_DOOR_PROUD))
     return {"walls": merge(walls), "roof": merge(roof), "windows": merge(win), "doors": merge(door)}
 
 
@@ -137,7 +141,7 @@ def building_house(rng: np.random.Generator, width: float = 10.0, depth: float =
             win.append(_facade_panels(W, D, fac, u, k * fh + 0.9 + window_height / 2, window_width, window_height))
         if rise > 1.6:
             win.append(_facade_panels(W, D, fac, [0.0], H + rise * 0.4, 0.7, 0.8))
-    door = [_facade_panels(W, D, "front", [door_u], 1.05, 1.0, 2.1, proud=0.08),
+    door = [_facade_panels(W, D, "front", [door_u], 1.05, 1.0, 2.1, proud=_DOOR_PROUD),
             _facade_panels(W, D, "front", [door_u], 2.3, 1.6, 0.12, proud=0.5, depth=0.9)]  # door canopy
     return {"walls": merge(walls + [door[1]]), "roof": merge(roof), "windows": merge(win), "doors": door[0]}
 
@@ -191,6 +195,6 @@ def building_tower(rng: np.random.Generator, width: float = 24.0, depth: float =
         roof.append(cylinders([(px, py, ztop + 3.5)], [(px, py, ztop + 3.5 + rng.uniform(4, 9))], 0.12, 0.05, 6))
     # entrance: two glass double doors under a canopy on the front facade
     du = np.array([-1.6, 1.6]) if W > 8 else np.array([0.0])
-    doors = _facade_panels(W, D, "front", du, 1.25, 2.0, 2.5, proud=0.08, depth=0.2)
+    doors = _facade_panels(W, D, "front", du, 1.25, 2.0, 2.5, proud=_DOOR_PROUD, depth=0.2)
     walls.append(_facade_panels(W, D, "front", [0.0], 3.3, min(W * 0.5, 10.0), 0.25, proud=2.5, depth=2.5))
     return {"walls": merge(walls), "roof": merge(roof), "windows": merge(win), "doors": doors}

@@ -244,7 +244,8 @@ def industrial_hall(rng: np.random.Generator, length: float = 120.0, width: floa
             n = max(3, int(h / 0.3))
             zs = (np.arange(n) + 0.5) * h / n
             c = np.column_stack([np.full(n, p0[0] + d[0] * u), np.full(n, p0[1] + d[1] * u), zs])
-            leafs.append(boxes(c, (wd, 0.06, h / n - 0.01), yaw=np.full(n, np.arctan2(d[1], d[0]))))
+            # slats 2 cm wider than the opening each side: their ends sit in the jambs, not on the reveals
+            leafs.append(boxes(c, (wd + 0.04, 0.06, h / n - 0.01), yaw=np.full(n, np.arctan2(d[1], d[0]))))
     # roof slab as two 10 m grids (underside facing down, top facing up) plus its edges
     nx, ny = max(1, int(np.ceil(Lx / 10.0))), max(1, int(np.ceil(Wy / 10.0)))
     gx, gy = np.linspace(-hx - 0.3, hx + 0.3, nx + 1), np.linspace(-hy - 0.3, hy + 0.3, ny + 1)

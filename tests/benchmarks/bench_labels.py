@@ -7,8 +7,9 @@ Everything on: an OS1-64 (1024 columns) and a 640x480 camera with rgb, semantic,
 instance outputs, every file written (dataset folder, hashes, index, labels.json, calib.txt).
 Two contenders, timed round-robin ``--repeats`` times on fresh folders (median): generation with
 the labelers, and the same generation with ``sim.labelers.label_files`` replaced by a no-op. Also
-timed directly: the wall time of every ``label_files`` call (they run in the encoding threads,
-overlapping the next batch's cast/render, so their sum is an upper bound of what they add).
+timed directly: the CPU time of every ``label_files`` call (they run in the encoding threads,
+overlapping the next batch's cast/render): their threads' CPU time, against the whole process's
+CPU time (every thread: casting, rendering, encoding), a ratio the machine's load does not move.
 Target: labelers <= 10 % of generation time.
 """
 from __future__ import annotations
@@ -34,25 +35,26 @@ def _rig():
     ]})
 
 
-def run(scene, frames: int, backend: str, out: Path, labels: bool, label_times: list) -> float:
+def run(scene, frames: int, backend: str, out: Path, labels: bool, label_times: list) -> tuple[float, float]:
+    """(wall s, process CPU s) of one generation."""
     import sim.labelers as L
     from sim.generate import generate
 
     real = L.label_files
 
-    def timed(*a, **k):
-        t = time.perf_counter()
+    def timed(*a, **k):  # CPU time of this thread: what the labelers themselves cost, whatever the load
+        t = time.thread_time()
         r = real(*a, **k)
-        label_times.append(time.perf_counter() - t)
+        label_times.append(time.thread_time() - t)
         return r
 
     L.label_files = timed if labels else (lambda *a, **k: {})
     shutil.rmtree(out, ignore_errors=True)
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         generate(scene, "drive", _rig(), frames=frames, out=out, seed=0, backend=backend, progress=False,
                  capture={"mode": "time", "interval": 1.0})
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         L.label_files = real
 
@@ -69,29 +71,35 @@ def main() -> None:
 
     scene = load_scene(a.scene, 0)
     tmp = Path(tempfile.mkdtemp(prefix="bench_labels_"))
-    with_t, without_t, per_call = [], [], []
+    with_t, without_t, per_call, with_c, without_c = [], [], [], [], []
     try:
         run(scene, 2, a.backend, tmp / "warm", True, [])  # warm-up: BVH, GL context, imports, geometry cache
         for _ in range(a.repeats):
             calls: list[float] = []
-            with_t.append(run(scene, a.frames, a.backend, tmp / "with", True, calls))
+            w, c = run(scene, a.frames, a.backend, tmp / "with", True, calls)
+            with_t.append(w)
+            with_c.append(c)
             per_call.append(float(np.sum(calls)))
-            without_t.append(run(scene, a.frames, a.backend, tmp / "without", False, []))
+            w, c = run(scene, a.frames, a.backend, tmp / "without", False, [])
+            without_t.append(w)
+            without_c.append(c)
         lab = json_size(tmp / "with")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     w, wo, lc = float(np.median(with_t)), float(np.median(without_t)), float(np.median(per_call))
+    wc, woc = float(np.median(with_c)), float(np.median(without_c))
     tri = int(scene.world_mesh().n_faces)
     print(f"machine: {platform.node()} {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"scene {a.scene} ({len(scene.instances)} instances, {tri} triangles); {a.frames} frames; "
           f"backend {a.backend}; median of {a.repeats}")
-    print("| run | s | s / frame |")
-    print("|---|---:|---:|")
-    print(f"| generation without labelers | {wo:.2f} | {wo / a.frames:.3f} |")
-    print(f"| generation with labelers | {w:.2f} | {w / a.frames:.3f} |")
-    print(f"| label_files calls (sum of wall times) | {lc:.2f} | {lc / a.frames:.3f} |")
-    print(f"labelers' share of generation: {(w - wo) / w:+.1%} (difference of the two runs), "
-          f"{lc / w:.1%} (their own time / generation with them); labels.json {lab:.0f} bytes/frame on average")
+    print("| run | wall s | wall s / frame | CPU s | CPU s / frame |")
+    print("|---|---:|---:|---:|---:|")
+    print(f"| generation without labelers | {wo:.2f} | {wo / a.frames:.3f} | {woc:.2f} | {woc / a.frames:.3f} |")
+    print(f"| generation with labelers | {w:.2f} | {w / a.frames:.3f} | {wc:.2f} | {wc / a.frames:.3f} |")
+    print(f"| label_files calls (their thread CPU time) | | | {lc:.2f} | {lc / a.frames:.3f} |")
+    print(f"labelers' share of generation: {lc / wc:.1%} of its CPU time (their own CPU time / the process's); "
+          f"wall time with/without {w / wo - 1:+.1%}, CPU time {wc / woc - 1:+.1%}; "
+          f"labels.json {lab:.0f} bytes/frame on average")
 
 
 def json_size(root: Path) -> float:

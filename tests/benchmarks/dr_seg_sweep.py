@@ -142,8 +142,8 @@ def tune(args) -> None:
         ds = sim_folder(args.scenario, disable)
         if not (args.out / "data" / ds / "dataset.json").is_file():
             generate_data(args, args.scenario, disable, n_dr=args.sim_only)
-        for row in run_cells(args, f"tune/{ds}", ds, [(0, args.sim_only), (args.real, args.tune_sim)],
-                             args.steps, False, range(args.tune_seeds)):
+        cells = [(0, args.sim_only)] + ([(args.real, args.tune_sim)] if args.tune_sim else [])
+        for row in run_cells(args, f"tune/{ds}", ds, cells, args.steps, False, range(args.tune_seeds)):
             rows.append({"variant": ds, **row})
     for (v, r, s), m in _table(rows, by=("variant", "real", "sim")).items():
         print(f"{v:40s} real {r:3d} sim {s:3d}: validation tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]})")
@@ -233,7 +233,7 @@ def main(argv=None) -> int:
     p.add_argument("--variants", type=lambda t: t.split(","), default=["all"],
                    help="tune: comma-separated variants, each 'all' or groups to disable joined by '+'")
     p.add_argument("--tune-seeds", type=int, default=1)
-    p.add_argument("--tune-sim", type=int, default=20, help="tune: the sim count of the mixed cell")
+    p.add_argument("--tune-sim", type=int, default=0, help="tune: also a mixed cell with this many sim (0: sim-only)")
     p.add_argument("--ablate-sim", type=int, default=20)
     p.add_argument("--ablate-seeds", type=int, default=1)
     p.add_argument("--ablate-sim-only", action="store_true")
