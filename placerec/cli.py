@@ -230,8 +230,24 @@ def register(sub) -> None:
     q.add_argument("--quiet", action="store_true")
     q.add_argument("--overwrite", action="store_true", help="replace what is at --out (atomically, when done)")
     q.set_defaults(fn=cmd_sweep_mix)
-    q = ps.add_parser("demo-mix", help="the mix sweep end to end on a stand-in real domain (CPU, minutes)")
-    q.add_argument("--out", default="out/demo-placerec-mix")
+    _demo_parser(ps.add_parser("demo", help="the mix sweep end to end on a stand-in real domain (CPU, minutes)"),
+                 cmd_demo_mix)
+    _demo_parser(ps.add_parser("demo-mix", help="old spelling of 'placerec demo'"),
+                 _alias(cmd_demo_mix, "simgen placerec demo-mix", "simgen placerec demo"))
+
+
+def _alias(fn, old: str, new: str):
+    """``fn`` behind an old command spelling: one note on stderr naming the new one, then ``fn``."""
+    import sys
+
+    def run(args):
+        print(f"simgen: note: '{old}' is now '{new}' (the old spelling still works)", file=sys.stderr)
+        return fn(args)
+    return run
+
+
+def _demo_parser(q, fn) -> None:
+    q.add_argument("--out", default="out/demo-placerec-mix", help="output folder (results.csv, results.png, runs)")
     q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1] (1 = sim only)")
     q.add_argument("--split", default="test", choices=["test", "val"],
                    help="score on the test query q1 (once, at the end) or the validation queries v1, v2 (every epoch)")
@@ -239,14 +255,14 @@ def register(sub) -> None:
                    "(a file or a built-in name such as dr-town); default: neutral sim")
     q.add_argument("--disable", default=None, help="with --scenario: comma-separated randomizer groups or names "
                    "left out (e.g. lidar)")
-    q.add_argument("--seeds", type=int, default=2)
+    q.add_argument("--seeds", type=int, default=2, help="seeds per sim share (0..N-1)")
     q.add_argument("--columns", type=int, default=512, help="OS1-64 columns")
     q.add_argument("--frames", type=int, default=60, help="frames per traversal (every 2 m)")
-    q.add_argument("--epochs", type=int, default=2)
+    q.add_argument("--epochs", type=int, default=2, help="training epochs per run")
     q.add_argument("--steps", type=int, default=30, help="steps per epoch")
     q.add_argument("--width", type=int, default=None, help="panorama width fed to the net (default min(256, columns))")
     q.add_argument("--height", type=int, default=None, help="panorama height fed to the net (default as scanned, 64)")
     q.add_argument("--tiny-width", type=int, default=8, help="channels of the tiny backbone's first stage")
-    q.add_argument("--device", default="auto")
-    q.add_argument("--quiet", action="store_true")
-    q.set_defaults(fn=cmd_demo_mix)
+    q.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto")
+    q.add_argument("--quiet", action="store_true", help="no progress bars")
+    q.set_defaults(fn=fn)

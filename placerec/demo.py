@@ -21,7 +21,7 @@ from typing import Sequence
 
 STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), not real data"
 REAL_TRAVERSALS = ("train", "gallery", "q1", "v1", "v2")
-QUERIES = {"test": ["q1"], "val": ["v1", "v2"]}
+QUERIES = {"test": ["q1", "v1", "v2"], "val": ["v1", "v2"]}  # test runs also report v1, v2 (best share on val)
 
 
 def _rig(noise: bool, columns: int) -> dict:
@@ -96,8 +96,9 @@ def make_mix_domains_in_child(out: str | Path, **kw) -> tuple[Path, Path]:
 def demo_config(width: int = 256, epochs: int = 2, steps: int = 30, backbone: str = "tiny", split: str = "test",
                 height: int | None = None, tiny_width: int = 8):
     """The demo's training config: panoramas resized to ``height`` (None: as scanned, 64) x
-    ``width``; ``split``: score on the test query (``q1``, evaluated once at the end) or the
-    validation queries (``v1``, ``v2``, evaluated every epoch: ``log.csv``)."""
+    ``width``; ``split``: ``test``: evaluated once at the end on the test query ``q1`` (and the
+    validation queries, so a sweep's best share can be chosen on them), or ``val``: the
+    validation queries ``v1``, ``v2`` only, evaluated every epoch (``log.csv``)."""
     from sim.errors import ConfigError
 
     from .config import config_from_dict
@@ -134,8 +135,9 @@ def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25
     # a fixed real amount (the train traversal, all of it), sim added to reach each share
     what = "neutral sim" if scenario is None else f"sim randomized by {scenario}" + (
         f" without {', '.join(disable)}" if disable else "")
+    scored = ["q1"] if split == "test" else QUERIES["val"]
     rows = run_sweep(real, sim, cfg, out / name, shares, seeds, device=device, progress=progress, log=log,
-                     title=f"recall@1 on the {split} queries vs sim share ({what}; mean and min-max over seeds)\n"
-                     + STAND_IN)
-    log(summary_table(rows, cfg.test_thresholds()))
+                     title=f"recall@1 on {', '.join(scored)} vs sim share ({what}; mean and min-max over seeds)\n"
+                     + STAND_IN, plot_queries=scored)
+    log(f"{', '.join(scored)}:\n" + summary_table([r for r in rows if r["query"] in scored], cfg.test_thresholds()))
     return out / name

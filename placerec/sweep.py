@@ -128,9 +128,11 @@ def _run_cell(job, device):
 
 def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int | Sequence[int] = 3, *,
               real: int | None = None, total: int | None = None, sim_sequences=None, eval_dir=None, device=None,
-              workers: int = 1, progress: bool = True, log=print, title: str = "") -> list[dict]:
+              workers: int = 1, progress: bool = True, log=print, title: str = "",
+              plot_queries: Sequence[str] | None = None) -> list[dict]:
     """Run (or continue) the sweep; returns the result rows (module docstring). Without ``real``
-    and ``total``: every real training frame, sim added to each share."""
+    and ``total``: every real training frame, sim added to each share. ``plot_queries``: the
+    queries the plot averages (default all; the CSV always holds every query)."""
     from tqdm import tqdm
 
     from .mix import load_pools
@@ -160,7 +162,8 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
         rows = collect_results(out)
         if rows:
             atomic_write_csv(out / "results.csv", rows)
-            plot_results(rows, out / "results.png", thresholds, title=title)
+            keep = [r for r in rows if plot_queries is None or r["query"] in plot_queries]
+            plot_results(keep, out / "results.png", thresholds, title=title)
         return rows
 
     todo = [c for c in grid if not (_run_dir(out, *c) / "metrics.json").is_file()]

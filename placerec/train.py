@@ -111,12 +111,23 @@ def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
     try:
         ck = torch.load(p, map_location="cpu", weights_only=False)
         cfg = config_from_dict(ck["config"], str(p))
-        model = build_model(cfg.model, cfg.data.in_chans, seed=cfg.train.seed, weights=None)
+        bb_log = logging.getLogger("placerec")
+        level = bb_log.level
+        bb_log.setLevel(logging.WARNING)  # the backbone's "random initialisation" line: its weights come next
+        try:
+            model = build_model(cfg.model, cfg.data.in_chans, seed=cfg.train.seed, weights=None)
+        finally:
+            bb_log.setLevel(level)
         model.load_state_dict(ck["model"])
     except ConfigError:
         raise
     except Exception as e:  # noqa: BLE001
         raise ConfigError(str(p), None, f"not a placerec checkpoint ({type(e).__name__}: {e})") from None
+    hist = ck.get("history") or []
+    last = hist[-1] if hist else {}
+    log.info("loaded %s: %s backbone, %s pooling, trained %s epochs (%s steps), %d parameters", p,
+             cfg.model.backbone, cfg.model.pool, last.get("epoch", ck.get("epoch", "?")),
+             last.get("step", ck.get("step", "?")), sum(int(v.numel()) for v in model.parameters()))
     return model.to(device).eval(), cfg
 
 

@@ -1,4 +1,5 @@
-"""Segmentation commands: ``simgen seg train``, ``simgen seg eval``, ``simgen sweep-mix``, ``simgen demo-seg``.
+"""Segmentation commands: ``simgen seg train|eval|sweep-mix|demo`` (old spellings ``simgen sweep-mix``
+and ``simgen demo-seg`` still work and name the new one).
 
 ``register(sub)`` adds them to the ``simgen`` argument parser (``sub``: its sub-parsers). Every
 command takes a short YAML config (:mod:`segmentation.train`) plus a few overrides; user errors
@@ -7,9 +8,9 @@ are :class:`~sim.errors.SimgenError` (one line, no traceback, from ``simgen``'s 
     simgen seg train --config seg.yaml --real 1000 --sim 500 --out runs/a
     simgen seg train --config seg.yaml --real /data/ADE20K/training --sim-share 0.3 --steps 30000
     simgen seg eval  --run runs/a --split test
-    simgen sweep-mix --config seg.yaml --real /data/ade --sim out/town --real-counts 100,1000 \\
-                     --sim-counts 0,20,...,2000 --seeds 5 --out sweeps/ade
-    simgen demo-seg  --out out/demo-seg
+    simgen seg sweep-mix --config seg.yaml --real /data/ade --sim out/town --real-counts 100,1000 \\
+                         --sim-counts 0,20,...,2000 --seeds 5 --out sweeps/ade
+    simgen seg demo  --out out/demo-seg
 
 ``--real`` / ``--sim`` of ``seg train`` take a count (``--real 1000``) or a dataset folder (an
 existing folder wins).
@@ -17,6 +18,7 @@ existing folder wins).
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from sim.errors import ConfigError
@@ -118,6 +120,8 @@ def cmd_eval(args) -> int:
     from .train import eval_run
 
     m = eval_run(args.run, split=args.split)
+    c = m.get("checkpoint") or {}
+    print(f"loaded {c.get('path')}: {c.get('encoder')} encoder, step {c.get('step')}", file=sys.stderr)
     if args.json:
         print(json.dumps({k: v for k, v in m.items() if k != "confusion"}, indent=1))
     else:
@@ -165,7 +169,7 @@ def cmd_demo(args) -> int:
 
 
 def register(sub) -> None:
-    """Add ``seg train``, ``seg eval``, ``sweep-mix`` and ``demo-seg`` to ``simgen``'s sub-parsers."""
+    """Add ``seg train|eval|sweep-mix|demo`` (and the old ``sweep-mix``, ``demo-seg``) to ``simgen``'s sub-parsers."""
     p = sub.add_parser("seg", help="DeepLabV3+ segmentation training on sim:real mixes")
     ss = p.add_subparsers(dest="seg_cmd", required=True)
     q = ss.add_parser("train", help="train one run (resumes an interrupted one in the same --out)")
@@ -183,7 +187,26 @@ def register(sub) -> None:
     q.add_argument("--json", action="store_true")
     q.set_defaults(fn=cmd_eval)
 
-    p = sub.add_parser("sweep-mix", help="grid of real counts x sim counts x seeds: results.csv + IoU plot")
+    _sweep_parser(ss.add_parser("sweep-mix", help="grid of real counts x sim counts x seeds: results.csv + IoU plot"),
+                  cmd_sweep)
+    _demo_parser(ss.add_parser("demo", help="the segmentation pipeline end to end on a stand-in real domain "
+                                            "(CPU, minutes)"), cmd_demo)
+    # the old spellings, kept: they say the new one
+    _sweep_parser(sub.add_parser("sweep-mix", help="old spelling of 'seg sweep-mix'"),
+                  alias(cmd_sweep, "simgen sweep-mix", "simgen seg sweep-mix"))
+    _demo_parser(sub.add_parser("demo-seg", help="old spelling of 'seg demo'"),
+                 alias(cmd_demo, "simgen demo-seg", "simgen seg demo"))
+
+
+def alias(fn, old: str, new: str):
+    """``fn`` behind an old command spelling: one note on stderr naming the new one, then ``fn``."""
+    def run(args):
+        print(f"simgen: note: '{old}' is now '{new}' (the old spelling still works)", file=sys.stderr)
+        return fn(args)
+    return run
+
+
+def _sweep_parser(p, fn) -> None:
     _common(p, sweep=True)
     p.add_argument("--real", help="real dataset folder (overrides data.real)")
     p.add_argument("--sim", help="simgen dataset folder (overrides data.sim)")
@@ -195,11 +218,12 @@ def register(sub) -> None:
     p.add_argument("--val-count", type=int, default=None,
                    help="a fixed real-only validation split of this many images (held out after the test set)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (GPUs round-robin)")
-    p.set_defaults(fn=cmd_sweep)
+    p.set_defaults(fn=fn)
 
-    p = sub.add_parser("demo-seg", help="the segmentation pipeline end to end on a stand-in real domain (CPU, minutes)")
-    p.add_argument("--out", default="out/demo-seg")
-    p.add_argument("--steps", type=int, default=60)
-    p.add_argument("--seeds", type=int, default=2)
-    p.add_argument("--workers", type=int, default=1)
-    p.set_defaults(fn=cmd_demo)
+
+def _demo_parser(p, fn) -> None:
+    p.add_argument("--out", default="out/demo-seg", help="output folder (results.csv, results.png, runs)")
+    p.add_argument("--steps", type=int, default=60, help="training steps per run")
+    p.add_argument("--seeds", type=int, default=2, help="seeds per mix (0..N-1)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes")
+    p.set_defaults(fn=fn)

@@ -726,7 +726,9 @@ def eval_run(run: str | os.PathLike, *, split: str = "test", data: DataConfig | 
     ck = run / "checkpoint.pt"
     if not ck.is_file():
         raise ConfigError(str(run), None, "no checkpoint.pt to evaluate")
-    model.load_state_dict(_load_checkpoint(ck)["model"])
+    state = _load_checkpoint(ck)
+    model.load_state_dict(state["model"])
     m = evaluate(model, ds, len(names), batch=cfg.train.batch, device=device, progress=progress, desc=split)
     m["classes"] = names
+    m["checkpoint"] = {"path": str(ck), "step": state.get("step"), "encoder": cfg.model.encoder}
     return m

@@ -36,27 +36,7 @@ def _pose_arg(text: str):
     return pose_matrix(v[:3], rpy)
 
 
-def _lidar_spec(args):
-    from .sensors import lidar_preset, load_lidar_yaml
-
-    s = args.sensor
-    if s.endswith((".yaml", ".yml")) or Path(s).is_file():
-        return load_lidar_yaml(s)
-    opts = {}
-    if getattr(args, "columns", None):
-        opts["columns"] = args.columns
-    if getattr(args, "resolution", None):
-        opts["resolution_deg"] = args.resolution
-    try:
-        return lidar_preset(s, noise=bool(getattr(args, "noise", False)), **opts)
-    except ConfigError as e:  # name the flag the value came from: --columns, --resolution or --sensor
-        if e.source is not None or str(e.field).isupper():
-            raise
-        flag = {"columns": "--columns", "resolution_deg": "--resolution"}.get(str(e.field), "--sensor")
-        given = {"--columns": getattr(args, "columns", None), "--resolution": getattr(args, "resolution", None)}
-        if given.get(flag, s) is None:
-            flag = "--sensor"
-        raise ConfigError(None, flag, e.problem) from None
+from .cli_args import lidar_spec_arg as _lidar_spec  # noqa: E402  (kept: the name older code imports)
 
 
 def default_sensor_pose(scene, height: float = 1.8):
@@ -289,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (atomically)")
     p.set_defaults(fn=cmd_demo)
+    from .cli_help import fill_missing_help
+
+    fill_missing_help(ap)  # shared help lines for flags a parser left without one
     return ap
 
 

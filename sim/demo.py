@@ -20,6 +20,11 @@ def _drive_poses(scene, frames: int, spacing: float, height: float) -> np.ndarra
     return poses_along_route(scene.routes["loop"], spacing, height, lateral_offset=side * lane / 2, count=frames)
 
 
+def steady_rays_per_s(rays: int, seconds: float) -> float:
+    """Rays per second of a warm cast (the caster already built): ``rays / seconds``."""
+    return float(rays) / max(float(seconds), 1e-9)
+
+
 def own_demo(path: Path) -> bool:
     """True if ``path`` holds only what :func:`run_demo` writes (preview.png, frames/NNNNNN/{lidar,camera})."""
     from .io.camera_export import own_frame
@@ -75,10 +80,13 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
           f"{frames} stops every {spacing:g} m on the {route_length(scene.routes['loop'], closed=True):.0f} m loop")
 
     t1 = time.perf_counter()
-    scans = spec.cast(scene, lidar_poses, seed=seed)
+    scans = spec.cast(scene, lidar_poses[:1], seed=seed)  # cold: builds the BVH (cached for the scene)
     t2 = time.perf_counter()
-    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {frames} scans in {t2 - t1:.2f} s "
-          f"({spec.n_rays * frames / max(t2 - t1, 1e-9) / 1e6:.1f} M rays/s incl. BVH build)")
+    scans = spec.cast(scene, lidar_poses, seed=seed)  # steady: the cached caster
+    t3 = time.perf_counter()
+    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {frames} scans in {t3 - t2:.2f} s, "
+          f"{steady_rays_per_s(spec.n_rays * frames, t3 - t2) / 1e6:.1f} M rays/s steady "
+          f"(first scan, with the BVH build: {t2 - t1:.2f} s)")
 
     from .backends.mujoco_render import MujocoRenderer
 

@@ -95,11 +95,12 @@ class _Worker:
     cannot reliably restart an actor whose constructor arguments live in the object store (ray
     issue 53727) and says so at ERROR level for every such actor."""
 
-    def __init__(self, fault: dict | None = None):
+    def __init__(self, fault: dict | None = None, runtime: dict | None = None):
         import threading
 
         self.plan = None
         self.fault = fault
+        self.runtime = runtime  # build_plan / encode_workers / run_chunk of sim.generate (passed in: no import back)
         self.pool = self.caster = None
         self.ctx = None  # the context of the last chunk: the only one kept prepared
         self._fingerprint = ""
@@ -112,7 +113,7 @@ class _Worker:
 
                 import ray
 
-                from .generate import build_plan, encode_workers
+                build_plan, encode_workers = self.runtime["build_plan"], self.runtime["encode_workers"]
 
                 plan = build_plan(ray.get(recipe_ref[0]))
                 self._fingerprint = plan.fingerprint()  # before any chunk fills in random-mode poses
@@ -128,7 +129,7 @@ class _Worker:
 
     def _start(self, chunk: list[int]) -> list:
         """On the cast thread: cast/render ``chunk``, queue its frames for encoding (futures)."""
-        from .generate import run_chunk
+        run_chunk = self.runtime["run_chunk"]
 
         ctx = self.plan.jobs[chunk[0]].ctx
         if self.ctx is not None and self.ctx is not ctx:
@@ -200,9 +201,13 @@ def _result(ray, ref, chunk: list[int], plan) -> list:
 
 
 def run_distributed(plan, chunks: list[list[int]], write: Callable[[int, dict, dict], None], *, workers: int,
-                    address: str | None = None, gpus_per_worker: float = 0.0) -> None:
+                    address: str | None = None, gpus_per_worker: float = 0.0, runtime: dict | None = None) -> None:
     """Make ``chunks`` of ``plan`` on ``workers`` Ray actors; ``write(n, record, files)`` runs in
-    this process (the caller's one DatasetWriter) as each chunk comes back, in completion order."""
+    this process (the caller's one DatasetWriter) as each chunk comes back, in completion order.
+    ``runtime``: ``{"build_plan", "encode_workers", "run_chunk"}``, the plan functions the actors
+    call (:mod:`sim.generate` passes its own; Ray pickles them by reference)."""
+    if runtime is None:
+        raise ValueError("run_distributed needs runtime={'build_plan', 'encode_workers', 'run_chunk'}")
     if not chunks:
         return
     ray = require_ray()
@@ -219,7 +224,7 @@ def run_distributed(plan, chunks: list[list[int]], write: Callable[[int, dict, d
                                           max_task_retries=MAX_RESTARTS, max_concurrency=IN_FLIGHT)
         fault = _fault_from_env()
         n_actors = min(workers, len(chunks))
-        actors = [cls.remote(fault) for _ in range(n_actors)]
+        actors = [cls.remote(fault, runtime) for _ in range(n_actors)]
         fps = [a.fingerprint.remote([recipe]) for a in actors]
         queue = list(reversed(chunks))  # pop() gives them in frame order
         inflight: dict[Any, tuple[int, list[int]]] = {}

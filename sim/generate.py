@@ -143,7 +143,7 @@ class _Job:
     draws: dict | None = None  # a scenario's drawn values for this frame (set when cast)
 
 
-def _camera_files(frames, outputs) -> dict[str, bytes]:
+def _camera_files(frames, outputs, *, compact: bool = False, float_depth: bool = False) -> dict[str, bytes]:
     from .io import camera_export as ce
 
     fn = getattr(ce, "frame_files", None) or ce._frame_files
@@ -152,6 +152,8 @@ def _camera_files(frames, outputs) -> dict[str, bytes]:
     if "semantic" not in outputs and "instance" not in outputs:
         frames = replace(frames, semantic=None)
     ce.check_exportable(frames)
+    if compact:
+        return ce.frame_files(frames, 0, None, 1, compact=True, float_depth=float_depth)
     try:
         return fn(frames, 0, None, 1)
     except TypeError:
@@ -298,6 +300,8 @@ def encode_frame(plan: Plan, n: int, j: int, raw: dict[str, list]) -> tuple[dict
 
     job = plan.jobs[n]
     ctx = job.ctx
+    fmt = plan.header.get("frame_format") or {}
+    compact = fmt.get("name") == "compact"
     files: dict[str, bytes] = {}
     sens: dict[str, dict] = {}
     for s in ctx.rig.sensors:
@@ -305,12 +309,13 @@ def encode_frame(plan: Plan, n: int, j: int, raw: dict[str, list]) -> tuple[dict
         if s.kind == "lidar":
             scan = raw[s.name][j]
             fl = scan_files(scan, 0, scene=ctx.scene, seed=ctx.sensor_seeds[s.name],
-                            extra_meta={"frame": job.frame, "sequence": ctx.name})
+                            extra_meta={"frame": job.frame, "sequence": ctx.name}, compact=compact,
+                            outputs=[o for o in fmt.get("outputs", ()) if o != "float-depth"])
             sens[s.name] = {"kind": "lidar", "dir": d, "world_from_sensor": np.asarray(scan.poses[0]).tolist(),
                             "returns": int(np.count_nonzero(scan.hit[0]))}
         else:
             fr = raw[s.name][j]
-            fl = _camera_files(fr, set(s.outputs))
+            fl = _camera_files(fr, set(s.outputs), compact=compact, float_depth="float-depth" in fmt.get("outputs", ()))
             sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
         files.update({f"{s.name}/{name}": data for name, data in fl.items()})
     from . import labelers  # boxes, counts, calib: labels.json + calib.txt (sim.labelers)
@@ -443,7 +448,8 @@ def _write_jobs(plan: Plan, writer, out, progress: bool, use_ray: bool, workers,
         if use_ray:
             from .distributed import run_distributed
             run_distributed(plan, chunks, write, workers=int(workers), address=ray_address,
-                            gpus_per_worker=float(gpus_per_worker))
+                            gpus_per_worker=float(gpus_per_worker),
+                            runtime={"build_plan": build_plan, "encode_workers": encode_workers, "run_chunk": run_chunk})
         else:
             _run_serial(plan, chunks, write)
     finally:
@@ -547,7 +553,8 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
              capture=None, laps: float = 1.0, motion_distortion: bool = False, distortion_groups: int = 64,
              appearance=None, backend: str = "auto", overwrite: bool = False, progress: bool = True,
              kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
-             gpus_per_worker: float = 0.0, scenario=None, disable=None, poses=None) -> Path:
+             gpus_per_worker: float = 0.0, scenario=None, disable=None, poses=None,
+             frame_format: str = "v1", outputs=()) -> Path:
     """Generate a dataset (see the module docstring) and return its folder.
 
     scene: a :class:`~sim.scene.Scene`, a built-in scene name or a scene YAML (loaded with
@@ -574,12 +581,18 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
     poses mode: ``poses`` = a trajectory file (:func:`sim.io.pose_files.read_pose_file`: KITTI
     3x4 rows, TUM or CSV), a :class:`~sim.io.pose_files.PoseFile` or an (N, 4, 4) array of
     world_from_rig poses; frame k is captured at pose k exactly (``frames``: the first N).
+    ``frame_format``: ``"v1"`` (float .npy panoramas, points.bin, previews) or ``"compact"``
+    (:mod:`sim.io.compact`: quantised zstd containers, points derived on read) with the extra
+    products in ``outputs`` (LiDAR: points, float, images, vis; camera: float-depth).
     """
     _check_workers(workers, ray_address, gpus_per_worker)
+    fmt = _frame_format(frame_format, outputs, workers > 1 or ray_address is not None or gpus_per_worker > 0)
     plan = _plan_generate(scene, mode, rig, frames, seed, scene_seed=scene_seed, rules=rules, route=route,
                           vehicle=vehicle, capture=capture, laps=laps, motion_distortion=motion_distortion,
                           distortion_groups=distortion_groups, appearance=appearance, backend=backend, batch=batch,
                           scenario=scenario, disable=disable, poses=poses)
+    if fmt is not None:  # in the header, so in the dataset's fingerprint (no mixed-format resume)
+        plan.header["frame_format"] = fmt
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
     _write_scenario(plan, out)
@@ -587,6 +600,26 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
         from .io.dataset import export_kitti
         export_kitti(out)
     return out
+
+
+def _frame_format(name: str, outputs, distributed: bool) -> dict | None:
+    """The ``dataset.json["frame_format"]`` of a run (None for the default v1 frames)."""
+    from .io.lidar_export import LIDAR_EXTRAS
+
+    outs = sorted({str(o).strip() for o in (outputs or ()) if str(o).strip()})
+    if name in (None, "v1"):
+        if outs:
+            raise ConfigError(None, "--outputs", "goes with --format compact (v1 frames hold every product)")
+        return None
+    if name != "compact":
+        raise ConfigError(None, "--format", f"expected 'v1' or 'compact', got {name!r}")
+    bad = [o for o in outs if o not in (*LIDAR_EXTRAS, "float-depth")]
+    if bad:
+        raise ConfigError(None, "--outputs", f"expected some of {', '.join((*LIDAR_EXTRAS, 'float-depth'))}, "
+                          f"got {', '.join(bad)}")
+    if distributed:
+        raise ConfigError(None, "--format", "compact frames are not yet made by Ray workers; use --workers 1")
+    return {"name": "compact", "outputs": outs}
 
 
 def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scene_seed: int, rules, route,

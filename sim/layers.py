@@ -86,13 +86,13 @@ class LayerTable:
             old = self._by_name[name]
             if (id is None or id == old.id) and (color is None or tuple(color) == old.color):
                 return old
-            raise ConfigError(source, field, f"layer '{name}' already exists with id {old.id}")
+            raise ConfigError(source, field, f"expected a new layer name or the same id/colour, got '{name}' which already exists with id {old.id}")
         if id is None:
             id = max(self._by_id, default=0) + 1
         if not (0 < int(id) <= MAX_LAYER_ID):
             raise ConfigError(source, field, f"layer id must be in 1..{MAX_LAYER_ID}, got {id}")
         if id in self._by_id:
-            raise ConfigError(source, field, f"layer id {id} is taken by '{self._by_id[id].name}'")
+            raise ConfigError(source, field, f"expected a free layer id, got {id} (taken by '{self._by_id[id].name}')")
         if color is None:
             rng = np.random.default_rng(int(id))
             color = tuple(int(v) for v in rng.integers(40, 256, 3))
@@ -107,7 +107,7 @@ class LayerTable:
             return self._by_name[name].id
         except KeyError:
             known = ", ".join(sorted(self._by_name))
-            raise ConfigError(source, field, f"unknown layer '{name}' (known layers: {known})") from None
+            raise ConfigError(source, field, f"expected a known layer ({known}), got unknown layer '{name}'") from None
 
     def __getitem__(self, key: int | str) -> Layer:
         return self._by_id[key] if isinstance(key, (int, np.integer)) else self._by_name[key]

@@ -216,7 +216,7 @@ class Scene:
         for name in [prefab.material] + [p.material for p in prefab.parts]:
             if name is not None and name not in self.materials:
                 raise ConfigError(prefab.source or None, f"prefabs.{prefab.name}.material",
-                                  f"unknown material '{name}' (known: {', '.join(sorted(self.materials))})")
+                                  f"expected a known material ({', '.join(sorted(self.materials))}), got unknown material '{name}'")
         self.prefabs[prefab.name] = prefab
         self._world = None
         return prefab
@@ -225,7 +225,7 @@ class Scene:
         """Add an instance; returns its instance id (1-based)."""
         if inst.prefab not in self.prefabs:
             raise ConfigError(source, f"{field}.prefab",
-                              f"unknown prefab '{inst.prefab}' (known: {', '.join(sorted(self.prefabs))})")
+                              f"expected a known prefab ({', '.join(sorted(self.prefabs))}), got unknown prefab '{inst.prefab}'")
         if not np.all(np.isfinite(inst.pose)):
             raise ConfigError(source, f"{field}.pose", "pose contains NaN or infinity")
         if not np.all(np.isfinite(inst.scale)) or np.any(inst.scale <= 0):
@@ -241,7 +241,7 @@ class Scene:
                                   f"(parts: {', '.join(p.name for p in prefab.parts)})")
         for mname in [inst.material, *inst.part_materials.values()]:
             if mname is not None and mname not in self.materials:
-                raise ConfigError(source, f"{field}.material", f"unknown material '{mname}'")
+                raise ConfigError(source, f"{field}.material", f"expected a known material ({', '.join(sorted(self.materials))}), got unknown material '{mname}'")
         self.instances.append(inst)
         if not inst.name:
             inst.name = f"{inst.prefab}_{len(self.instances)}"

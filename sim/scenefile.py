@@ -74,7 +74,7 @@ def _floats(v, n, source, field) -> np.ndarray:
     if a.size != n:
         raise ConfigError(source, field, f"expected {n} numbers, got {a.size}")
     if not np.all(np.isfinite(a)):
-        raise ConfigError(source, field, "contains NaN or infinity")
+        raise ConfigError(source, field, f"expected finite numbers, got {v!r}")
     return a
 
 
@@ -87,10 +87,10 @@ def _pose_of(d: dict, source, field, allow_yaw=True) -> np.ndarray:
         if M.shape != (4, 4):
             raise ConfigError(source, f"{field}.matrix", f"expected a 4x4 matrix, got shape {M.shape}")
         if not np.all(np.isfinite(M)):
-            raise ConfigError(source, f"{field}.matrix", "contains NaN or infinity")
+            raise ConfigError(source, f"{field}.matrix", "expected finite numbers, got NaN or infinity")
         R = M[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-            raise ConfigError(source, f"{field}.matrix", "rotation part is not a proper rotation (use scale for scaling)")
+            raise ConfigError(source, f"{field}.matrix", "expected a rigid matrix (a proper rotation; use scale for scaling), got another 3x3 part")
         return M
     xyz = _floats(d.get("position", [0, 0, 0]), 3, source, f"{field}.position")
     if "rpy_deg" in d:
@@ -118,7 +118,7 @@ def _resolve_path(p: str, base: Path) -> Path:
 
 def _mesh_source(d: dict, base: Path, source, field) -> dict | None:
     if "mesh" in d and "generator" in d:
-        raise ConfigError(source, field, "give either 'mesh' or 'generator', not both")
+        raise ConfigError(source, field, "expected either 'mesh' or 'generator', got both")
     if "mesh" in d:
         if not isinstance(d["mesh"], str):
             raise ConfigError(source, f"{field}.mesh", f"expected a file path, got {d['mesh']!r}")
@@ -135,7 +135,7 @@ def _mesh_source(d: dict, base: Path, source, field) -> dict | None:
             check_generator_params(str(d["generator"]), gens[str(d["generator"])], params, source, f"{field}.params")
         return generate(str(d["generator"]), params, source=source, field=f"{field}.generator")
     if "params" in d:
-        raise ConfigError(source, f"{field}.params", "'params' needs a 'generator'")
+        raise ConfigError(source, f"{field}.params", "expected a 'generator' with 'params', got none")
     return None
 
 
@@ -179,7 +179,7 @@ def parse_prefab(name: str, d, base: Path, source) -> Prefab:
             parts.append(Part(pname if len(own) == 1 else f"{pname}.{sub}", m, T,
                               spec.get("layer"), spec.get("material")))
     if not parts:
-        raise ConfigError(source, field, "prefab has no geometry: give 'mesh', 'generator' or 'parts'")
+        raise ConfigError(source, field, "expected 'mesh', 'generator' or 'parts' (some geometry), got none")
     return Prefab(name, parts, d.get("layer"), d.get("material"), source or "")
 
 
@@ -295,7 +295,7 @@ def _check_unique_names(scene: Scene, data: dict, source) -> None:
 def add_instance_from_dict(scene: Scene, d, source, field) -> int:
     _check_keys(d, _INSTANCE_KEYS, source, field)
     if "prefab" not in d:
-        raise ConfigError(source, f"{field}.prefab", "missing (required)")
+        raise ConfigError(source, f"{field}.prefab", "expected a value (required), got none")
     for key in ("part_layers", "part_materials"):
         if key in d and not isinstance(d[key], dict):
             raise ConfigError(source, f"{field}.{key}", "expected a mapping of part name -> name")
@@ -365,14 +365,14 @@ def scatter(scene: Scene, d: dict, *, source=None, field="scatter", index: int =
         raise ConfigError(source, f"{field}.prefabs", "expected a prefab name, a list or a {name: weight} mapping")
     for n in names:
         if n not in scene.prefabs:
-            raise ConfigError(source, f"{field}.prefabs", f"unknown prefab '{n}'")
+            raise ConfigError(source, f"{field}.prefabs", f"expected a known prefab ({', '.join(sorted(scene.prefabs)) or 'none'}), got unknown prefab '{n}'")
     if np.any(weights < 0) or weights.sum() <= 0 or not np.all(np.isfinite(weights)):
-        raise ConfigError(source, f"{field}.prefabs", "weights must be >= 0 with a positive sum")
+        raise ConfigError(source, f"{field}.prefabs", f"expected weights >= 0 with a positive sum, got {weights.tolist()}")
     count = d.get("count")
     if not isinstance(count, int) or isinstance(count, bool) or count < 0:
         raise ConfigError(source, f"{field}.count", f"expected an integer >= 0, got {count!r}")
     if "region" not in d:
-        raise ConfigError(source, f"{field}.region", "missing (required)")
+        raise ConfigError(source, f"{field}.region", "expected a value (required), got none")
     bbox, inside = _region(d["region"], source, f"{field}.region")
     excludes = [_region(e, source, f"{field}.exclude[{k}]")[1] for k, e in enumerate(d.get("exclude") or [])]
     spacing = float(d.get("min_spacing", 0.0))

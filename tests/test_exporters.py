@@ -267,3 +267,29 @@ def test_stats_and_label_previews(ds, tmp_path, capsys):
     assert main(["dataset", "preview", str(ds.root), "--out", str(tmp_path / "pv"), "--max-frames", "1"]) == 0
     pngs = sorted((tmp_path / "pv").glob("labels_*.png"))
     assert len(pngs) == 1 and read_png(pngs[0]).shape[1] > 600
+
+
+def test_rerun_recording_reads_back_with_the_dataframe_api(ds, tmp_path):
+    rr = pytest.importorskip("rerun")
+    pytest.importorskip("datafusion")  # rerun's catalog (dataframe) API
+    from sim.io.exporters import export
+
+    out, _ = export("rerun", ds.root, tmp_path / "rr")
+    server = rr.server.Server(datasets={"d": [str(out / "recording.rrd")]})
+    client = rr.catalog.CatalogClient(server.url())
+    d = client.get_dataset("d")
+    for seq in ds.sequences:
+        sub = ds.sequence(seq)
+        ent = f"/world/{seq}/rig/lidar/points"
+        t = d.filter_contents(ent).reader(index="frame").to_arrow_table()
+        assert t.column("frame").to_pylist() == [f.index for f in sub]
+        ns = [v.value for v in t.column("capture_time")]
+        assert ns == [int(round(f.timestamp * 1e9)) for f in sub]
+        for k, f in enumerate(sub):
+            pos = np.asarray(t.column(f"{ent}:Points3D:positions")[k].as_py(), np.float32)
+            np.testing.assert_array_equal(pos, f["lidar"].points[:, :3])
+            ids = np.asarray(t.column(f"{ent}:Points3D:class_ids")[k].as_py())
+            np.testing.assert_array_equal(ids, f["lidar"].load("points.label")[0])
+        b = d.filter_contents(f"/world/{seq}/boxes").reader(index="frame").to_arrow_table()
+        n_boxes = [len(v.as_py()) for v in b.column(f"/world/{seq}/boxes:Boxes3D:centers")]
+        assert n_boxes == [len(_labels(f)["boxes_3d"]) for f in sub]

@@ -44,7 +44,7 @@ def test_motion_distortion_uses_each_lasers_firing_time():
         return T
 
     groups = 8
-    scan = cast_with_motion(caster, spec, pose_at, 0.0, groups=groups, seed=0)
+    scan = cast_with_motion(caster, spec, pose_at, 0.0, groups=groups, seed=0, row_groups=None)  # exact
     # analytic: pixel (i, j) cast from x = v * (group mid time + laser offset) towards the x = 24.5 face
     tcol = sweep_column_times(spec, 0.0)
     edges = np.linspace(0, 1024, groups + 1).round().astype(int)
@@ -62,6 +62,10 @@ def test_motion_distortion_uses_each_lasers_firing_time():
     # without the offsets (all beams at the column time) the top rows would be off by up to ~1 cm
     ref0 = (24.5 - v * tmid[g]) / np.where(ahead, d[..., 0], 1)
     assert np.abs(got[ahead] - ref0[ahead]).max() > 5e-3
+    # the default, 4 sets of 8 lasers: within half a set's spread (4.6 us x 300 m/s = 1.4 mm)
+    four = cast_with_motion(caster, spec, pose_at, 0.0, groups=groups, seed=0)
+    err4 = np.abs(four.range[0][ahead] - ref[ahead]).max()
+    assert 1e-4 < err4 < 4 * 1.152e-6 * v / 0.5 + 2e-4
     # row_groups=1 casts all rows from one pose (the mean offset): the old model up to that shift
     one = cast_with_motion(caster, spec, pose_at, 0.0, groups=groups, seed=0, row_groups=1)
     tm = tmid[g] + row_firing_offsets(spec).mean()

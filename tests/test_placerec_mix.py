@@ -237,6 +237,34 @@ def _tiny_datasets(tmp_path):
     return _DS
 
 
+def test_appended_validation_traversals_keep_the_earlier_bytes(tmp_path):
+    """demo-mix adds its validation queries after train/gallery/q1: those stay as they were."""
+    import sim.dataset
+    from test_dataset import make_town
+    from test_placerec_train import RIG
+
+    from placerec.demo import QUERIES, REAL_TRAVERSALS, demo_config, sim_dir_name
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate_placerec
+
+    assert REAL_TRAVERSALS[:3] == ("train", "gallery", "q1") and set(QUERIES["val"]) == set(REAL_TRAVERSALS[3:])
+    assert demo_config(split="val").data.queries == ["v1", "v2"] and "q1" not in demo_config(split="val").data.queries
+    assert sim_dir_name(None) == "sim" and sim_dir_name("dr-town", ["shape", "lidar"]) == "sim_dr-town_no-lidar_no-shape"
+    noisy = {**RIG, "sensors": [{**RIG["sensors"][0], "spec": {**RIG["sensors"][0]["spec"],
+                                                                "noise": {"range_sigma_m": 0.03, "dropout_base": 0.01}}}]}
+    kw = {"rig": rig_from_dict(noisy), "frames": 3, "capture": {"mode": "distance", "interval": 2.0}, "seed": 11,
+          "progress": False, "backend": "embree"}
+    old = sim.dataset.open(generate_placerec(make_town(1), ["train", "gallery", "q1"], tmp_path / "a", **kw))
+    new = sim.dataset.open(generate_placerec(make_town(1), list(REAL_TRAVERSALS), tmp_path / "b", **kw))
+    assert new.sequences == list(REAL_TRAVERSALS)
+    for q in old.sequences:
+        fa, fb = old.sequence(q).frames, new.sequence(q).frames
+        assert len(fa) == len(fb) == 3
+        for x, y in zip(fa, fb):
+            assert np.array_equal(x["lidar"].range, y["lidar"].range, equal_nan=True)
+            assert np.array_equal(x.sensor_pose("lidar"), y.sensor_pose("lidar"))
+
+
 @pytest.mark.slow
 def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     from placerec.config import config_from_dict

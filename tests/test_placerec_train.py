@@ -1,6 +1,4 @@
 """placerec end to end: a tiny generated traversal dataset, training, resume, CLI, real Ouster frames."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -126,29 +124,20 @@ class _R:
 
 
 def _cli(*args):
-    """simgen's way: parse, run, print a SimgenError as one line (in-process, to keep CI fast)."""
-    import argparse
+    """``sim.cli.main`` in-process (to keep CI fast): its parsing and one-line error handling."""
     import contextlib
     import io
     import logging
 
-    from placerec.cli import register
-    from sim.errors import SimgenError
+    from sim.cli import main  # the real entry point: its error handling, not a copy of it
 
-    ap = argparse.ArgumentParser(prog="simgen")
-    register(ap.add_subparsers(dest="cmd"))
-    a = ap.parse_args([str(x) for x in args])
     out, err = io.StringIO(), io.StringIO()
     h = logging.StreamHandler(err)
     logging.getLogger("placerec").addHandler(h)
     logging.getLogger("placerec").setLevel(logging.INFO)
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                rc = a.fn(a)
-            except SimgenError as e:
-                print(f"simgen: error: {e}", file=sys.stderr)
-                rc = 2
+            rc = main([str(x) for x in args])
     finally:
         logging.getLogger("placerec").removeHandler(h)
     return _R(rc, out.getvalue(), err.getvalue())
@@ -167,11 +156,14 @@ def test_cli_train_eval_embed(pr_data, tmp_path):
              "--query", f"{pr_data}:q1", "--out", tmp_path / "ev", "--quiet", "--device", "cpu")
     assert r.returncode == 0, r.stderr
     assert "loop closure AP" in r.stdout and (tmp_path / "ev" / "q1_top5.png").is_file()
+    # it says which checkpoint it loaded, not "random initialisation" (issue 18 A4)
+    assert f"loaded {tmp_path / 'run' / 'model.pt'}" in r.stderr and "random initialisation" not in r.stderr
     assert (tmp_path / "ev" / "q1_top1_distance.png").is_file() and (tmp_path / "ev" / "recall.csv").is_file()
     r = _cli("placerec", "embed", "--checkpoint", tmp_path / "run" / "model.pt", "--data", pr_data, "--sequence", "q1",
              "--out", tmp_path / "e.npy", "--quiet", "--device", "cpu")
     assert r.returncode == 0, r.stderr
     assert np.load(tmp_path / "e.npy").shape == (40, 32)
+    assert "loaded " in r.stderr and "random initialisation" not in r.stderr
     (tmp_path / "bad.yaml").write_text("loss: {name: arcface}\n")
     r = _cli("placerec", "train", "--data", pr_data, "--config", tmp_path / "bad.yaml", "--out", tmp_path / "x")
     assert r.returncode == 2 and ": loss.name: " in r.stderr and "Traceback" not in r.stderr

@@ -223,8 +223,23 @@ def test_tiny_training_learns(data_root, tmp_path):
     assert res.metrics["test"]["images"] == 4 and res.metrics["selection"]["train"]["real"] == 16
     log = (tmp_path / "run" / "train.log").read_text()
     assert "from scratch" in log and "bad.png" in log
-    # a finished run is not retrained
-    assert train_run(cfg, tmp_path / "run", progress=False, echo=False).metrics == res.metrics
+    # a finished run is not retrained: no training step runs (the loss would raise) and no file is rewritten
+    import segmentation.train as st
+    files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
+    stamps = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in files}
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished run was trained again")
+
+    orig = st.pixel_loss
+    st.pixel_loss = no_training
+    try:
+        again = train_run(cfg, tmp_path / "run", progress=False, echo=False)
+    finally:
+        st.pixel_loss = orig
+    assert again.metrics == res.metrics
+    assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files
+    assert all((p.stat().st_mtime_ns, p.read_bytes()) == stamps[p] for p in files)
     # another config in the same folder is refused
     with pytest.raises(ConfigError, match="another config"):
         train_run(_cfg(data_root, steps=41), tmp_path / "run", progress=False, echo=False)

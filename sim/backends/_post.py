@@ -452,3 +452,25 @@ def sector_chunks(spec: LidarSpec, chunk_rays: int, device) -> tuple[wp.array, l
             _sector_cache.clear()
         _sector_cache[key] = hit
     return hit
+
+
+# point-to-mesh distance, used by both backends (Embree has no point query)
+@wp.kernel
+def closest_kernel(
+    mesh: wp.uint64,
+    start: int,
+    max_dist: float,
+    points: wp.array(dtype=wp.vec3),
+    out_dist: wp.array(dtype=wp.float32),
+    out_face: wp.array(dtype=wp.int32),
+):
+    """Unsigned distance (m) from world point ``start + tid`` to the mesh and the closest face."""
+    i = start + wp.tid()
+    x = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, x, max_dist)
+    if q.result:
+        out_dist[i] = wp.length(x - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
+        out_face[i] = q.face
+    else:
+        out_dist[i] = wp.inf
+        out_face[i] = -1

@@ -209,7 +209,7 @@ class EmbreeRaycaster(RaycasterBase):
     def closest_point(self, points, max_dist: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """Point-to-mesh distance via a Warp CPU BVH over the same vertices (embreex has no
         point query); see :meth:`RaycasterBase.closest_point`."""
-        from .warp_raycast import closest_kernel
+        from ._post import closest_kernel
 
         x = np.ascontiguousarray(np.asarray(points, np.float64).reshape(-1, 3), np.float32)
         M = len(x)

@@ -20,7 +20,7 @@ from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _post
 from ._common import FLOAT32_MAX, RaycasterBase, check_poses
-from ._post import FaceData, ScanOut, ScanParams, finish_ray
+from ._post import FaceData, ScanOut, ScanParams, closest_kernel, finish_ray
 
 wp.set_module_options({"enable_backward": False})
 
@@ -72,27 +72,6 @@ def rays_kernel(
         out_face[i] = q.face
     else:
         out_t[i] = -1.0
-        out_face[i] = -1
-
-
-@wp.kernel
-def closest_kernel(
-    mesh: wp.uint64,
-    start: int,
-    max_dist: float,
-    points: wp.array(dtype=wp.vec3),
-    out_dist: wp.array(dtype=wp.float32),
-    out_face: wp.array(dtype=wp.int32),
-):
-    """Unsigned distance (m) from world point ``start + tid`` to the mesh and the closest face."""
-    i = start + wp.tid()
-    x = points[i]
-    q = wp.mesh_query_point_no_sign(mesh, x, max_dist)
-    if q.result:
-        out_dist[i] = wp.length(x - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
-        out_face[i] = q.face
-    else:
-        out_dist[i] = wp.inf
         out_face[i] = -1
 
 

@@ -59,7 +59,8 @@ def cmd_generate(args) -> int:
                    distortion_groups=args.distortion_groups, backend=args.backend, overwrite=args.overwrite,
                    progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args),
                    workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
-                   scenario=args.scenario, disable=_disable(args), poses=_poses(args))
+                   scenario=args.scenario, disable=_disable(args), poses=_poses(args),
+                   frame_format=args.format, outputs=[o for o in (args.outputs or "").split(",") if o.strip()])
     _print_done(out)
     return 0
 
@@ -162,8 +163,8 @@ def cmd_import_real(args) -> int:
     _check_dataset_out(args, "dataset import-real")
     spec = None
     if args.sensor:
-        from ..cli import _lidar_spec
-        spec = _lidar_spec(argparse.Namespace(sensor=args.sensor, columns=args.columns, resolution=None, noise=False))
+        from ..cli_args import lidar_spec_arg
+        spec = lidar_spec_arg(argparse.Namespace(sensor=args.sensor, columns=args.columns, resolution=None, noise=False))
     if args.kitti:
         seq = real.read_kitti_sequence(args.kitti, spec, poses=args.poses, sequence=args.sequence)
     elif args.ouster:
@@ -347,6 +348,11 @@ def register(sub) -> None:
     p.add_argument("--appearance-seed", type=int, default=None, help="camera lighting/colour variation seed")
     p.add_argument("--time-of-day", choices=["dawn", "noon", "dusk", "night"], default=None)
     p.add_argument("--vary-appearance", action="store_true", help="a new seeded camera look every frame")
+    p.add_argument("--format", choices=["v1", "compact"], default="v1",
+                   help="frame files: v1 (float .npy panoramas, points.bin, previews; default) or compact "
+                        "(quantised zstd containers, 1 mm range, points derived on read)")
+    p.add_argument("--outputs", default=None, metavar="LIST",
+                   help="compact format: extra products, comma-separated: points, float, images, vis, float-depth")
     _common(p, "random")
     p.set_defaults(fn=cmd_generate)
 

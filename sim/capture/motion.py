@@ -99,13 +99,14 @@ def _row_subset_spec(spec, rows: np.ndarray):
 
 
 def cast_with_motion(raycaster, spec, pose_at: Callable[[np.ndarray], np.ndarray], t0: float, *,
-                     groups: int = 64, seed: int = 0, row_groups: int | None = None):
+                     groups: int = 64, seed: int = 0, row_groups: int | None = 4):
     """One sweep with motion distortion: the encoder columns are cast in ``groups`` contiguous
     groups, each from the sensor pose at the group's mid firing time (``pose_at(times) ->
     (K, 4, 4)`` world_from_sensor), and put back in the spec's (destaggered) panorama layout.
     Sensors whose lasers fire in sequence (:data:`FIRING_TABLES`, e.g. the HDL-32E) cast each
-    group's rows in sets of equal firing offset (``row_groups``: at most that many sets, the
-    offsets averaged within a set; None = exact), each from the pose at its own time.
+    group's rows in sets of similar firing offset, each from the pose at its set's mean time
+    (``row_groups``: at most that many sets; default 4: HDL-32E sets span 9.2 us, within +-0.14 mm
+    at 30 m/s; None = one set per distinct offset, exact, 32 casts a group).
     Points are in the sensor frame *at their own firing time*, as a real spinning LiDAR reports
     them; the returned batch's pose is the pose at ``t0`` (sweep start).
 
@@ -124,8 +125,8 @@ def cast_with_motion(raycaster, spec, pose_at: Callable[[np.ndarray], np.ndarray
     out = {k: None for k in ("range", "points", "normal", "intensity", "label", "instance", "hit")}
     ss = np.random.SeedSequence([int(seed), 0x6D6F74])
     gseeds = ss.generate_state(groups * len(sets), dtype=np.uint32)
-    if len(sets) == 1:  # every beam of a column fires at once (Ouster, ...): one cast per group
-        poses = pose_at(tmid + float(off[0]))
+    if len(sets) == 1:  # the beams of a column fire at once (Ouster, ...), or row_groups=1: one cast a group
+        poses = pose_at(tmid + float(off[sets[0]].mean()))
     else:
         toff = np.array([off[r].mean() for r in sets])
         poses = pose_at((tmid[:, None] + toff[None, :]).ravel()).reshape(groups, len(sets), 4, 4)

@@ -123,13 +123,48 @@ def frame_meta(frames: Frames, i: int, *, binary_class: str | None = None, binar
     }
 
 
-def frame_files(frames: Frames, i: int = 0, binary_class: str | None = None, binary_value: int = 1) -> dict[str, bytes]:
+DEPTH_CONTAINER = "depth.zst"
+
+
+def depth_encoding(spec: CameraSpec) -> dict:
+    """meta.json ``encoding`` of a compact frame's depth (:mod:`sim.io.compact`)."""
+    from . import compact as cz
+
+    dt = "uint16" if float(spec.far) / cz.RANGE_STEP_M < 65534.0 else "uint32"
+    return {"name": cz.ENCODING, "container": DEPTH_CONTAINER,
+            "depth": {"array": "depth", "dtype": dt, "meters_per_step": cz.RANGE_STEP_M,
+                      "decode": "depth_m = q * meters_per_step; 0 = nothing within far",
+                      "max_error_m": cz.RANGE_STEP_M / 2}}
+
+
+def read_depth(folder: str | os.PathLike) -> np.ndarray:
+    """(H, W) float32 depth of a camera frame folder: ``depth.npy``, or a compact frame's
+    ``depth.zst`` decoded (a damaged one raises SimgenError naming it)."""
+    from . import compact as cz
+
+    p = Path(folder)
+    if (p / "depth.npy").is_file():
+        return np.load(p / "depth.npy", allow_pickle=False)
+    arr = cz.read_container(p / DEPTH_CONTAINER)
+    return cz.dequantize_range(arr["depth"], cz.RANGE_STEP_M)
+
+
+def frame_files(frames: Frames, i: int = 0, binary_class: str | None = None, binary_value: int = 1, *,
+                compact: bool = False, float_depth: bool = False) -> dict[str, bytes]:
     """File name -> content of frame i's folder (what :func:`write_frame` writes; for dataset
-    writers that place the files themselves). Call :func:`check_exportable` first."""
+    writers that place the files themselves). Call :func:`check_exportable` first. ``compact``
+    stores the depth quantised in ``depth.zst`` (:func:`depth_encoding`) instead of
+    ``depth.npy`` (kept too with ``float_depth``)."""
     out: dict[str, bytes] = {}
     if frames.rgb is not None:
         out["rgb.png"] = png_bytes(np.ascontiguousarray(frames.rgb[i], np.uint8))
-    if frames.depth is not None:
+    if frames.depth is not None and compact:
+        from . import compact as cz
+
+        dep = np.asarray(frames.depth[i], np.float32)
+        valid = np.isfinite(dep) & (dep > 0)
+        out[DEPTH_CONTAINER] = cz.pack({"depth": cz.quantize_range(dep, valid, float(frames.spec.far))}, delta=("depth",))
+    if frames.depth is not None and (not compact or float_depth):
         out["depth.npy"] = npy_bytes(np.ascontiguousarray(frames.depth[i], np.float32))
     if frames.semantic is not None:
         sem = frames.semantic[i]
@@ -146,7 +181,12 @@ def frame_files(frames: Frames, i: int = 0, binary_class: str | None = None, bin
         out["semantic_vis.png"] = png_bytes(np.ascontiguousarray(vis))
     if frames.instance is not None:
         out["instance.png"] = png_bytes(frames.instance[i].astype(np.uint16))
-    out["meta.json"] = json_bytes(frame_meta(frames, i, binary_class=binary_class, binary_value=binary_value))
+    meta = frame_meta(frames, i, binary_class=binary_class, binary_value=binary_value)
+    if compact and frames.depth is not None:
+        meta["encoding"] = depth_encoding(frames.spec)
+        meta["files"] = {k: v for k, v in meta["files"].items() if k != "depth.npy" or "depth.npy" in out}
+        meta["files"][DEPTH_CONTAINER] = "depth quantised (see encoding)"
+    out["meta.json"] = json_bytes(meta)
     return out
 
 
@@ -191,7 +231,7 @@ def read_frame(path: str | os.PathLike) -> Frames:
     spec = CameraSpec(**meta["camera"]).validate(str(p / "meta.json"))
     rd = (lambda name, f: f(p / name)[None] if (p / name).is_file() else None)
     rgb = rd("rgb.png", read_png)
-    depth = rd("depth.npy", np.load)
+    depth = read_depth(p)[None] if (p / "depth.npy").is_file() or (p / DEPTH_CONTAINER).is_file() else None
     sem = rd("semantic.png", read_png)
     inst = rd("instance.png", read_png)
     app = meta.get("appearance") or {}

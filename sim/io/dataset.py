@@ -443,6 +443,10 @@ def _load_file_raw(path: Path) -> Any:
     return path.read_bytes()
 
 
+_COMPACT_LIDAR_KEYS = ("range", "intensity", "label", "instance", "points", "points_layer", "points_instance",
+                      "points_pixel")
+
+
 class SensorData:
     """One sensor's files in one frame, loaded lazily.
 
@@ -465,10 +469,28 @@ class SensorData:
             p = root / rel
             self._files.setdefault(p.stem, p)
             self._files[p.name] = p
+        # compact frames (sim.io.compact): arrays decoded from the container, stored files win
+        self._decoded: dict | None = None
+        self._decoded_keys = (_COMPACT_LIDAR_KEYS if "panorama.zst" in self._files
+                              else ("depth",) if "depth.zst" in self._files else ())
+
+    def _decode(self, key: str) -> Any:
+        if self._decoded is None:
+            try:
+                if "panorama.zst" in self._files:
+                    from .lidar_export import decode_compact
+                    self._decoded = decode_compact(self.dir, _load_file(self.path("meta.json")))
+                else:
+                    from .camera_export import read_depth
+                    self._decoded = {"depth": read_depth(self.dir)}
+            except SimgenError as e:
+                raise SimgenError(f"frame {self.dir.parent.name}, sensor '{self.name}': {e}") from None
+        return self._decoded[key]
 
     def keys(self) -> list[str]:
-        """Loadable keys: file stems, plus full file names where two files share a stem."""
-        stems = sorted(k for k in self._files if "." not in k)
+        """Loadable keys: file stems, plus full file names where two files share a stem (and a
+        compact frame's decoded arrays: range, intensity, label, instance, points, ... / depth)."""
+        stems = sorted({k for k in self._files if "." not in k} | set(self._decoded_keys))
         shadowed = sorted(k for k in self._files if "." in k and self._files[k.rsplit(".", 1)[0]] != self._files[k])
         return stems + shadowed
 
@@ -479,6 +501,8 @@ class SensorData:
             raise KeyError(f"sensor '{self.name}' has no '{key}' (has: {', '.join(self.keys())})") from None
 
     def load(self, key: str) -> Any:
+        if key not in self._files and key in self._decoded_keys:
+            return self._decode(key)
         return _load_file(self.path(key))
 
     __getitem__ = load
@@ -492,7 +516,7 @@ class SensorData:
             raise AttributeError(str(e)) from None
 
     def __contains__(self, key: str) -> bool:
-        return key in self._files
+        return key in self._files or key in self._decoded_keys
 
     def __repr__(self) -> str:
         return f"SensorData({self.name!r}, {self.kind}, keys={self.keys()})"
@@ -616,7 +640,7 @@ class Dataset:
 
     def spec(self, name: str):
         """The sensor's :class:`~sim.sensors.spec.LidarSpec` or :class:`~sim.sensors.camera.CameraSpec`."""
-        from ..capture.rig import Rig
+        from ..rigtypes import Rig
         rig = Rig.from_json({"sensors": [self.sensor_info(name)]})
         return rig.sensors[0].spec
 
@@ -794,9 +818,16 @@ def export_kitti(root: str | os.PathLike, out: str | os.PathLike | None = None, 
         files[f"sequences/{sq}/calib.txt"] = calib.encode()
         for k, f in enumerate(sub):
             L = f[lidar]
-            files[f"sequences/{sq}/velodyne/{k:06d}.bin"] = L.path("points.bin").read_bytes()
+            if "points.bin" in L:
+                files[f"sequences/{sq}/velodyne/{k:06d}.bin"] = L.path("points.bin").read_bytes()
+            else:  # a compact frame: points derived from the range image (sim.io.compact)
+                files[f"sequences/{sq}/velodyne/{k:06d}.bin"] = np.asarray(L.points, "<f4").tobytes()
             if "points.label" in L:
                 files[f"sequences/{sq}/labels/{k:06d}.label"] = L.path("points.label").read_bytes()
+            elif "points_layer" in L:
+                from .lidar_export import pack_semantickitti_label
+                files[f"sequences/{sq}/labels/{k:06d}.label"] = pack_semantickitti_label(
+                    L.points_layer, L.points_instance, warn=False).astype("<u4").tobytes()
             if camera is not None and "rgb.png" in f[camera]:
                 files[f"sequences/{sq}/image_2/{k:06d}.png"] = f[camera].path("rgb.png").read_bytes()
     files["sequences.json"] = json_bytes({"source": str(ds.root.name), "lidar": lidar, "camera": camera,

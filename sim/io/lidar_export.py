@@ -253,11 +253,25 @@ def _version() -> str:
     return sim.__version__
 
 
+LIDAR_EXTRAS = ("points", "float", "images", "vis")
+"""Extra products of a compact scan (``outputs``): KITTI/SemanticKITTI points + pixel index,
+float ``.npy`` panoramas, the 8-bit depth/intensity PNGs, the colourised previews."""
+
+
 def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = None,
                extra_meta: dict | None = None, no_return_value: int = 0, vis: bool = True,
                vis_scale: int | str = "auto", pixel_index: bool = True,
-               warn_instance_overflow: bool = True) -> dict[str, bytes]:
-    """The file name -> bytes of one scan folder (what :func:`write_scan` writes)."""
+               warn_instance_overflow: bool = True, compact: bool = False,
+               outputs: Iterable[str] = ()) -> dict[str, bytes]:
+    """The file name -> bytes of one scan folder (what :func:`write_scan` writes).
+
+    ``compact``: the compact encoding (:mod:`sim.io.compact`: ``panorama.zst`` + a small
+    meta.json; points derived on read) plus the extras named in ``outputs`` (:data:`LIDAR_EXTRAS`).
+    """
+    if compact:
+        return _compact_scan_files(scan, i, scene=scene, seed=seed, extra_meta=extra_meta,
+                                   no_return_value=no_return_value, vis_scale=vis_scale, outputs=outputs,
+                                   warn_instance_overflow=warn_instance_overflow)
     spec = scan.spec
     n = len(scan)
     if not (-n <= i < n):
@@ -347,6 +361,87 @@ def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = No
     return files
 
 
+def _compact_scan_files(scan: ScanBatch, i: int, *, scene, seed, extra_meta, no_return_value, vis_scale,
+                        outputs, warn_instance_overflow) -> dict[str, bytes]:
+    from . import compact as cz
+
+    outputs = set(outputs)
+    bad = sorted(outputs - set(LIDAR_EXTRAS))
+    if bad:
+        raise ValueError(f"unknown LiDAR outputs {bad} (expected a subset of {list(LIDAR_EXTRAS)})")
+    full = scan_files(scan, i, scene=scene, seed=seed, no_return_value=no_return_value, vis="vis" in outputs,
+                      vis_scale=vis_scale, pixel_index=True, warn_instance_overflow=warn_instance_overflow) \
+        if outputs & {"points", "float", "images", "vis"} else {}
+    spec = scan.spec
+    n = len(scan)
+    i = int(i) % n
+    H, W = spec.shape
+    rng = np.asarray(scan.range[i], np.float32)
+    hit = np.asarray(scan.hit[i], bool) & np.isfinite(rng) & (rng > 0)
+    max_range = float(spec.max_range)
+    arrays = {"range": cz.quantize_range(rng, hit, max_range),
+              "intensity": cz.quantize_intensity(np.where(hit, np.asarray(scan.intensity[i], np.float32), 0)),
+              "label": np.asarray(scan.label[i]).astype(np.uint16),
+              "instance": np.asarray(scan.instance[i]).astype(np.uint32)}
+    files: dict[str, bytes] = {"panorama.zst": cz.pack(arrays, delta=("range", "intensity"))}
+    keep = set()
+    if "points" in outputs:
+        keep |= {"points.bin", "points.label", "points_pixel.npy"}
+    if "float" in outputs:
+        keep |= {"range.npy", "intensity.npy", "label.npy", "instance.npy"}
+    if "images" in outputs:
+        keep |= {"depth.png", "intensity.png"}
+    if "vis" in outputs:
+        keep |= {"depth_vis.png", "intensity_vis.png", "label_vis.png"}
+    files.update({k: v for k, v in full.items() if k in keep})
+    described = {**FILES, "panorama.zst": "range, intensity, label, instance (see encoding)"}
+    meta: dict[str, Any] = {
+        "format": FORMAT, "format_version": 2, "simgen_version": _version(),
+        "index": i, "seed": int(scan.seed if seed is None else seed),
+        "sensor": spec.name, "spec": spec.to_json(), "shape": [H, W],
+        "world_from_sensor": np.asarray(scan.poses[i], np.float64).tolist(),
+        "min_range": float(spec.min_range), "max_range": max_range, "returns": int(hit.sum()),
+        "encoding": cz.lidar_encoding(max_range),
+        "tables": "row_elevation_deg / column_azimuth_deg: LidarSpec.from_json(spec) (sim.io.lidar_export.spec_from_meta); "
+                  "panorama layout: see PANORAMA_CONVENTION in sim.io.lidar_export",
+        "scene": ({"name": scene.name, "seed": int(scene.seed)} if scene is not None else None),
+        "outputs": sorted(outputs),
+        "files": {k: described[k] for k in sorted(files) + ["meta.json"]},
+    }
+    if extra_meta:
+        clash = sorted(set(extra_meta) & set(meta))
+        if clash:
+            raise ValueError(f"extra_meta keys clash with meta.json fields: {', '.join(clash)}")
+        meta.update(extra_meta)
+    files["meta.json"] = json_bytes(meta)
+    return files
+
+
+def decode_compact(folder: str | os.PathLike, meta: dict) -> dict[str, Any]:
+    """The arrays of a compact scan folder: ``range``, ``intensity`` (float32), ``label``,
+    ``instance`` (H, W) and the derived ``points`` (N, 4: x, y, z, intensity, as points.bin),
+    ``points_layer``, ``points_instance``, ``points_pixel``. A damaged container raises
+    :class:`~sim.errors.SimgenError` naming the file."""
+    from . import compact as cz
+
+    d = Path(folder)
+    enc = meta.get("encoding") or {}
+    arr = cz.read_container(d / enc.get("container", "panorama.zst"))
+    step = float((enc.get("range") or {}).get("meters_per_step", cz.RANGE_STEP_M))
+    H, W = meta["shape"]
+    rng = cz.dequantize_range(arr["range"], step).reshape(H, W)
+    inten = cz.dequantize_intensity(arr["intensity"]).reshape(H, W)
+    label = arr["label"].astype(np.uint16).reshape(H, W)
+    inst = arr["instance"].astype(np.uint32).reshape(H, W)
+    xyz, flat = cz.points_from_range(spec_from_meta(meta), rng)
+    pts = np.empty((len(flat), 4), np.float32)
+    pts[:, :3] = xyz
+    pts[:, 3] = inten.ravel()[flat]
+    return {"range": rng, "intensity": inten, "label": label, "instance": inst, "points": pts,
+            "points_layer": label.ravel()[flat], "points_instance": inst.ravel()[flat],
+            "points_pixel": flat.astype(np.uint32)}
+
+
 def write_scan(scan: ScanBatch, i: int, out_dir: str | os.PathLike, *, scene=None,
                seed: int | None = None, extra_meta: dict | None = None, no_return_value: int = 0,
                vis: bool = True, vis_scale: int | str = "auto", pixel_index: bool = True,
@@ -407,6 +502,8 @@ def read_scan(path: str | os.PathLike, *, vis: bool = False) -> dict[str, Any]:
         raise FileNotFoundError(f"{d} is not a scan folder (no meta.json)")
     meta = json.loads((d / "meta.json").read_text(encoding="utf-8"))
     out: dict[str, Any] = {"meta": meta}
+    if (meta.get("encoding") or {}).get("container"):
+        out.update(decode_compact(d, meta))
     for name in ("range", "intensity", "label", "instance", "points_pixel"):
         f = d / f"{name}.npy"
         if f.is_file():
@@ -419,7 +516,7 @@ def read_scan(path: str | os.PathLike, *, vis: bool = False) -> dict[str, Any]:
         enc = meta.get("depth_png", {})
         out["depth_png_range"] = png8_to_range(out["depth_png"], enc.get("max_range_m", meta["max_range"]),
                                                no_return_value=enc.get("no_return_value", 0))
-    if (d / "points.bin").is_file():
+    if (d / "points.bin").is_file():  # stored points (a compact scan's ``outputs: points``) win
         out["points"] = read_kitti_bin(d / "points.bin")
     if (d / "points.label").is_file():
         out["points_layer"], out["points_instance"] = read_semantickitti_label(d / "points.label")

@@ -13,13 +13,30 @@ from pathlib import Path
 __all__ = ["preview_draws", "collect_draws"]
 
 
-def collect_draws(records: list[dict]) -> dict[str, list]:
-    """``"randomizer.parameter"`` -> the list of its distinct draws' values (numbers or names)."""
+def _scope_key(rec: dict, scope: str, fpi: int, placerec: bool):
+    if scope == "frame":
+        return rec.get("frame")
+    if scope == "iteration":
+        return 0 if placerec else int(rec.get("frame", 0)) // max(1, fpi)
+    if scope == "traversal":
+        return rec.get("sequence") if placerec else 0
+    return 0
+
+
+def collect_draws(records: list[dict], scenario: dict | None = None, mode: str | None = None) -> dict[str, list]:
+    """``"randomizer.parameter"`` -> the values of its distinct draws (numbers or names). With the
+    dataset's ``config.scenario`` a draw is one per scope index (frame, iteration, traversal);
+    without it, identical draw records count once. Parameters that never vary are left out."""
+    scopes = {k: v.get("scope", "frame") for k, v in ((scenario or {}).get("randomizers") or {}).items()}
+    fpi = int((scenario or {}).get("frames_per_iteration") or 1)
     seen: dict[str, set] = {}
     out: dict[str, list] = {}
     for r in records:
         for label, vals in (r.get("draws") or {}).items():
-            key = json.dumps(vals, sort_keys=True)
+            if label in scopes:
+                key = json.dumps(_scope_key(r, scopes[label], fpi, mode == "placerec"))
+            else:
+                key = json.dumps(vals, sort_keys=True)
             if key in seen.setdefault(label, set()):
                 continue
             seen[label].add(key)
@@ -41,7 +58,8 @@ def preview_draws(root: str | Path, out: str | Path | None = None) -> Path | Non
 
     root = Path(root)
     recs = [json.loads(l) for l in (root / "frames.jsonl").read_text().splitlines() if l.strip()]
-    data = collect_draws(recs)
+    info = json.loads((root / "dataset.json").read_text())
+    data = collect_draws(recs, (info.get("config") or {}).get("scenario"), info.get("mode"))
     if not data:
         return None
     keys = sorted(data)
@@ -61,7 +79,7 @@ def preview_draws(root: str | Path, out: str | Path | None = None) -> Path | Non
     for ax in axes.ravel()[len(keys):]:
         ax.axis("off")
     fig.suptitle(f"{root.name}: drawn parameters ({len(recs)} frames)", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.08, top=1 - 0.9 / fig.get_figheight(), hspace=0.75, wspace=0.3)
     path = (Path(out) if out is not None else root / "preview") / "draws.png"
     atomic_save_figure(path, fig)
     plt.close(fig)

@@ -23,7 +23,7 @@ import threading
 import numpy as np
 
 from . import instances_in_view, register_labeler
-from ._geometry import BODY_FROM_OPTICAL, instance_geometry, yaw_of
+from ._geometry import instance_geometry
 
 BOX_TOLERANCE_M = 1e-3  # points within 1 mm of a face count as inside (float32 points lie on the faces)
 _RAYS: dict[int, object] = {}
@@ -53,34 +53,45 @@ class _Pattern:
         el = np.arcsin(np.clip(d[..., 2], -1, 1))
         self.el_lo, self.el_hi = el.min(1), el.max(1)
         self.o_max = float(np.linalg.norm(o, axis=-1).max())
+        self.o32, self.d32 = o.astype(np.float32), d.astype(np.float32)  # the slab test in float32
 
-    def candidates(self, center: np.ndarray, size: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(rows, columns) whose rays may meet the box (sensor frame; a conservative window).
+    def windows(self, centers: np.ndarray, sizes: np.ndarray, Rs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows (n, H) bool, columns (n, W) bool) whose rays may meet each of n boxes (sensor
+        frame; a conservative window).
 
         Azimuth: the corners' azimuth range (exact for a box whose footprint leaves out the
         z axis: the azimuth is monotonic along its edges), else every column. Elevation: the
         box's z range over its horizontal distance range [rho_min, rho_max], rho_min bounded
         below by the centre's distance less the footprint's radius."""
-        half = np.asarray(size, float) / 2 + self.o_max + 1e-3
-        s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        cor = center + (s * half) @ R.T
-        rho = np.hypot(cor[:, 0], cor[:, 1])
-        rho_c = float(np.hypot(center[0], center[1]))
-        r_xy = float(np.hypot(cor[:, 0] - center[0], cor[:, 1] - center[1]).max())
-        rho_min = max(0.0, rho_c - r_xy)
-        rho_max = float(rho.max())
-        zmin, zmax = float(cor[:, 2].min()), float(cor[:, 2].max())
-        el_hi = np.arctan2(zmax, rho_min if zmax > 0 else rho_max)
-        el_lo = np.arctan2(zmin, rho_max if zmin > 0 else rho_min)
-        rows = np.flatnonzero((self.el_hi >= el_lo - 1e-3) & (self.el_lo <= el_hi + 1e-3))
-        if rho_min <= 0.0:  # the footprint may hold the z axis: every azimuth
-            return rows, np.arange(len(self.col_az))
-        az_c = np.arctan2(center[1], center[0])
-        da = _wrap_arr(np.arctan2(cor[:, 1], cor[:, 0]) - az_c)
-        dc = _wrap_arr(self.col_az - az_c)
+        half = np.asarray(sizes, float) / 2 + self.o_max + 1e-3
+        cor = centers[:, None, :] + np.einsum("nkj,nij->nki", _SIGNS[None] * half[:, None, :], Rs)
+        rho = np.hypot(cor[..., 0], cor[..., 1])
+        rho_c = np.hypot(centers[:, 0], centers[:, 1])
+        r_xy = np.hypot(cor[..., 0] - centers[:, None, 0], cor[..., 1] - centers[:, None, 1]).max(1)
+        rho_min = np.maximum(0.0, rho_c - r_xy)
+        rho_max = rho.max(1)
+        zmin, zmax = cor[..., 2].min(1), cor[..., 2].max(1)
+        el_hi = np.arctan2(zmax, np.where(zmax > 0, rho_min, rho_max))
+        el_lo = np.arctan2(zmin, np.where(zmin > 0, rho_max, rho_min))
+        rows = (self.el_hi[None] >= el_lo[:, None] - 1e-3) & (self.el_lo[None] <= el_hi[:, None] + 1e-3)
+        az_c = np.arctan2(centers[:, 1], centers[:, 0])
+        da = _wrap_arr(np.arctan2(cor[..., 1], cor[..., 0]) - az_c[:, None])
+        dc = _wrap_arr(self.col_az[None] - az_c[:, None])
         m = self.az_dev + 1e-3
-        cols = np.flatnonzero((dc >= da.min() - m) & (dc <= da.max() + m))
+        cols = (dc >= da.min(1)[:, None] - m) & (dc <= da.max(1)[:, None] + m)
+        cols[rho_min <= 0.0] = True  # the footprint may hold the z axis: every azimuth
         return rows, cols
+
+
+_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+
+
+def _index(mask: np.ndarray):
+    """A slice when the True entries of ``mask`` are contiguous, else their indices."""
+    idx = np.flatnonzero(mask)
+    if len(idx) and idx[-1] - idx[0] + 1 == len(idx):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
 
 
 def _ray_pattern(spec) -> _Pattern:
@@ -108,13 +119,16 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
                 max_range: float) -> int:
     """How many rays (origins ``o``, unit directions ``d``, (N, 3); one frame) meet the oriented
     box at a distance in [0, max_range] (slab test)."""
-    half = np.asarray(size, float) / 2
     if len(o) == 0:
         return 0
-    ol = (o - center) @ R
-    dl = d @ R
+    dt = np.float32 if o.dtype == np.float32 else np.float64
+    half = (np.asarray(size, np.float64) / 2).astype(dt)
+    Rm = np.asarray(R, dt)
+    ol = (o - np.asarray(center, dt)) @ Rm
+    dl = d @ Rm
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = 1.0 / np.where(np.abs(dl) < 1e-12, 1e-12, dl)
+        dl[np.abs(dl) < 1e-12] = 1e-12
+        inv = 1.0 / dl
         t1 = (-half - ol) * inv
         t2 = (half - ol) * inv
     tmin = np.minimum(t1, t2).max(1)
@@ -122,17 +136,18 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
     return int(np.count_nonzero((tmax >= np.maximum(tmin, 0.0)) & (tmin <= max_range)))
 
 
-def _scan_box(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, center: np.ndarray, size: np.ndarray,
-              R: np.ndarray, max_range: float) -> tuple[int, int]:
+def _scan_box(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+              center: np.ndarray, size: np.ndarray, R: np.ndarray, max_range: float) -> tuple[int, int]:
     """(returns inside the box, rays meeting the box) of one scan: only the rays of the box's
-    window are looked at (a return inside the box lies on a ray that meets it)."""
-    rows, cols = pat.candidates(center, size, R)
-    if len(rows) == 0 or len(cols) == 0:
+    window (``rows``, ``cols`` masks) are looked at (a return inside the box lies on a ray that
+    meets it)."""
+    if not rows.any() or not cols.any():
         return 0, 0
-    ix = np.ix_(rows, cols)
-    h = hit[ix]
-    n_in = points_in_box(pts[ix][h].astype(np.float64), center, size, R)
-    return n_in, rays_on_box(pat.o[ix].reshape(-1, 3), pat.d[ix].reshape(-1, 3), center, size, R, max_range)
+    r, c = _index(rows), _index(cols)
+    h = hit[r][:, c]
+    n_in = points_in_box(pts[r][:, c][h].astype(np.float64), center, size, R)
+    return n_in, rays_on_box(pat.o32[r][:, c].reshape(-1, 3), pat.d32[r][:, c].reshape(-1, 3), center, size, R,
+                             max_range)
 
 
 def _in_frame(T_world_from_frame: np.ndarray, c: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,27 +181,34 @@ def boxes_3d(scene, frame) -> dict:
         scans.append((s, np.asarray(sb.points[0]), hit, counts, _ray_pattern(s.spec)))
     kit = kitti_camera(frame)
     world_from_cam0 = frame.world_from_rig @ kit[1] if kit is not None else None
+    C, S, Rw = g.center[ids], g.size[ids], g.rotation[ids]
+    frames = []  # per sensor: box centres (n, 3), rotations (n, 3, 3), yaws (n,) in its frame
+    for s in frame.cameras + [sc[0] for sc in scans]:
+        W = s.world_from_sensor
+        Rs = np.einsum("ji,njk->nik", W[:3, :3], Rw)
+        frames.append(((C - W[:3, 3]) @ W[:3, :3], Rs, np.arctan2(Rs[:, 1, 0], Rs[:, 0, 0])))
+    cam_frames, lid_frames = frames[:len(frame.cameras)], frames[len(frame.cameras):]
+    wins = [pat.windows(f[0], S, f[1]) for (_s, _p, _h, _c, pat), f in zip(scans, lid_frames)]
+    yaw_w = np.arctan2(Rw[:, 1, 0], Rw[:, 0, 0])
     recs = []
-    for iid in ids:
-        c, size, R = g.center[iid], g.size[iid], g.rotation[iid]
+    for k, iid in enumerate(ids):
+        c, size, R = C[k], S[k], Rw[k]
         lay = int(g.layer[iid])
         rec = {"instance": int(iid), "layer": lay,
-               "world": {"center": c, "size": size, "rotation": R, "yaw": yaw_of(R)}, "sensors": {}}
-        for s in frame.cameras:
-            cs, Rs = _in_frame(s.world_from_sensor, c, R)
-            rec["sensors"][s.name] = {"center": cs, "rotation": Rs, "yaw": yaw_of(Rs)}
-        for s, pts, hit, counts, pat in scans:
-            cs, Rs = _in_frame(s.world_from_sensor, c, R)
+               "world": {"center": c, "size": size, "rotation": R, "yaw": float(yaw_w[k])}, "sensors": {}}
+        for s, (cs, Rs, yw) in zip(frame.cameras, cam_frames):
+            rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k])}
+        for (s, pts, hit, counts, pat), (cs, Rs, yw), (rows, cols) in zip(scans, lid_frames, wins):
             n_inst = int(counts[iid]) if iid < len(counts) else 0
-            n_in, n_rays = _scan_box(pat, pts, hit, cs, size, Rs, float(s.spec.max_range))
-            rec["sensors"][s.name] = {"center": cs, "rotation": Rs, "yaw": yaw_of(Rs), "points_in_box": n_in,
+            n_in, n_rays = _scan_box(pat, pts, hit, rows[k], cols[k], cs[k], size, Rs[k], float(s.spec.max_range))
+            rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k]), "points_in_box": n_in,
                                       "instance_points": n_inst, "rays_on_box": n_rays,
                                       "visible_share": min(1.0, n_inst / n_rays) if n_rays else 0.0}
         if world_from_cam0 is not None:
-            k = kitti_box(world_from_cam0, c, size, R)
-            k["type"] = lt[lay].name if lay in lt else str(lay)
-            k["camera"] = kit[0]
-            rec["kitti"] = k
+            kb = kitti_box(world_from_cam0, c, size, R)
+            kb["type"] = lt[lay].name if lay in lt else str(lay)
+            kb["camera"] = kit[0]
+            rec["kitti"] = kb
         recs.append(rec)
     return {"boxes_3d": recs}
 

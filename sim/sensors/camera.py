@@ -140,9 +140,9 @@ class CameraSpec:
         have_fov = self.fovy_deg is not None
         have_f = self.fx is not None or self.fy is not None
         if have_fov and (have_f or self.cx is not None or self.cy is not None):
-            raise ConfigError(src, "fovy_deg", "give either fovy_deg or fx/fy/cx/cy, not both")
+            raise ConfigError(src, "fovy_deg", "expected either fovy_deg or fx/fy/cx/cy, got both")
         if not have_fov and not (self.fx is not None and self.fy is not None):
-            raise ConfigError(src, "fovy_deg", "missing: give fovy_deg (vertical degrees) or both fx and fy (pixels)")
+            raise ConfigError(src, "fovy_deg", "expected fovy_deg (vertical degrees) or both fx and fy (pixels), got neither")
         for name in ("fovy_deg", "fx", "fy", "cx", "cy", "near", "far"):
             v = getattr(self, name)
             if v is None:

@@ -171,17 +171,17 @@ class LidarSpec:
         if el.ndim != 1 or el.size == 0:
             raise ConfigError(source, "elevation_deg", "expected a non-empty list of beam elevations (degrees)")
         if not np.all(np.isfinite(el)):
-            raise ConfigError(source, "elevation_deg", "beam elevations contain NaN or infinity")
+            raise ConfigError(source, "elevation_deg", f"expected finite beam elevations, got {list(self.elevation_deg)[:6]}")
         if np.any(np.abs(el) > 90):
-            raise ConfigError(source, "elevation_deg", "beam elevations must lie in [-90, 90] degrees")
+            raise ConfigError(source, "elevation_deg", f"expected beam elevations in [-90, 90] degrees, got {float(el[np.argmax(np.abs(el))]):g}")
         if el.size > 1 and not np.all(np.diff(el) < 0):
-            raise ConfigError(source, "elevation_deg", "beam elevations must be strictly descending (row 0 = highest beam)")
+            raise ConfigError(source, "elevation_deg", "expected strictly descending beam elevations (row 0 = highest beam), got a repeated or rising one")
         if self.azimuth_offset_deg is not None:
             off = np.asarray(self.azimuth_offset_deg, float)
             if off.shape != el.shape:
                 raise ConfigError(source, "azimuth_offset_deg", f"expected {el.size} values (one per beam), got {off.size}")
             if not np.all(np.isfinite(off)):
-                raise ConfigError(source, "azimuth_offset_deg", "contains NaN or infinity")
+                raise ConfigError(source, "azimuth_offset_deg", "expected finite offsets, got NaN or infinity")
         if self.column_shift is not None:
             sh = np.asarray(self.column_shift)
             if sh.shape != el.shape or not np.issubdtype(sh.dtype, np.integer):
@@ -194,14 +194,15 @@ class LidarSpec:
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(source, name, f"expected a finite number, got {v!r}")
         if self.azimuth_step_deg == 0 and self.columns > 1:
-            raise ConfigError(source, "azimuth_step_deg", "must be non-zero")
+            raise ConfigError(source, "azimuth_step_deg", "expected a non-zero step, got 0")
         if abs(self.azimuth_step_deg) * (self.columns - 1) > 360 + 1e-6:
-            raise ConfigError(source, "columns", "columns x azimuth step spans more than 360 degrees")
+            raise ConfigError(source, "columns", f"expected columns x azimuth step within 360 degrees, got "
+                              f"{self.columns} x {abs(self.azimuth_step_deg):g} deg")
         if self.min_range < 0:
             raise ConfigError(source, "min_range", f"expected >= 0, got {self.min_range}")
         if self.min_range >= self.max_range:
             raise ConfigError(source, "max_range",
-                              f"min_range ({self.min_range}) must be smaller than max_range ({self.max_range})")
+                              f"expected a max_range larger than min_range ({self.min_range}), got {self.max_range}")
         if self.rate_hz <= 0:
             raise ConfigError(source, "rate_hz", f"expected > 0, got {self.rate_hz}")
         if self.attenuation_per_m < 0:
@@ -268,7 +269,7 @@ def _num_list(v, source, field) -> tuple[float, ...]:
 def _num(d: dict, key: str, source, default=None, prefix="") -> float:
     if key not in d:
         if default is None:
-            raise ConfigError(source, prefix + key, "missing (required)")
+            raise ConfigError(source, prefix + key, "expected a value (required), got none")
         return default
     try:
         v = float(d[key])
@@ -308,7 +309,7 @@ def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
         el = (float(hi),) if count == 1 else tuple(np.linspace(hi, lo, count).tolist())
         order = None
     else:
-        raise ConfigError(source, "elevation_deg", "missing: give elevation_deg (a list) or beams {min_deg, max_deg, count}")
+        raise ConfigError(source, "elevation_deg", "expected elevation_deg (a list) or beams {min_deg, max_deg, count}, got neither")
     off = None
     if d.get("azimuth_offset_deg") is not None:
         off = _num_list(d["azimuth_offset_deg"], source, "azimuth_offset_deg")
@@ -328,7 +329,7 @@ def spec_from_dict(d: dict, source: str | None = None) -> LidarSpec:
             raise ConfigError(source, "azimuth.resolution_deg", f"expected > 0, got {res}")
         columns = int(round(fov / res)) + (0 if fov >= 360 else 1)
     else:
-        raise ConfigError(source, "columns", "missing: give columns or azimuth.resolution_deg")
+        raise ConfigError(source, "columns", "expected columns or azimuth.resolution_deg, got neither")
     if fov >= 360:
         step = -360.0 / max(columns, 1)
         start = _num(az, "start_deg", source, 180.0, "azimuth.")

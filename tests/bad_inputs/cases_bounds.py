@@ -9,8 +9,8 @@ from bad_inputs.cases_config import BOX, TINY, files
 _LIDAR = "name: big\nbeams: {min_deg: -10, max_deg: 10, count: %d}\ncolumns: %d\nmin_range: 0.1\nmax_range: 50\n"
 
 
-def _scatter(count, box, spacing=0):
-    return BOX + f"scatter: [{{prefabs: a, count: {count}, region: {{box: {box}}}, min_spacing: {spacing}}}]\n"
+def _scatter(count, box, spacing=0, extra=""):
+    return BOX + f"scatter: [{{prefabs: a, count: {count}, region: {{box: {box}}}, min_spacing: {spacing}{extra}}}]\n"
 
 
 def _lidar_case(key, beams, columns, fragment, env=None):
@@ -26,8 +26,8 @@ CASES = [
             "scatter[0].count: expected at most 11748 instances (the most that fit 1e+04 m^2 at min_spacing 1 m), "
             "got 1000000", files(s_yaml=_scatter(1_000_000, "[0, 0, 100, 100]", 1))),
     BadCase("bounds-scatter-attempts", "bounds", ("scene", "show", "{tmp}/s.yaml"),
-            "scatter[0].count: expected a count that fits the region at min_spacing 1 m, got 500: only",
-            files(s_yaml=_scatter(500, "[0, 0, 20, 20]", 1))),
+            "scatter[0].count: expected a count that fits the region at min_spacing 1 m, got 500: only 2",
+            files(s_yaml=_scatter(500, "[0, 0, 20, 20]", 1, ", max_attempts: 2000"))),
     _lidar_case("lidar-1e7-columns", 64, 10_000_000, "l.yaml: columns: expected beams x columns whose one-frame cast fits"),
     _lidar_case("lidar-1e6-beams", 1_000_000, 1024, "l.yaml: beams.count: expected beams x columns whose one-frame cast "
                 "fits within the memory limit"),

@@ -81,8 +81,11 @@ def base_cfg(args, sim: str | None, steps: int, eval_test: bool):
 
 def run_cells(args, folder: str, sim: str | None, cells, steps: int, eval_test: bool, seeds) -> list[dict]:
     """Train (or skip) every (real, sim, seed) cell in ``OUT/folder``; the sweep machinery's rows."""
-    from segmentation.sweep import run_sweep
+    from segmentation.sweep import collect_results, run_sweep
 
+    if args.phase == "plot":  # finished runs only, nothing trained
+        return [x for x in collect_results(args.out / folder) if (x["real"], x["sim"]) in set(cells)
+                and x["seed"] in seeds and x["steps"] == steps]
     cfg = base_cfg(args, sim, steps, eval_test)
     rows = []
     for r, s in cells:
@@ -122,15 +125,19 @@ def sweep_plan(args):
     return plan
 
 
-def sweep(args) -> list[dict]:
+def sweep(args, on_seed=None) -> list[dict]:
+    """Every cell of :func:`sweep_plan` for seed 0, then seed 1, ... (``on_seed(rows)`` after each)."""
     rows = []
-    for kind, folder, ds, cells in sweep_plan(args):
-        if ds and not (args.out / "data" / ds / "dataset.json").is_file():
-            print(f"skipping {kind}: no dataset {ds} yet", flush=True)
-            continue
-        for row in run_cells(args, folder, ds, cells, args.steps, True, range(args.seeds)):
-            rows.append({"sim_kind": kind if row["sim"] else "real-only", **row})
-        print(f"{kind}: done", flush=True)
+    for seed in range(args.seeds):
+        for kind, folder, ds, cells in sweep_plan(args):
+            if ds and not (args.out / "data" / ds / "dataset.json").is_file():
+                print(f"skipping {kind}: no dataset {ds} yet", flush=True)
+                continue
+            for row in run_cells(args, folder, ds, cells, args.steps, True, [seed]):
+                rows.append({"sim_kind": kind if row["sim"] else "real-only", **row})
+        print(f"seed {seed}: done", flush=True)
+        if on_seed:
+            on_seed(rows)
     return rows
 
 
@@ -222,9 +229,9 @@ def main(argv=None) -> int:
     p.add_argument("--test", type=int, default=40, help="real test images (fixed hold-out)")
     p.add_argument("--val", type=int, default=24, help="real validation images (fixed hold-out)")
     p.add_argument("--real", type=int, default=20, help="real training images")
-    p.add_argument("--sim-counts", type=lambda t: [int(x) for x in t.split(",")], default=[20, 60])
+    p.add_argument("--sim-counts", type=lambda t: [int(x) for x in t.split(",")], default=[20])
     p.add_argument("--sim-only", type=int, default=60, help="sim images of the sim-only runs")
-    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--steps", type=int, default=150)
     p.add_argument("--lr", type=float, default=0.002)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--scenario", default="dr-town", help="the randomized sim's scenario (file or built-in name)")
@@ -249,7 +256,7 @@ def main(argv=None) -> int:
     if args.phase == "ablate":
         ablate(args)
     if args.phase in ("sweep", "plot", "all"):
-        rows = sweep(args)
+        rows = sweep(args, on_seed=lambda rows: plot(args, rows) if args.phase != "plot" else None)
         plot(args, rows)
     return 0
 

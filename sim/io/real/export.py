@@ -59,7 +59,7 @@ def import_real(seq: RealSequence, out: str | os.PathLike, *, sensor: str = "lid
     sequence name -> frame indices of ``seq`` (disjoint) writes those sequences, in that order,
     each frame recording its ``source_index``; default: all frames as one sequence ``seq.name``.
     """
-    from ...capture.rig import Rig, RigSensor
+    from ...rigtypes import Rig, RigSensor
     from ...layers import LayerTable
     from ..dataset import DatasetWriter
     from ..lidar_export import scan_files
@@ -90,7 +90,18 @@ def import_real(seq: RealSequence, out: str | os.PathLike, *, sensor: str = "lid
               "rig": rig.to_json(), "layers": LayerTable.builtin().to_json()}
     cfg = dict(header["config"])
     cfg.pop("frames")
-    w = DatasetWriter(out, header, fingerprint_of={**header, "config": cfg}, overwrite=overwrite)
+    w = DatasetWriter(out, header, fingerprint_of={**header, "config": cfg}, overwrite=overwrite,
+                      command="dataset import-real", frames=len(plan))  # the writer lock (sim.io.outdir)
+    try:
+        _import_frames(w, seq, spec, plan, split, sensor, progress)
+    finally:
+        w.close()
+    return Path(out)
+
+
+def _import_frames(w, seq, spec, plan, split, sensor: str, progress: bool) -> None:
+    from ..lidar_export import scan_files
+
     it = range(len(plan))
     if progress:
         from tqdm import tqdm
@@ -117,4 +128,3 @@ def import_real(seq: RealSequence, out: str | os.PathLike, *, sensor: str = "lid
         names = [q[0] for q in plan]
         stats["sequences"] = {sname: names.count(sname) for sname in dict.fromkeys(names)}
     w.finish(len(plan), stats=stats)
-    return Path(out)
