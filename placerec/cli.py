@@ -153,8 +153,9 @@ def cmd_sweep_mix(a):
     sims = [s.strip() for s in a.sim_sequences.split(",") if s.strip()] if a.sim_sequences else None
     from sim.io.outdir import run_folder
 
+    shares = parse_shares(a.sim_share)
     with run_folder(a.out, "placerec sweep-mix", own=_own_sweep, overwrite=a.overwrite) as where:
-        rows = run_sweep(a.real, a.sim, cfg, where, parse_shares(a.sim_share), a.seeds, real=a.real_count,
+        rows = run_sweep(a.real, a.sim, cfg, where, shares, a.seeds, real=a.real_count,
                          total=a.total, sim_sequences=sims, eval_dir=a.real_eval, device=a.device,
                          workers=a.workers, progress=not a.quiet)
     print(summary_table(rows, cfg.test_thresholds()))

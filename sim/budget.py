@@ -65,3 +65,30 @@ def check_memory(estimate: float, source: str | None, field: str | None, expecte
         how = f"{ENV}={os.environ[ENV]}" if os.environ.get(ENV) else f"half of this machine's memory; set {ENV} to change"
         raise ConfigError(source, field, f"expected {expected} within the memory limit of {fmt_bytes(limit)} ({how}), "
                           f"got {got}: about {fmt_bytes(estimate)}")
+
+
+def frame_bytes(rig) -> int:
+    """Estimated bytes of one frame of every sensor of a :class:`~sim.capture.rig.Rig`."""
+    n = 0
+    for s in rig.sensors:
+        if s.kind == "lidar":
+            n += s.spec.n_rays * BYTES_PER_RAY
+        else:
+            n += s.spec.width * s.spec.height * BYTES_PER_PIXEL
+    return n
+
+
+def check_batch(batch, rig=None) -> None:
+    """``--batch``: a positive integer whose frames (cast and rendered together) fit the limit."""
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ConfigError(None, "--batch", f"expected an integer >= 1, got {batch!r}")
+    if rig is not None:
+        per = frame_bytes(rig)
+        check_memory(float(batch) * per, None, "--batch", "frames per batch whose casts and renders fit",
+                     f"{batch} frames of {fmt_bytes(per)} each")
+
+
+def check_scene_faces(faces: int, source: str | None) -> None:
+    """Refuse to flatten a scene whose world mesh (``faces`` triangles) would not fit the limit."""
+    check_memory(float(faces) * BYTES_PER_FACE, source, "instances", "a scene whose triangles fit",
+                 f"{faces:,} triangles")

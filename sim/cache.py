@@ -9,17 +9,17 @@ the rest), a manifest (the sha256 of every source file the entry was computed fr
 that built it, the scene files and assets) and the payload (a pickle). The key digest covers a
 dict (what the entry depends on: scene name, seed, ...), simgen's, Python's and numpy's versions;
 other libraries enter through their installed ``METADATA`` files in the manifest
-(:func:`dist_files`). A lookup checks the digest, then re-hashes the
-manifest's files, before unpickling: an entry that is truncated, damaged, or stale (made by other
-code) reads as a miss, and the caller rebuilds it and overwrites it in place. Writes are temp file + rename (:func:`sim.io.atomic.atomic_write_bytes`), so a reader
-never sees half an entry and two processes making the same entry are harmless.
+(:func:`dist_files`). A lookup checks the digest, then re-hashes the manifest's files, before
+unpickling: an entry that is truncated, damaged, or stale (made by other code) reads as a miss,
+and the caller rebuilds it and overwrites it in place. Writes are temp file + rename
+(:func:`sim.io.atomic.atomic_write_bytes`), so a reader never sees half an entry and two
+processes making the same entry are harmless.
 
 The cache holds only what simgen computed from its own code and the key; nothing a user wrote.
 Pickles are loaded only from this folder (the user's own cache) and only after the hash check.
 """
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import pickle

@@ -198,6 +198,11 @@ class Plan:
     finish: Callable[[list], dict]
     recipe: tuple[str, dict] | None = None
 
+    def __post_init__(self) -> None:
+        from .budget import check_batch  # --batch fits in memory (issue 14), before anything is written
+
+        check_batch(self.batch, self.jobs[0].ctx.rig if self.jobs else None)
+
     def fingerprint(self) -> str:
         """sha256 of the header and of every job (frame, sequence, time, poses, state, seeds):
         two plans with the same fingerprint make the same frames."""
@@ -734,7 +739,8 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
                       pose_error=None, motion_distortion: bool = False, distortion_groups: int = 64,
                       backend: str = "auto", overwrite: bool = False, progress: bool = True,
                       kitti: bool = False, batch: int = 8, workers: int = 1, ray_address: str | None = None,
-                      gpus_per_worker: float = 0.0, scenario=None, disable=None) -> Path:
+                      gpus_per_worker: float = 0.0, scenario=None, disable=None, frame_format: str = "v1",
+                      outputs=()) -> Path:
     """A place-recognition dataset: one sequence per traversal of the same route.
 
     traversals: names (conditions from :func:`~sim.capture.traversals.default_traversals`), a list
@@ -745,12 +751,16 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
     ``workers``, ``ray_address``, ``gpus_per_worker``: distributed generation). ``scenario`` /
     ``disable``: domain randomization as in :func:`generate`; scope ``traversal`` draws once per
     traversal (on top of its own conditions), ``iteration``/``dataset`` once for all traversals.
+    ``frame_format`` / ``outputs``: as :func:`generate`.
     """
     _check_workers(workers, ray_address, gpus_per_worker)
+    fmt = _frame_format(frame_format, outputs, workers > 1 or ray_address is not None or gpus_per_worker > 0)
     plan = _plan_placerec(scene, traversals, rig=rig, route=route, vehicle=vehicle, capture=capture, frames=frames,
                           seed=seed, scene_seed=scene_seed, laps=laps, pose_error=pose_error,
                           motion_distortion=motion_distortion, distortion_groups=distortion_groups, backend=backend,
                           batch=batch, scenario=scenario, disable=disable)
+    if fmt is not None:
+        plan.header["frame_format"] = fmt
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
     _write_scenario(plan, out)

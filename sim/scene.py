@@ -269,6 +269,9 @@ class Scene:
         """The world-frame triangle mesh with per-face layer, instance and material (cached)."""
         if self._world is not None:
             return self._world
+        from .budget import check_scene_faces
+
+        check_scene_faces(sum(self.prefabs[i.prefab].n_faces for i in self.instances), self.source or None)
         mat_names = sorted(self.materials)
         mat_index = {n: k for k, n in enumerate(mat_names)}
         verts, faces, f_layer, f_inst, f_mat = [], [], [], [], []

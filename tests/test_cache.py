@@ -7,7 +7,7 @@ import pytest
 
 import sim
 from sim import cache
-from sim.registry import register_scene
+from sim.registry import _SCENES, register_scene
 from sim.scene import Instance, MeshData, Part, Prefab, Scene
 
 SCENE = "yard"  # the smallest built-in scene (a scene file); the code path is the one of every factory
@@ -101,8 +101,11 @@ def test_user_registered_scene_is_not_cached(cache_dir):
         s.add_instance(Instance("tri"))
         return s
 
-    sim.load_scene("test_cache_user_scene", 0)
-    sim.load_scene("test_cache_user_scene", 0)
+    try:
+        sim.load_scene("test_cache_user_scene", 0)
+        sim.load_scene("test_cache_user_scene", 0)
+    finally:
+        _SCENES.pop("test_cache_user_scene", None)
     assert calls == [0, 0]
     assert not (cache_dir / "scene").exists()
 

@@ -1,8 +1,8 @@
 """Size limits and the validation layer's finer points (issue 14).
 
 - Refusals of too-large inputs (scatter of 1e8, 1e6 that cannot fit, 1e7 columns, 1e6 beams)
-  come within 2 s and under 500 MB: each runs ``simgen`` in a child process whose own peak RSS is
-  read with ``os.wait4`` (``ru_maxrss``, KiB on Linux).
+  come within 2 s and under 500 MB: they run in a child process that reports its own peak RSS
+  (``VmHWM``).
 - Scatter placement with the spacing grid equals a brute-force check against every point.
 - Oler's bound is an upper bound that a hexagonal packing nearly reaches.
 - Mesh files: NaN vertices refused, zero-area triangles dropped with one warning line.
@@ -36,6 +36,8 @@ for argv in json.loads(sys.argv[1]):
     t = time.perf_counter()
     code = main(argv)
     sys.stderr.write("@@" + json.dumps([code, time.perf_counter() - t]) + "\\n")
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0].split()[1]
+sys.stderr.write("##" + hwm + "\\n")
 """
 
 SIZE_CASES = [
@@ -62,10 +64,13 @@ def test_size_limits_refuse_fast_and_small(tmp_path):
     p = subprocess.Popen([sys.executable, "-c", _CHILD, json.dumps(argvs)], cwd=REPO, stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE)
     err = p.stderr.read().decode()
-    _, status, ru = os.wait4(p.pid, 0)
+    _, status, _ = os.wait4(p.pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0, err
-    rss_mb = ru.ru_maxrss / 1024.0  # KiB on Linux: the child's own peak, not the test runner's
     lines = [l for l in err.splitlines() if l.strip()]
+    # the child's own peak RSS (KiB): /proc VmHWM, which exec resets. (ru_maxrss from wait4 or
+    # RUSAGE_CHILDREN is not usable here: Linux carries it over exec, so it reports the forked
+    # copy of this pytest process, hundreds of MB once torch is imported.)
+    rss_mb = int(lines.pop()[2:]) / 1024.0
     assert len(lines) == 2 * len(SIZE_CASES), lines
     for k, (key, _, fragment) in enumerate(SIZE_CASES):
         msg, (code, dt) = lines[2 * k], json.loads(lines[2 * k + 1][2:])

@@ -500,6 +500,8 @@ def test_gl_backend_choice(monkeypatch):
     """A user's MUJOCO_GL wins without probing; with nothing working, one line names the packages."""
     from sim.backends import gl
 
+    monkeypatch.setenv("SIMGEN_NO_CACHE", "1")  # the probe itself, not its cached answer (sim.cache)
+    monkeypatch.setattr(gl, "_renderer", None)
     monkeypatch.setattr(gl, "_chosen", None)
     monkeypatch.setattr(gl, "probe", lambda b, timeout=60.0: (_ for _ in ()).throw(AssertionError("probed")))
     monkeypatch.setenv("MUJOCO_GL", "osmesa")

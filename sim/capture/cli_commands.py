@@ -60,9 +60,14 @@ def cmd_generate(args) -> int:
                    progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args),
                    workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
                    scenario=args.scenario, disable=_disable(args), poses=_poses(args),
-                   frame_format=args.format, outputs=[o for o in (args.outputs or "").split(",") if o.strip()])
+                   frame_format=args.format, outputs=_outputs(args))
     _print_done(out)
     return 0
+
+
+def _outputs(args) -> list[str]:
+    """--outputs LIST as names (checked by generate)."""
+    return [o.strip() for o in (getattr(args, "outputs", None) or "").split(",") if o.strip()]
 
 
 def _poses(args):
@@ -102,7 +107,8 @@ def cmd_generate_placerec(args) -> int:
                             motion_distortion=args.motion_distortion, distortion_groups=args.distortion_groups,
                             backend=args.backend, overwrite=args.overwrite, progress=not args.quiet,
                             kitti=args.kitti, batch=args.batch, workers=args.workers, ray_address=args.ray_address,
-                            gpus_per_worker=args.gpus_per_worker, scenario=args.scenario, disable=_disable(args))
+                            gpus_per_worker=args.gpus_per_worker, scenario=args.scenario, disable=_disable(args),
+                            frame_format=args.format, outputs=_outputs(args))
     _print_done(out)
     return 0
 
@@ -250,7 +256,9 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
             if c == 0:
                 ax.set_ylabel(f"{f.id}\n{f.sequence}\nt={f.timestamp:.1f}s", fontsize=8)
     fig.suptitle(f"{ds.root.name}: scene {ds.scene}, {n} frames ({len(pick)} shown)", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
+    from ..io.preview_labels import layer_legend, layers_in_view
+    layer_legend(fig, ds.layers, layers_in_view(ds, pick))  # names and colours of the layer images
+    fig.tight_layout(rect=(0, 0.7 / fig.get_figheight(), 1, 1 - 0.35 / fig.get_figheight()))
     sheet = out / "contact_sheet.png"
     atomic_save_figure(sheet, fig)
     plt.close(fig)
@@ -321,6 +329,11 @@ def _common(p, mode_default: str | None) -> None:
     p.add_argument("--motion-distortion", action="store_true", help="cast each LiDAR column from its own timestamp")
     p.add_argument("--distortion-groups", type=int, default=64, help="column groups per sweep for motion distortion")
     p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
+    p.add_argument("--format", choices=["v1", "compact"], default="v1",
+                   help="frame files: v1 (float .npy panoramas, points.bin, previews; default) or compact "
+                        "(quantised zstd containers, 1 mm range, points derived on read)")
+    p.add_argument("--outputs", default=None, metavar="LIST",
+                   help="compact format: extra products, comma-separated: points, float, images, vis, float-depth")
     p.add_argument("--batch", type=int, default=8, help="frames cast/rendered together")
     p.add_argument("--workers", type=int, default=1,
                    help="Ray worker processes (more than 1: distributed generation; the 'distributed' extra)")
@@ -348,11 +361,6 @@ def register(sub) -> None:
     p.add_argument("--appearance-seed", type=int, default=None, help="camera lighting/colour variation seed")
     p.add_argument("--time-of-day", choices=["dawn", "noon", "dusk", "night"], default=None)
     p.add_argument("--vary-appearance", action="store_true", help="a new seeded camera look every frame")
-    p.add_argument("--format", choices=["v1", "compact"], default="v1",
-                   help="frame files: v1 (float .npy panoramas, points.bin, previews; default) or compact "
-                        "(quantised zstd containers, 1 mm range, points derived on read)")
-    p.add_argument("--outputs", default=None, metavar="LIST",
-                   help="compact format: extra products, comma-separated: points, float, images, vis, float-depth")
     _common(p, "random")
     p.set_defaults(fn=cmd_generate)
 

@@ -26,6 +26,21 @@ def layer_legend(fig, layers, ids, *, loc: str = "lower center", ncol: int = 8) 
                title="layers", title_fontsize=8, frameon=False)
 
 
+def layers_in_view(ds, picks) -> set[int]:
+    """Layer ids seen in the frames ``picks`` (from their labels' counts; without labels every
+    layer of the table)."""
+    from ..labelers import read_labels
+
+    ids: set[int] = set()
+    for k in picks:
+        lab = read_labels(ds[int(k)])
+        if lab is None:
+            return {l.id for l in ds.layers}
+        for c in (lab.get("counts") or {}).values():
+            ids |= {int(i) for i in (c.get("layers") or {})}
+    return ids
+
+
 def _color(layers, lid: int):
     return np.asarray(layers[lid].color if lid in layers else (255, 255, 255)) / 255
 

@@ -112,14 +112,19 @@ def rounded(obj: Any, nd: int = 6) -> Any:
 
 
 def instances_in_view(frame: FrameCapture) -> np.ndarray:
-    """Sorted ids of the instances with at least one pixel or LiDAR return in the frame."""
+    """Sorted ids of the instances with at least one pixel or LiDAR return in the frame (cached
+    on ``frame``)."""
+    got = getattr(frame, "_in_view", None)
+    if got is not None:
+        return got
     ids = [np.zeros(0, np.int64)]
     for s in frame.sensors:
         a = s.data.instance
         if a is not None:
             ids.append(np.flatnonzero(np.bincount(np.asarray(a[0]).ravel())))
     u = np.unique(np.concatenate(ids))
-    return u[u > 0]
+    frame._in_view = u[u > 0]
+    return frame._in_view
 
 
 def label_frame(scene, frame: FrameCapture) -> dict:

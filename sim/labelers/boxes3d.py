@@ -136,18 +136,27 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
     return int(np.count_nonzero((tmax >= np.maximum(tmin, 0.0)) & (tmin <= max_range)))
 
 
-def _scan_box(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, rows: np.ndarray, cols: np.ndarray,
-              center: np.ndarray, size: np.ndarray, R: np.ndarray, max_range: float) -> tuple[int, int]:
-    """(returns inside the box, rays meeting the box) of one scan: only the rays of the box's
-    window (``rows``, ``cols`` masks) are looked at (a return inside the box lies on a ray that
-    meets it)."""
-    if not rows.any() or not cols.any():
-        return 0, 0
-    r, c = _index(rows), _index(cols)
-    h = hit[r][:, c]
-    n_in = points_in_box(pts[r][:, c][h].astype(np.float64), center, size, R)
-    return n_in, rays_on_box(pat.o32[r][:, c].reshape(-1, 3), pat.d32[r][:, c].reshape(-1, 3), center, size, R,
-                             max_range)
+def _scan_boxes(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, centers: np.ndarray, sizes: np.ndarray,
+                     Rs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per box (sensor frame): (returns inside it, rays meeting it) of one scan. Only the rays
+    of each box's window (:meth:`_Pattern.windows`, a rectangle of the panorama) are tested: a
+    return inside a box lies on a ray that meets it. (Gathering the small windows of all boxes
+    into one array and testing them together measured slower than this loop.)"""
+    n = len(centers)
+    n_in = np.zeros(n, np.int64)
+    n_rays = np.zeros(n, np.int64)
+    if n == 0:
+        return n_in, n_rays
+    rows, cols = pat.windows(centers, sizes, Rs)
+    for k in range(n):
+        if not rows[k].any() or not cols[k].any():
+            continue
+        r, c = _index(rows[k]), _index(cols[k])
+        h = hit[r][:, c]
+        n_in[k] = points_in_box(pts[r][:, c][h].astype(np.float64), centers[k], sizes[k], Rs[k])
+        n_rays[k] = rays_on_box(pat.o32[r][:, c].reshape(-1, 3), pat.d32[r][:, c].reshape(-1, 3), centers[k],
+                                sizes[k], Rs[k], max_range)
+    return n_in, n_rays
 
 
 def _in_frame(T_world_from_frame: np.ndarray, c: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +197,8 @@ def boxes_3d(scene, frame) -> dict:
         Rs = np.einsum("ji,njk->nik", W[:3, :3], Rw)
         frames.append(((C - W[:3, 3]) @ W[:3, :3], Rs, np.arctan2(Rs[:, 1, 0], Rs[:, 0, 0])))
     cam_frames, lid_frames = frames[:len(frame.cameras)], frames[len(frame.cameras):]
-    wins = [pat.windows(f[0], S, f[1]) for (_s, _p, _h, _c, pat), f in zip(scans, lid_frames)]
+    scan_counts = [_scan_boxes(pat, pts, hit, f[0], S, f[1], float(s.spec.max_range))
+                   for (s, pts, hit, _c, pat), f in zip(scans, lid_frames)]
     yaw_w = np.arctan2(Rw[:, 1, 0], Rw[:, 0, 0])
     recs = []
     for k, iid in enumerate(ids):
@@ -198,9 +208,9 @@ def boxes_3d(scene, frame) -> dict:
                "world": {"center": c, "size": size, "rotation": R, "yaw": float(yaw_w[k])}, "sensors": {}}
         for s, (cs, Rs, yw) in zip(frame.cameras, cam_frames):
             rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k])}
-        for (s, pts, hit, counts, pat), (cs, Rs, yw), (rows, cols) in zip(scans, lid_frames, wins):
+        for (s, pts, hit, counts, pat), (cs, Rs, yw), (ins, rays) in zip(scans, lid_frames, scan_counts):
             n_inst = int(counts[iid]) if iid < len(counts) else 0
-            n_in, n_rays = _scan_box(pat, pts, hit, rows[k], cols[k], cs[k], size, Rs[k], float(s.spec.max_range))
+            n_in, n_rays = int(ins[k]), int(rays[k])
             rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k]), "points_in_box": n_in,
                                       "instance_points": n_inst, "rays_on_box": n_rays,
                                       "visible_share": min(1.0, n_inst / n_rays) if n_rays else 0.0}

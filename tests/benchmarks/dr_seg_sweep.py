@@ -10,7 +10,8 @@ Phases (``all`` = data, sweep, plot; ``converge``, ``tune`` and ``ablate`` are r
 - ``data``: the stand-in real domain exactly as :func:`segmentation.demo.make_domains` makes it
   (park scene, random appearance, seed 0) with a larger pool, the neutral town sim domain and the
   randomized one (:func:`segmentation.demo.make_sim_domain` with ``--scenario``), all at
-  ``--render-size`` px (the demo's 96; the loader resizes to ``--size``), rendered in a spawned child process (MuJoCo and torch never share one).
+  ``--render-size`` px (the demo's 96; the loader resizes to ``--size``), rendered in a spawned
+  child process (MuJoCo and torch never share one).
 - real splits: ``--test`` real images held out (fixed seed), then ``--val`` (fixed seed,
   ``data.val_count``), training draws the rest; all three disjoint, the same for every run.
 - ``converge``: real-only for increasing steps, validation only (``train.eval_test: false``).
@@ -24,9 +25,7 @@ Phases (``all`` = data, sweep, plot; ``converge``, ``tune`` and ``ablate`` are r
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -121,7 +120,8 @@ def sweep_plan(args):
     mix = [(args.real, s) for s in args.sim_counts]
     plan = [("real-only", "sweep/real", None, [(args.real, 0)])]
     for kind, ds in (("neutral", "sim_town"), ("randomized", dr)):
-        plan.append((kind, f"sweep/{kind}", ds, mix + [(0, args.sim_only)]))
+        folder = f"sweep/{kind}" if ds in ("sim_town", "sim_dr-town") else f"sweep/{kind}-{ds[4:]}"
+        plan.append((kind, folder, ds, mix + [(0, args.sim_only)]))
     return plan
 
 
@@ -231,7 +231,7 @@ def main(argv=None) -> int:
     p.add_argument("--real", type=int, default=20, help="real training images")
     p.add_argument("--sim-counts", type=lambda t: [int(x) for x in t.split(",")], default=[20])
     p.add_argument("--sim-only", type=int, default=60, help="sim images of the sim-only runs")
-    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--steps", type=int, default=100)
     p.add_argument("--lr", type=float, default=0.002)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--scenario", default="dr-town", help="the randomized sim's scenario (file or built-in name)")

@@ -112,6 +112,8 @@ def _cached_compile(scene: Scene, fingerprint: str, texture_size: int) -> Compil
     file changes."""
     from ... import cache
 
+    if scene.meta.get("one_off"):  # a randomized scene (sim.randomize): never seen again, not worth disk
+        return _compile(scene, fingerprint, texture_size)
     key = {"fingerprint": fingerprint, "texture_size": int(texture_size)}
     hit = cache.load("mjmodel", scene.name, key)
     if isinstance(hit, CompiledScene) and hit.fingerprint == fingerprint:

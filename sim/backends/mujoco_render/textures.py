@@ -43,7 +43,7 @@ def _fbm(rng: np.random.Generator, size: int, base: int, octaves: int = 4) -> np
     return out / tot
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)  # town alone uses ~90 (texture, variant) pairs; 196 KB each at 256 px
 def procedural_texture(name: str, variant: int = 0, size: int = 256) -> np.ndarray:
     """(size, size, 3) uint8 tileable texture (near white; multiplied by the material colour)."""
     key = name if name in TEXTURE_NAMES else "noise"

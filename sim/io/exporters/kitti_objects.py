@@ -90,7 +90,11 @@ def write(ds, tmp: Path, classes=None, **_opts) -> str:
         n_obj += len(lines)
         (root / "label_2" / f"{name}.txt").write_text("".join(l + "\n" for l in lines))
         shutil.copyfile(ds.root / "frames" / f.id / "calib.txt", root / "calib" / f"{name}.txt")
-        shutil.copyfile(f[lid].path("points.bin"), root / "velodyne" / f"{name}.bin")
+        if "points.bin" in f[lid]:
+            shutil.copyfile(f[lid].path("points.bin"), root / "velodyne" / f"{name}.bin")
+        else:  # a compact frame: the points derived from its range image (sim.io.compact)
+            import numpy as np
+            (root / "velodyne" / f"{name}.bin").write_bytes(np.asarray(f[lid].points, "<f4").tobytes())
         if "rgb.png" in f[cam]:
             shutil.copyfile(f[cam].path("rgb.png"), root / "image_2" / f"{name}.png")
         index[name] = {"frame": f.id, "sequence": f.sequence, "timestamp_s": f.timestamp}

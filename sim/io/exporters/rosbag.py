@@ -149,7 +149,7 @@ def write(ds, tmp: Path, **_opts) -> str:
                     put(f"/{c}/camera_info", "sensor_msgs/msg/CameraInfo", t, M.camera_info(t, opt, ds.spec(c)))
                     if "rgb.png" in sd:
                         put(f"/{c}/image_raw", "sensor_msgs/msg/Image", t, M.image(t, opt, read_png(sd.path("rgb.png")), "rgb8"))
-                    if "depth.npy" in sd:
+                    if "depth" in sd:  # depth.npy, or a compact frame's depth.zst
                         mm = np.clip(np.round(sd.load("depth").astype(np.float64) * 1000), 0, 65535).astype(np.uint16)
                         put(f"/{c}/depth", "sensor_msgs/msg/Image", t, M.image(t, opt, mm, "mono16"))
                     if "semantic.png" in sd:

@@ -22,6 +22,7 @@ def copy_scene(scene: Scene, *, layers: bool = False) -> Scene:
     new.ground_layers = list(scene.ground_layers)
     new.source = scene.source
     new.meta = copy.deepcopy(scene.meta)
+    new.meta["one_off"] = True  # a derived scene: set-up work (MuJoCo model) is not cached on disk
     new.instances = [replace(i, pose=i.pose.copy(), scale=i.scale.copy(), part_layers=dict(i.part_layers),
                              part_materials=dict(i.part_materials)) for i in scene.instances]
     return new
