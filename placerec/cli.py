@@ -4,7 +4,7 @@
     simgen placerec eval --checkpoint OUT/model.pt --gallery DIR --query DIR [--query DIR2 ...]
     simgen placerec embed --checkpoint OUT/model.pt --data DIR --out emb.npy [--sequence NAME]
     simgen placerec sweep-mix --real DIR --sim DIR --sim-share 0,0.25,0.5,0.75 --seeds 3 [--config cfg.yaml]
-    simgen placerec demo-mix [--scenario dr-town] [--split val]   # the sweep on a stand-in real domain, CPU
+    simgen placerec demo [--scenario dr-town] [--split val]   # the sweep on a stand-in real domain, CPU
 
 ``--gallery`` / ``--query`` take a dataset folder, optionally ``DIR:SEQUENCE`` to pick one
 traversal of it (e.g. ``out/town:gallery``). Errors are :class:`sim.errors.ConfigError` lines.
@@ -251,7 +251,8 @@ def _demo_parser(q, fn) -> None:
     q.add_argument("--out", default="out/demo-placerec-mix", help="output folder (results.csv, results.png, runs)")
     q.add_argument("--sim-share", default="0,0.25,0.5,0.75", help="comma-separated sim shares in [0, 1] (1 = sim only)")
     q.add_argument("--split", default="test", choices=["test", "val"],
-                   help="score on the test query q1 (once, at the end) or the validation queries v1, v2 (every epoch)")
+                   help="test: evaluate once at the end on the test query q1 (and v1, v2, for choosing on them); "
+                   "val: only the validation queries v1, v2, every epoch (log.csv)")
     q.add_argument("--scenario", default=None, help="randomize the sim traversals with this scenario "
                    "(a file or a built-in name such as dr-town); default: neutral sim")
     q.add_argument("--disable", default=None, help="with --scenario: comma-separated randomizer groups or names "

@@ -155,7 +155,7 @@ def cmd_sweep(args) -> int:
         raise ConfigError(None, "--seeds", f"expected a positive integer, got {args.seeds}")
     from sim.io.outdir import run_folder
 
-    with run_folder(Path(args.out or "out/sweep-mix"), "sweep-mix", own=_own_sweep, overwrite=args.overwrite) as where:
+    with run_folder(Path(args.out or "out/sweep-mix"), "seg sweep-mix", own=_own_sweep, overwrite=args.overwrite) as where:
         run_sweep(cfg, where, real, sim, args.seeds, workers=args.workers)
     return 0
 

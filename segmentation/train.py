@@ -54,6 +54,7 @@ from typing import Any, Callable
 import numpy as np
 
 from sim.errors import ConfigError
+from sim.schema import Int, OneOf, Seq, Str, check, from_dataclass
 from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
 from sim.io.mixing import REAL, SIM, Item, MixSpec, Selection, holdout_test, mixed_batches, select
 
@@ -178,6 +179,11 @@ class TrainConfig:
         return self
 
 
+# declared-schema fields that accept more than their dataclass type says (sim.schema)
+_SCHEMA_OVERRIDES = {"data": {"target": OneOf((Str(), Seq(Str())), what="a class name or a list of class names"),
+                              "size": OneOf((Int(), Seq(Int())), what="a size in pixels or [height, width]")}}
+
+
 @dataclass
 class RunConfig:
     data: DataConfig
@@ -198,6 +204,7 @@ class RunConfig:
             if not isinstance(v, dict):
                 raise ConfigError(source, name, f"expected a mapping, got {type(v).__name__}")
             _check_keys(v, sub, source, name + ".")
+            check(v, from_dataclass(sub, _SCHEMA_OVERRIDES.get(name)), source, name)  # types, finiteness
             parts[name] = sub(**v).validate(source)
         mix = d.get("mix")
         if mix is None:

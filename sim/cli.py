@@ -319,6 +319,8 @@ def _as_flag(e: SimgenError, args) -> str:
         head = str(e.field).split(".")[0].split("[")[0]
         if head and head != "fn" and getattr(args, head, None) is not None:
             return f"--{str(e.field).replace('_', '-')}: {e.problem}"
+        if head == "scene" and getattr(args, "name", None) is not None:  # scene show|export NAME
+            return f"NAME: {e.problem}"
     return str(e)
 
 

@@ -45,71 +45,56 @@ def own_demo(path: Path) -> bool:
 
 def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, camera: str = "rgb-640x480",
              lidar: str = "os1-128", columns: int = 1024, lidar_height: float = 1.9,
-             camera_height: float = 1.6, overwrite: bool = False) -> Path:
+             camera_height: float = 1.6, overwrite: bool = False, progress: bool = True) -> Path:
     """Drive ``frames`` stops along the town's road loop (every ``spacing`` m, right lane), cast
-    the LiDAR and render the camera at each, and write ``out/frames/NNNNNN/{lidar,camera}/`` plus
-    ``out/preview.png`` (the whole folder atomically; an earlier demo there is replaced, anything
-    else only with ``overwrite``: :mod:`sim.io.outdir`). Returns ``out``."""
-    from tqdm import tqdm
-
-    from .io.camera_export import write_frame
-    from .io.lidar_export import write_scan
+    the LiDAR and render the camera at each, and write a normal simgen dataset to ``out``
+    (:func:`sim.generate.generate` in ``poses`` mode: ``dataset verify`` / ``preview`` accept it,
+    a rerun resumes, another config there needs ``overwrite``), plus its preview
+    (``out/preview/contact_sheet.png``, ``trajectory.png``) and ``out/preview/demo.png`` (the
+    drive on the map, panoramas and camera images of the first and last stop). Returns ``out``."""
+    from .capture.cli_commands import preview as dataset_preview
+    from .generate import generate
+    from .io.dataset import open as open_dataset
     from .registry import load_scene
     from .scene import route_length
     from .sensors import lidar_preset
-    from .sensors.camera import camera_preset
-
-    from .io.atomic import atomic_dir
-    from .io.outdir import check_out, claimed
 
     if frames < 1:
         raise ConfigError(None, "--frames", f"expected >= 1, got {frames}")
     out = Path(out)
-    policy = dict(own=own_demo, overwrite=overwrite)
-    check_out(out, command="demo", **policy)
     t0 = time.perf_counter()
     scene = load_scene("town", seed)
     spec = lidar_preset(lidar, columns=columns)
-    cam = camera_preset(camera)
     base = _drive_poses(scene, frames, spacing, 0.0)
-    lidar_poses = base.copy()
-    lidar_poses[:, 2, 3] += lidar_height
-    cam_poses = base.copy()
-    cam_poses[:, 2, 3] += camera_height
     print(f"scene town (seed {seed}): {len(scene.instances)} objects, {scene.world_mesh().n_faces} triangles; "
           f"{frames} stops every {spacing:g} m on the {route_length(scene.routes['loop'], closed=True):.0f} m loop")
-
+    # LiDAR speed, measured apart from the dataset: one cold scan (builds the BVH), then the steady rate
+    lidar_poses = base.copy()
+    lidar_poses[:, 2, 3] += lidar_height
     t1 = time.perf_counter()
-    scans = spec.cast(scene, lidar_poses[:1], seed=seed)  # cold: builds the BVH (cached for the scene)
+    spec.cast(scene, lidar_poses[:1], seed=seed)
     t2 = time.perf_counter()
-    scans = spec.cast(scene, lidar_poses, seed=seed)  # steady: the cached caster
+    spec.cast(scene, lidar_poses, seed=seed)
     t3 = time.perf_counter()
-    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {frames} scans in {t3 - t2:.2f} s, "
-          f"{steady_rays_per_s(spec.n_rays * frames, t3 - t2) / 1e6:.1f} M rays/s steady "
-          f"(first scan, with the BVH build: {t2 - t1:.2f} s)")
-
-    from .backends.mujoco_render import MujocoRenderer
-
-    with MujocoRenderer(scene, cam) as renderer:
-        t3 = time.perf_counter()
-        shots = renderer.render(cam_poses)
-        t4 = time.perf_counter()
-    print(f"camera {cam.name}: {frames} RGB+segmentation+depth frames in {t4 - t3:.2f} s")
-
-    with claimed(out, "demo", **policy), atomic_dir(out) as tmp:
-        for i in tqdm(range(frames), desc="writing frames", unit="frame"):
-            d = tmp / "frames" / f"{i:06d}"
-            write_scan(scans, i, d / "lidar", scene=scene, seed=seed)
-            write_frame(d / "camera", shots, i)
-        write_preview(tmp / "preview.png", scene, scans, shots, base)
-    preview = out / "preview.png"
-    print(f"wrote {out}/frames/ ({frames} frames) and {preview} in {time.perf_counter() - t0:.1f} s")
+    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {steady_rays_per_s(spec.n_rays * frames, t3 - t2) / 1e6:.1f} "
+          f"M rays/s steady ({frames} scans in {t3 - t2:.2f} s; the first scan, with the BVH build: {t2 - t1:.2f} s)")
+    rig = {"name": "demo", "sensors": [
+        {"name": "lidar", "type": "lidar", "preset": lidar, "options": {"columns": int(columns)},
+         "xyz": [0.0, 0.0, float(lidar_height)]},
+        {"name": "camera", "type": "camera", "preset": camera, "xyz": [0.0, 0.0, float(camera_height)]}]}
+    generate(scene, "poses", rig, frames=None, out=out, seed=seed, scene_seed=seed, poses=base,
+             overwrite=overwrite, progress=progress)
+    sheet, traj = dataset_preview(out)
+    ds = open_dataset(out)
+    demo_png = write_preview(out / "preview" / "demo.png", scene, ds, base)
+    print(f"wrote {out} ({len(ds)} frames: a simgen dataset; simgen dataset verify {out}) and "
+          f"{demo_png}, {sheet}, {traj} in {time.perf_counter() - t0:.1f} s")
     return out
 
 
-def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
-    """One PNG: the drive on the town map, and for the first and last stop the LiDAR depth,
-    intensity and label panoramas with the camera's RGB and segmentation."""
+def write_preview(path: Path, scene, ds, poses: np.ndarray) -> Path:
+    """One PNG: the drive on the town map, and for the first and last stop of dataset ``ds`` the
+    LiDAR depth, intensity and label panoramas with the camera's RGB, segmentation and depth."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,7 +104,8 @@ def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
     from .io.lidar_export import colorize, depth_to_png8, intensity_to_png8, label_colors
 
     palette = scene.layers.palette()
-    stops = sorted({0, len(scans) - 1})
+    stops = sorted({0, len(ds) - 1})
+    spec = ds.spec("lidar")
     fig = plt.figure(figsize=(16, 4.2 + 4.6 * len(stops)), dpi=90)
     gs = fig.add_gridspec(1 + len(stops), 3, height_ratios=[1.1] + [1.0] * len(stops))
     ax = fig.add_subplot(gs[0, :])
@@ -134,15 +120,15 @@ def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
     ax.set_aspect("equal")
     ax.set_title(f"{scene.name}: {len(scene.instances)} objects, {wm.n_faces} triangles, drive of {len(poses)} stops")
     ax.legend(loc="upper right")
-    spec = scans.spec
     for k, i in enumerate(stops):
-        hit = scans.hit[i]
+        L, C = ds[i].lidar(), ds[i].camera()
+        rng_i, hit = np.asarray(L.range), np.asarray(L.range) > 0
         sub = gs[1 + k, :].subgridspec(2, 3, height_ratios=[1, 2.2])
         scale = max(1, int(round(spec.columns / spec.rows / 6)))
         panels = [
-            (colorize(depth_to_png8(scans.range[i], spec.max_range, hit=hit), hit, "turbo", scale), "LiDAR depth (8-bit, 255 = max range)"),
-            (colorize(intensity_to_png8(scans.intensity[i]), hit, "viridis", scale), "LiDAR intensity"),
-            (label_colors(scans.label[i], palette, scale), "LiDAR labels"),
+            (colorize(depth_to_png8(rng_i, spec.max_range, hit=hit), hit, "turbo", scale), "LiDAR depth (8-bit, 255 = max range)"),
+            (colorize(intensity_to_png8(np.asarray(L.intensity)), hit, "viridis", scale), "LiDAR intensity"),
+            (label_colors(np.asarray(L.label), palette, scale), "LiDAR labels"),
         ]
         for j, (img, title) in enumerate(panels):
             a = fig.add_subplot(sub[0, j])
@@ -150,15 +136,15 @@ def write_preview(path: Path, scene, scans, shots, poses: np.ndarray) -> Path:
             a.set_title(f"stop {i}: {title}", fontsize=9)
             a.axis("off")
         a = fig.add_subplot(sub[1, 0])
-        a.imshow(shots.rgb[i])
+        a.imshow(np.asarray(C.rgb))
         a.set_title(f"stop {i}: camera RGB", fontsize=9)
         a.axis("off")
         a = fig.add_subplot(sub[1, 1])
-        a.imshow(palette[np.minimum(shots.semantic[i], len(palette) - 1)])
+        a.imshow(palette[np.minimum(np.asarray(C.semantic), len(palette) - 1)])
         a.set_title("camera segmentation (same layer table)", fontsize=9)
         a.axis("off")
         a = fig.add_subplot(sub[1, 2])
-        d = shots.depth[i]
+        d = np.asarray(C.depth)
         a.imshow(np.where(d > 0, d, np.nan), cmap="turbo")
         a.set_title("camera depth (m along the optical axis)", fontsize=9)
         a.axis("off")

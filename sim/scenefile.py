@@ -282,14 +282,17 @@ def load_scene_file(path: str | Path, seed: int | None = None) -> Scene:
 
 def _check_unique_names(scene: Scene, data: dict, source) -> None:
     """Instance names given in the file must differ from each other and from generated names."""
+    from collections import Counter
+
+    uses = Counter(inst.name for inst in scene.instances)
     for k, d in enumerate(data.get("instances") or []):
         name = d.get("name")
-        if name is None:
+        if name is None or name == "":
             continue
-        others = [i for i, inst in enumerate(scene.instances) if inst.name == name]
-        if len(others) > 1:
+        name = str(name)
+        if uses[name] > 1:
             raise ConfigError(source, f"instances[{k}].name", f"expected a name used by one instance only, got "
-                              f"'{name}' ({len(others)} instances have it)")
+                              f"'{name}' ({uses[name]} instances have it)")
 
 
 def add_instance_from_dict(scene: Scene, d, source, field) -> int:
@@ -439,13 +442,14 @@ class _SpacingGrid:
 
     def __init__(self, spacing: float, pts: np.ndarray):
         self.s = float(spacing)
+        self.cell = max(self.s, 1e-6)  # cells no smaller than a micrometre (p / cell stays finite)
         self.cells: dict[tuple[int, int], list[np.ndarray]] = {}
         if self.s > 0:
             for p in pts:
                 self.add(p)
 
     def _key(self, p) -> tuple[int, int]:
-        return (int(np.floor(p[0] / self.s)), int(np.floor(p[1] / self.s)))
+        return (int(np.floor(p[0] / self.cell)), int(np.floor(p[1] / self.cell)))
 
     def add(self, p: np.ndarray) -> None:
         if self.s > 0:
@@ -478,7 +482,8 @@ def max_points_at_spacing(area: float, perimeter: float, spacing: float) -> floa
     fit in a convex region of area A and perimeter P (an upper bound, reached by a hexagonal grid)."""
     if spacing <= 0:
         return float("inf")
-    return 2.0 * area / (np.sqrt(3.0) * spacing ** 2) + perimeter / (2.0 * spacing) + 1.0
+    with np.errstate(divide="ignore", over="ignore"):
+        return float(2.0 * area / (np.sqrt(3.0) * np.float64(spacing) ** 2) + perimeter / (2.0 * np.float64(spacing)) + 1.0)
 
 
 def _check_scatter_budget(scene: Scene, names, count: int, region: dict, bbox, spacing: float, source, field) -> None:

@@ -27,10 +27,11 @@ ANGLE = Num(-36000.0, 36000.0, what="a finite angle (deg)")
 XYZ = Seq(COORD, length=3, what="3 finite numbers [x, y, z] within +-1e6 m")
 RPY = Seq(ANGLE, length=3, what="3 finite angles [roll, pitch, yaw] (deg)")
 MATRIX = Seq(Seq(Num(-MAX_COORD, MAX_COORD), length=4), length=4, what="a 4x4 matrix of finite numbers")
-POS = Num(0.0, 1e4, lo_open=True, what="a finite number")
+POS = Num(1e-6, 1e4, what="a finite number")
 SCALE = OneOf((POS, Seq(POS, length=3)), what="a positive number or 3 positive numbers (at most 1e4)")
 NAME = Str(nonempty=True)
 NAMES = OneOf((NAME, Seq(NAME)), what="a name or a list of names")
+LABEL = OneOf((Str(), Int()), what="a name (text or a whole number)")  # str() is applied
 ANY_PARAM = AnyValue()
 
 # -- scene files -------------------------------------------------------------------------------
@@ -49,7 +50,7 @@ PREFAB = Map({**_MESH_SOURCE, "layer": Nullable(Str()), "material": Nullable(Str
 INSTANCE = Map({"prefab": NAME, "position": XYZ, "rpy_deg": RPY, "yaw_deg": ANGLE, "matrix": MATRIX,
                 "scale": SCALE, "layer": Nullable(Str()), "material": Nullable(Str()),
                 "part_layers": Nullable(Map(values=Str())), "part_materials": Nullable(Map(values=Str())),
-                "name": NAME, "dynamic": Bool()}, required=("prefab",))
+                "name": LABEL, "dynamic": Bool()}, required=("prefab",))
 REGION2D = Map({"box": Seq(COORD, length=4, what="[xmin, ymin, xmax, ymax] finite numbers"),
                 "polygon": Seq(Seq(COORD, length=2), min_len=3, what="a list of at least 3 [x, y] points")},
                what="a region {box: [...]} or {polygon: [...]}")
@@ -65,7 +66,7 @@ _DEFS = {"layers": Nullable(Seq(LAYER)), "materials": Nullable(Map(values=MATERI
          "prefabs": Nullable(Map(values=PREFAB)), "description": Str()}
 LIBRARY = Map(dict(_DEFS), what="a mapping with layers, materials, prefabs")
 SCENE = Map({
-    **_DEFS, "name": Str(), "seed": Int(), "library": OneOf((Str(choices=("builtin", "none")), Seq(Str()), Null(), Bool()),
+    **_DEFS, "name": LABEL, "seed": Int(), "library": OneOf((Str(choices=("builtin", "none")), Seq(Str()), Null(), Bool()),
                                                            what="'builtin', 'none' or a list of files"),
     "instances": Nullable(Seq(INSTANCE)), "scatter": Nullable(Seq(SCATTER)),
     "routes": Nullable(Map(values=Seq(Seq(COORD, min_len=2, max_len=3), min_len=2,
@@ -78,11 +79,11 @@ NOISE = Map({"range_sigma_m": Num(0.0, 100.0), "dropout_base": Num(0.0, 1.0), "d
              "dropout_low_intensity": Num(0.0, 1.0)})
 ELEV = Num(-90.0, 90.0, what="a finite elevation (deg)")
 LIDAR = Map({
-    "name": Str(), "source": Str(), "base": Str(),
+    "name": LABEL, "source": Str(), "base": Str(),
     "elevation_deg": Seq(ELEV, min_len=1, what="a non-empty list of beam elevations in [-90, 90] (deg)"),
     "beams": Map({"min_deg": ELEV, "max_deg": ELEV, "count": Int(1)}, required=("min_deg", "max_deg", "count")),
     "azimuth_offset_deg": Nullable(Seq(Num(-360.0, 360.0))), "columns": Int(1),
-    "azimuth": Nullable(Map({"fov_deg": Num(0.0, 360.0, lo_open=True), "resolution_deg": Num(0.0, 360.0, lo_open=True),
+    "azimuth": Nullable(Map({"fov_deg": Num(0.0, 360.0, lo_open=True), "resolution_deg": Num(1e-4, 360.0),
                              "start_deg": Num(-720.0, 720.0)})),
     "min_range": Num(0.0, 1e5), "max_range": Num(0.0, 1e5, lo_open=True), "rate_hz": Num(0.0, 1e4, lo_open=True),
     "beam_origin_offset_m": Num(-10.0, 10.0), "lidar_to_sensor": Nullable(Seq(Num(-MAX_COORD, MAX_COORD), length=16)),
@@ -104,7 +105,7 @@ RIG_SENSOR = Map({
     "matrix": Nullable(MATRIX), "outputs": Nullable(Seq(Str(), min_len=1)), "motion_distortion": Bool(),
 }, what="a mapping with name, preset|spec|file, xyz, rpy_deg")
 # each sensor is checked against RIG_SENSOR under its name (sensors.NAME.field) by sim.capture.rig
-RIG = Map({"name": Str(), "description": Str(), "sensors": Seq(AnyValue(), min_len=1, what="a non-empty list of sensors"),
+RIG = Map({"name": LABEL, "description": Str(), "sensors": Seq(AnyValue(), min_len=1, what="a non-empty list of sensors"),
            "vehicle": Nullable(Map(values=OneOf((Num(), Str(), Bool()))))},
           required=("sensors",), what="a mapping with sensors: [...]")
 
@@ -154,12 +155,12 @@ def _param_spec(name: str, p: inspect.Parameter):
         if name.endswith("_deg"):
             return Num(-360.0, 360.0, what="a finite angle (deg)")
         if isinstance(d, (int, float)) and d > 0:
-            return Num(0.0, MAX_COORD, lo_open=True)
+            return Num(1e-6, MAX_COORD, what="a finite length (m)")
         return Num(-MAX_COORD, MAX_COORD)
     if ann in ("str", str) or isinstance(d, str):
         return Str()
     if isinstance(d, tuple) and d and all(isinstance(x, (int, float)) for x in d):
-        return Seq(Num(0.0, MAX_COORD, lo_open=True), length=len(d),
+        return Seq(Num(1e-6, MAX_COORD), length=len(d),
                    what=f"a list of {len(d)} positive numbers (m)")
     return None  # free-form (lists of points, None defaults): finite numbers only
 
@@ -188,7 +189,9 @@ def check_generator_params(name: str, fn, params: dict, src, path: str) -> None:
         cell = params.get("cell", known["cell"].default)
         try:
             cells = float(size[0]) * float(size[1]) / float(cell) ** 2
-        except (TypeError, ValueError, IndexError, ZeroDivisionError):
+        except ZeroDivisionError:
+            cells = float("inf")
+        except (TypeError, ValueError, IndexError):
             cells = 0.0
         if cells > MAX_GRID_CELLS:
             raise ConfigError(src, f"{path}.cell", f"expected a cell giving at most {MAX_GRID_CELLS:,} grid cells "

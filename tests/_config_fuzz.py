@@ -126,7 +126,7 @@ LOADERS = {
 }
 
 # -- mutations ---------------------------------------------------------------------------------
-BAD_VALUES = [math.nan, math.inf, -math.inf, -1, -1.0e9, 0, 0.0, 1.0e300, 10 ** 12, 2 ** 63, "abc", "1e-4", "",
+BAD_VALUES = [math.nan, math.inf, -math.inf, -1, -1.0e9, 0, 0.0, 1.0e300, 10 ** 12, 2 ** 63, 1e-300, 5e-324, "abc", "1e-4", "",
               True, None, [], [1, 2], {}, {"x": 1}, [[math.nan]], 1.5, "1.5"]
 OPS = ("value", "value", "value", "drop", "dup", "wrap", "empty")
 

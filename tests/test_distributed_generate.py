@@ -184,3 +184,11 @@ def test_bad_workers_is_one_line(tmp_path, capsys):
     assert run_cli(["generate", "--scene", "yard", "--frames", "2", "--gpus-per-worker", "-1",
                     "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "simgen: error: --gpus-per-worker: " in capsys.readouterr().err
+
+
+@needs_ray
+def test_scenario_two_workers_same_bytes_as_serial(ray_local, tmp_path):
+    """Domain randomization (issue 15): per-iteration scenes and per-frame draws made on 2 workers."""
+    from test_randomize import _gen
+
+    assert tree_bytes(_gen(tmp_path / "dist", workers=2)) == tree_bytes(_gen(tmp_path / "serial"))

@@ -426,3 +426,29 @@ def test_seg_train_unknown_encoder_writes_nothing(tmp_path, capsys):
                         tmp_path / "runs" / "a"], capsys)
     assert code == 2 and len(err) == 1 and "resnet5000" in err[0], err
     assert tree(tmp_path) == before and not (tmp_path / "runs").exists()
+
+
+def test_run_folder_overwrite_trains_beside_and_swaps_at_the_end(tmp_path):
+    """What seg/placerec train, eval and sweeps do with --overwrite (sim.io.outdir.run_folder)."""
+    from sim.io.outdir import run_folder
+
+    own = lambda p: (p / "config.json").is_file()  # noqa: E731
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(SimgenError, match="notes.txt"):
+        with run_folder(out, "seg train", own=own):
+            pass
+    with pytest.raises(KeyboardInterrupt):  # interrupted: the old folder is untouched, the new one kept
+        with run_folder(out, "seg train", own=own, overwrite=True) as where:
+            assert where == tmp_path / ".run.simgen-new"
+            where.mkdir()
+            (where / "config.json").write_text("{}")
+            raise KeyboardInterrupt
+    assert tree(out) == {"notes.txt": hashlib.sha256(b"mine").hexdigest()}
+    with run_folder(out, "seg train", own=own, overwrite=True) as where:  # resumes the staged run
+        assert (where / "config.json").is_file()
+        (where / "model.pt").write_bytes(b"weights")
+    assert sorted(tree(out)) == ["config.json", "model.pt"] and leftovers(tmp_path) == []
+    with run_folder(out, "seg train", own=own) as where:  # its own run now: resumed in place
+        assert where == out

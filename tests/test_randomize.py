@@ -204,7 +204,7 @@ def test_placement_that_cannot_fit_says_how_many_fitted():
 def test_unknown_prefab_and_texture():
     sc = make_town()
     s = load_scenario({"randomizers": {"t": {"type": "scatter", "params": {"prefab": "unicorn"}}}})
-    with pytest.raises(ConfigError, match="unknown prefab 'unicorn'"):
+    with pytest.raises(ConfigError, match="unknown prefab or category 'unicorn'"):
         s.check_scene(sc)
     s = load_scenario({"randomizers": {"t": {"type": "texture", "params": {"texture": {"categorical": ["lava"]}}}}})
     with pytest.raises(ConfigError, match="unknown texture 'lava'"):
@@ -334,26 +334,6 @@ def test_placerec_with_scenario(tmp_path):
     assert t0[0]["draws"]["drive"] == t0[1]["draws"]["drive"]
 
 
-def test_two_ray_workers_give_the_serial_bytes(full_run, tmp_path):
-    import importlib.util
-
-    if importlib.util.find_spec("ray") is None:
-        pytest.skip("ray is not installed (the optional 'distributed' extra)")
-    import logging
-
-    import ray
-
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
-    try:
-        out = _gen(tmp_path / "ray", workers=2)
-    finally:
-        if started:
-            ray.shutdown()
-    assert tree_bytes(out) == tree_bytes(full_run)
-
-
 def test_preview_histograms_of_the_draws(full_run, tmp_path):
     from sim.io.preview_draws import collect_draws, preview_draws
 
@@ -362,3 +342,10 @@ def test_preview_histograms_of_the_draws(full_run, tmp_path):
     assert len(d["fx.gamma"]) == 4 and "trees.count" not in d  # constants are left out
     p = preview_draws(full_run, tmp_path)
     assert p.is_file() and p.stat().st_size > 1000
+
+
+def test_scatter_by_category():
+    run = ScenarioRun(load_scenario({"randomizers": {"t": {"type": "scatter", "params": {
+        "prefab": "tree_canopy", "count": 3, "region": [-40, -10, -25, 10], "route_clearance_m": 1.0}}}}), 0)
+    sc, _ = run.derive(make_town(), None, (0, 0, 0), {}, {})
+    assert [i.prefab for i in sc.instances if i.name.startswith("t_")] == ["tree"] * 3

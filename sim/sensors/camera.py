@@ -238,7 +238,7 @@ def camera_preset(name: str, **changes) -> CameraSpec:
     (e.g. ``far=200``; giving ``fx``/``fy`` replaces the preset's ``fovy_deg``)."""
     key = str(name).lower()
     if key not in CAMERA_PRESETS:
-        raise ConfigError(None, "camera", f"unknown camera preset '{name}' (presets: {', '.join(CAMERA_PRESETS)})")
+        raise ConfigError(None, "camera", f"expected a camera preset ({', '.join(CAMERA_PRESETS)}), got '{name}'")
     spec = CAMERA_PRESETS[key].make()
     bad = [k for k in changes if k not in CameraSpec.__dataclass_fields__]
     if bad:

@@ -34,7 +34,7 @@ CASES = [
     BadCase("scenario-unknown-name", "config", ("scenario", "show", "no-such-scenario"), "built-in scenario"),
     BadCase("scenario-disable-unknown-group", "config", ("scenario", "show", "dr-town", "--disable", "weather"),
             "expected a group"),
-    gen("unknown-prefab", "randomizers: {scatter: {params: {prefab: unicorn}}}\n", "unknown prefab 'unicorn'"),
+    gen("unknown-prefab", "randomizers: {scatter: {params: {prefab: unicorn}}}\n", "unknown prefab or category 'unicorn'"),
     gen("unknown-texture", "randomizers: {texture: {params: {texture: {categorical: [lava]}}}}\n",
         "unknown texture 'lava'"),
     gen("placement-cannot-fit", "randomizers: {scatter: {params: {prefab: g, count: 400, min_spacing_m: 4, "

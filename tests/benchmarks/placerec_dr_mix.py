@@ -59,8 +59,13 @@ def main(argv=None) -> int:
     ap.add_argument("--select-on", default="v1,v2", help="queries the best share is chosen on")
     ap.add_argument("--label", default="dr-town")
     a = ap.parse_args(argv)
-    curves = {"neutral sim": read(a.neutral / "results.csv", "neutral"),
-              f"randomized sim ({a.label})": read(a.randomized / "results.csv", a.label)}
+    neutral = read(a.neutral / "results.csv", "neutral")
+    randomized = read(a.randomized / "results.csv", a.label)
+    if not any(float(r["sim_share"]) == 0.0 for r in randomized):
+        # share 0 trains on no sim frame: the same run whatever the sim pool (same real frames,
+        # config and seed), so the randomized curve starts at the neutral sweep's real-only cells
+        randomized = [{**r, "curve": a.label} for r in neutral if float(r["sim_share"]) == 0.0] + randomized
+    curves = {"neutral sim": neutral, f"randomized sim ({a.label})": randomized}
     rows = [r for v in curves.values() for r in v]
     atomic_write_csv(a.out.with_suffix(".csv"), rows)
     sel = [q.strip() for q in a.select_on.split(",") if q.strip()]

@@ -75,9 +75,28 @@ def _place(r: Randomizer, scene, values, rng, make, label: str, out=None):
     return out, {"placed": len(new), "attempts": attempts, "yaw_deg": summarize(yaws), "scale": summarize(scales)}
 
 
+def category(scene, name: str) -> list[str]:
+    """The prefabs of a category: those with instances in ``scene`` whose parts resolve to layer
+    ``name`` or to a layer of group ``name`` (e.g. ``tree``, ``vehicle``), sorted."""
+    if name not in scene.layers and not any(l.group == name for l in scene.layers):
+        return []
+    out = set()
+    for inst in scene.instances:
+        if inst.prefab in out:
+            continue
+        for part in scene.prefabs[inst.prefab].parts:
+            lay = scene.part_layer(inst, part)
+            if lay == name or scene.layers[lay].group == name:
+                out.add(inst.prefab)
+                break
+    return sorted(out)
+
+
 @register
 class Scatter(Randomizer):
-    """Scatter prefabs drawn from ``prefab`` (a categorical over prefab names) on the ground."""
+    """Scatter prefabs drawn from ``prefab`` (a categorical over prefab names, or categories: a
+    layer or layer-group name such as ``tree`` stands for every prefab of it placed in the scene)
+    on the ground."""
 
     type_name = "scatter"
     group = "placement"
@@ -87,15 +106,19 @@ class Scatter(Randomizer):
 
     def check_scene(self, scene) -> None:
         for v in self.samplers["prefab"].values() or []:
-            if v not in scene.prefabs:
-                raise self.error("prefab", f"unknown prefab '{v}' in scene '{scene.name}' "
-                                 f"(prefabs: {', '.join(sorted(scene.prefabs)[:30])} ...)")
+            if v not in scene.prefabs and not category(scene, v):
+                raise self.error("prefab", f"unknown prefab or category '{v}' in scene '{scene.name}' "
+                                 f"(prefabs: {', '.join(sorted(scene.prefabs)[:30])} ...; or a layer/group "
+                                 "name with placed prefabs, e.g. tree)")
 
     def scene(self, scene, values, rng, env):
         radii: dict = {}
 
         def make(k, g):
             p, sc = str(self.draw_many("prefab", g, 1)[0]), float(self.draw_many("scale", g, 1)[0])
+            if p not in scene.prefabs:  # a category: one of its placed prefabs, equally likely
+                c = category(scene, p)
+                p = c[int(g.integers(len(c)))]
             if p not in radii:
                 radii[p] = prefab_radius(scene, p)
             return p, sc, radii[p] * sc, None
