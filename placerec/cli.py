@@ -181,7 +181,11 @@ def register(sub) -> None:
     ps = p.add_subparsers(dest="placerec_cmd", required=True, metavar="ACTION")
     q = ps.add_parser("train", help="train on a traversal dataset (YAML config)")
     q.add_argument("--data", required=True, help="dataset folder (generate-placerec output)")
-    q.add_argument("--config", default=None, help="YAML config (default: all defaults)")
+    q.add_argument("--config", default=None, help="YAML config (default: all defaults; see --print-config)")
+    from sim.config_doc import print_config_action
+
+    from .config_doc import default_config_yaml
+    q.add_argument("--print-config", action=print_config_action(default_config_yaml))
     q.add_argument("--out", default="out/placerec", help="run folder: checkpoints, log.csv, model.pt, eval/")
     q.add_argument("--device", default="auto")
     q.add_argument("--weights", default=None, help="local pretrained backbone weights (nothing is downloaded)")

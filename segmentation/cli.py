@@ -174,6 +174,10 @@ def register(sub) -> None:
     ss = p.add_subparsers(dest="seg_cmd", required=True)
     q = ss.add_parser("train", help="train one run (resumes an interrupted one in the same --out)")
     _common(q)
+    from sim.config_doc import print_config_action
+
+    from .config_doc import default_config_yaml
+    q.add_argument("--print-config", action=print_config_action(default_config_yaml))
     q.add_argument("--real", help="real dataset folder, or the real training count")
     q.add_argument("--sim", help="simgen dataset folder, or the sim training count")
     q.add_argument("--sim-share", type=float, help="sim share of the training total (0..1)")

@@ -66,6 +66,9 @@ def generate(name: str, params: dict | None = None, *, source: str | None = None
         parts = _run_generator(name, _freeze(params or {}))
     except TypeError as e:
         raise ConfigError(source, f"{field}.params", f"bad parameters for generator '{name}': {e}") from None
+    except (ValueError, IndexError, ZeroDivisionError, OverflowError) as e:  # geometry the params cannot make
+        raise ConfigError(source, f"{field}.params", f"expected parameters generator '{name}' can build, got "
+                          f"{_freeze(params or {})[:120]} ({e.__class__.__name__}: {e})") from None
     return parts
 
 

@@ -114,9 +114,42 @@ def cmd_sensors(args) -> int:
         from .sensors.camera import CAMERA_PRESETS
     except ImportError:
         return 0
-    for name in CAMERA_PRESETS:
-        print(f"{name:12s} camera")
+    import math
+
+    for name, cp in CAMERA_PRESETS.items():
+        c = cp.make()
+        fx, fy, _, _ = c.intrinsics
+        hfov, vfov = (math.degrees(2 * math.atan(c.width / 2 / fx)), math.degrees(2 * math.atan(c.height / 2 / fy)))
+        print(f"{name:12s} camera {c.width} x {c.height} px, fov {hfov:.1f} x {vfov:.1f} deg (h x v)  {cp.description}")
+        if args.sources:
+            print(f"{'':12s} source: {cp.source}")
+    if args.sources:
+        from .sensors import camera, presets
+        print("\nsource tags (the [TAG]s above):")
+        tags = source_tags(presets.__doc__)
+        for tag, text in source_tags(camera.__doc__).items():
+            tags[tag] = f"{tags[tag]}; cameras: {text}" if tag in tags and tags[tag] != text else text
+        for tag, text in sorted(tags.items()):
+            print(f"  [{tag}] {text}")
     return 0
+
+
+def source_tags(doc: str | None) -> dict[str, str]:
+    """``- [TAG] text`` entries (continuation lines joined) of a module docstring's source list."""
+    import re
+
+    out: dict[str, str] = {}
+    cur = None
+    for line in (doc or "").splitlines():
+        m = re.match(r"^\s*-\s*\[([A-Z0-9_]+)\]\s*(.*)$", line)
+        if m:
+            cur = m.group(1)
+            out[cur] = m.group(2).strip()
+        elif cur and line.startswith("  ") and line.strip() and not line.strip().startswith("-"):
+            out[cur] += " " + line.strip()
+        else:
+            cur = None
+    return out
 
 
 def cmd_lidar(args) -> int:
@@ -137,6 +170,10 @@ def cmd_lidar(args) -> int:
     with claimed(out, "lidar", **policy):
         write_scan(scans, 0, out, scene=scene, seed=args.seed)
     hits = float(scans.hit[0].mean())
+    if hits == 0:
+        print(f"simgen: warning: no ray of the {spec.rows}x{spec.columns} scan returned (0%): is the sensor "
+              f"inside a solid, above everything with all beams up, or farther than {spec.max_range:g} m from "
+              "any surface? (--pose x,y,z,yaw_deg)", file=sys.stderr)
     print(f"wrote {out}: {spec.name} {spec.rows}x{spec.columns}, {hits:.1%} returns, "
           f"range {float(scans.range[0][scans.hit[0]].min()) if hits else 0:.2f}-"
           f"{float(scans.range[0].max()):.2f} m")

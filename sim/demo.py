@@ -25,24 +25,6 @@ def steady_rays_per_s(rays: int, seconds: float) -> float:
     return float(rays) / max(float(seconds), 1e-9)
 
 
-def own_demo(path: Path) -> bool:
-    """True if ``path`` holds only what :func:`run_demo` writes (preview.png, frames/NNNNNN/{lidar,camera})."""
-    from .io.camera_export import own_frame
-    from .io.lidar_export import own_scan
-
-    p = Path(path)
-    top = {e.name for e in p.iterdir()}
-    if not top or not top <= {"preview.png", "frames"}:
-        return False
-    fdir = p / "frames"
-    for f in (fdir.iterdir() if fdir.is_dir() else []):
-        if not f.is_dir() or not {e.name for e in f.iterdir()} <= {"lidar", "camera"}:
-            return False
-        if (f / "lidar").exists() and not own_scan(f / "lidar") or (f / "camera").exists() and not own_frame(f / "camera"):
-            return False
-    return (p / "preview.png").is_file() or fdir.is_dir()
-
-
 def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, camera: str = "rgb-640x480",
              lidar: str = "os1-128", columns: int = 1024, lidar_height: float = 1.9,
              camera_height: float = 1.6, overwrite: bool = False, progress: bool = True) -> Path:

@@ -279,12 +279,13 @@ class Scene:
         inst_v = np.zeros((len(self.instances), 2), np.int64)
         nv = nf = 0
         cur = None
+        reuse = bool(self.meta.get("one_off"))  # a derived (randomized) scene: reuse unchanged parts
         for iid, inst, part, T in self.iter_parts():
             if cur != iid:
                 cur = iid
                 inst_f[iid - 1, 0] = nf
                 inst_v[iid - 1, 0] = nv
-            m = part.mesh.transformed(T)
+            m = _transformed_shared(part.mesh, T) if reuse else part.mesh.transformed(T)
             n = m.n_faces
             verts.append(m.vertices)
             faces.append(m.faces + nv)
@@ -333,6 +334,26 @@ class Scene:
                          "triangles": p.n_faces} for n, p in sorted(self.prefabs.items())],
             "routes": {k: round(float(route_length(v, closed=route_looks_closed(v))), 1) for k, v in self.routes.items()},
         }
+
+
+# (id(mesh), world_from_part bytes) -> (weakref to the mesh, the transformed mesh): derived
+# scenes (sim.randomize) hold mostly the same parts at the same poses as the scene they came
+# from, and several are flattened per iteration. Treated as read-only.
+_XF: dict = {}
+
+
+def _transformed_shared(mesh: MeshData, T: np.ndarray) -> MeshData:
+    import weakref
+
+    key = (id(mesh), np.ascontiguousarray(T, np.float64).tobytes())
+    hit = _XF.get(key)
+    if hit is not None and hit[0]() is mesh:
+        return hit[1]
+    m = mesh.transformed(T)
+    if len(_XF) >= 30000:
+        _XF.clear()
+    _XF[key] = (weakref.ref(mesh), m)
+    return m
 
 
 def route_looks_closed(pts: np.ndarray) -> bool:

@@ -68,7 +68,8 @@ def _fail(src, path, expected: str, v) -> None:
     if isinstance(v, str):
         try:
             float(v)
-            hint = " (a string: YAML reads numbers like 1e-4 as text; write 1.0e-4)" if "e" in v.lower() else " (a string)"
+            hint = (" (a string: YAML reads an exponent without a dot and a sign, like 1e-4 or 1.0e300, as text; "
+                    "write 1.0e-4 or 1.0e+300)") if "e" in v.lower() else " (a string)"
         except ValueError:
             pass
     raise ConfigError(src, path or None, f"expected {expected}, got {show(v)}{hint}")

@@ -133,16 +133,18 @@ _INT_CAPS = {"subdivisions": 6, "detail": 4, "octaves": 12}
 _NESTED = Seq(AnyValue())
 
 
-def _finite_tree(v, src, path) -> None:
-    """Nested lists of numbers, strings, booleans or null (a generator's list parameters)."""
+_TREE_LEAF = Num(-MAX_COORD, MAX_COORD, what="a finite number (nested lists of numbers)")
+
+
+def _finite_tree(v, src, path, top: bool = True) -> None:
+    """Nested lists of finite numbers (a generator's point-list parameters); null at the top."""
+    if v is None and top:
+        return
     if isinstance(v, (list, tuple)):
         for k, x in enumerate(v):
-            _finite_tree(x, src, f"{path}[{k}]")
-    elif isinstance(v, dict):
-        for k, x in v.items():
-            _finite_tree(x, src, f"{path}.{k}")
-    elif isinstance(v, float):
-        check(v, Num(-MAX_COORD, MAX_COORD), src, path)
+            _finite_tree(x, src, f"{path}[{k}]", False)
+    else:
+        check(v, _TREE_LEAF, src, path)
 
 
 def _param_spec(name: str, p: inspect.Parameter):

@@ -114,9 +114,21 @@ def test_scene_show_and_export(tmp_path):
 def test_demo_runs_end_to_end(tmp_path):
     r = simgen("demo", "--out", tmp_path / "demo", "--frames", "2", "--columns", "512", "--camera", "rgb-320x240")
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "M rays/s steady" in r.stdout  # the warm rate, the cold first scan reported apart (issue 18 A10)
     d = tmp_path / "demo"
-    assert (d / "preview.png").stat().st_size > 10000
-    for i in range(2):
-        f = d / "frames" / f"{i:06d}"
-        assert (f / "lidar" / "depth.png").is_file() and (f / "camera" / "rgb.png").is_file()
-        assert (f / "camera" / "semantic.png").is_file()
+    assert (d / "preview" / "demo.png").stat().st_size > 10000
+    assert (d / "preview" / "contact_sheet.png").is_file() and (d / "preview" / "trajectory.png").is_file()
+    # a normal dataset (issue 18 A2): verify and preview accept it, the frames hold LiDAR and camera
+    import sim.dataset
+
+    ds = sim.dataset.open(d)
+    assert len(ds) == 2 and ds[0].lidar().range.shape == (128, 512) and ds[1].camera().rgb.shape == (240, 320, 3)
+    v = simgen("dataset", "verify", d)
+    assert v.returncode == 0 and "OK" in v.stdout, v.stdout + v.stderr
+    assert simgen("dataset", "preview", d).returncode == 0
+    # a rerun resumes: no frame file is written again
+    frames = sorted(p for p in (d / "frames").rglob("*") if p.is_file())
+    stamps = [p.stat().st_mtime_ns for p in frames]
+    r2 = simgen("demo", "--out", d, "--frames", "2", "--columns", "512", "--camera", "rgb-320x240")
+    assert r2.returncode == 0, r2.stderr[-3000:]
+    assert [p.stat().st_mtime_ns for p in frames] == stamps

@@ -4,8 +4,6 @@ parts and cut at the near plane by trimesh) through the OpenCV camera model; 3D 
 their instance's vertices and their point counts equal a brute-force half-space count in the
 world frame; KITTI boxes rebuilt with the devkit's corner formula; LiDAR points projected into
 the image with the body-frame model and with the KITTI calib land on pixels of their instance."""
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest

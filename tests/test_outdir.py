@@ -366,7 +366,7 @@ def _seg_cfg(root, steps):
 
     return RunConfig.from_dict({"data": {"real": str(root), "size": [32, 32]}, "mix": {"real": 4, "val_fraction": 0.25},
                                 "model": {"encoder": "mobilenet_v2"},
-                                "train": {"steps": steps, "batch": 2, "lr": 0.003, "checkpoint_every": 2,
+                                "train": {"steps": steps, "batch": 2, "lr": 0.003, "checkpoint_every": 1,
                                           "eval_every": 0, "log_every": 1, "precise_bn": 0},
                                 "seed": 0})
 
@@ -381,7 +381,7 @@ def test_erofs_mid_training_then_resume_equals_uninterrupted(tmp_path, monkeypat
     from segmentation.train import train_run
 
     root = make_folder(tmp_path / "real", 7, seed=3)
-    cfg = _seg_cfg(root, 4)
+    cfg = _seg_cfg(root, 2)
     train_run(cfg, tmp_path / "a", progress=False, echo=False)
     real_open = open
     calls = {"n": 0}
@@ -399,10 +399,11 @@ def test_erofs_mid_training_then_resume_equals_uninterrupted(tmp_path, monkeypat
     assert e.value.errno == errno.EROFS
     assert not [p for p in (tmp_path / "b").iterdir() if ".tmp-" in p.name], "no half-written file"
     monkeypatch.undo()
-    train_run(cfg, tmp_path / "b", progress=False, echo=False)  # the same command resumes (from step 2)
+    train_run(cfg, tmp_path / "b", progress=False, echo=False)  # the same command resumes (from step 1)
+    assert "at step 1" in (tmp_path / "b" / "train.log").read_text().split("resumed from")[1]
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
-    assert a["step"] == b["step"] == 4
+    assert a["step"] == b["step"] == 2
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
     assert [r["loss"] for r in a["rows"]] == [r["loss"] for r in b["rows"]]  # (images_per_s is a timing)

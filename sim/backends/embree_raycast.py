@@ -159,18 +159,6 @@ class EmbreeRaycaster(RaycasterBase):
         t = np.where(face >= 0, r["tfar"], np.float32(-1.0)).astype(np.float32)
         return t, face
 
-    def _trace_into(self, origins: np.ndarray, dirs: np.ndarray, max_t: float, t_out: np.ndarray,
-                    face_out: np.ndarray) -> None:
-        """:meth:`_trace_built` into preallocated ``t_out`` / ``face_out``, without the t = -1 of
-        misses (the post step tests ``face < 0`` first): two passes fewer per chunk."""
-        if self._escene is None or len(origins) == 0:
-            t_out[:] = -1.0
-            face_out[:] = -1
-            return
-        r = self._escene.run(origins, dirs, dists=float(min(max_t, FLOAT32_MAX)), output=1)
-        face_out[:] = r["primID"]
-        t_out[:] = r["tfar"]
-
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
         R = spec.n_rays
@@ -198,7 +186,7 @@ class EmbreeRaycaster(RaycasterBase):
                 wp.launch(_post.world_rays_kernel, dim=n, device=cpu,
                           inputs=[p, k0, Pw, pat.origins, pat.directions, order, buf.wo[s:s + n], buf.wd[s:s + n]])
                 t1 = time.perf_counter()
-                self._trace_into(buf.o[s:s + n], buf.d[s:s + n], max_t, buf.t[s:s + n], buf.face[s:s + n])
+                buf.t[s:s + n], buf.face[s:s + n] = self._trace_built(buf.o[s:s + n], buf.d[s:s + n], max_t)
                 t2 = time.perf_counter()
                 wp.launch(_post.finish_records_kernel, dim=n, device=cpu,
                           inputs=[p, k0, pat.origins, pat.directions, order, buf.wt[s:s + n],

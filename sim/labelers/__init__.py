@@ -8,7 +8,7 @@ labelers (one module each, imported on first use): ``boxes_2d`` (:mod:`.boxes2d`
 (:mod:`.boxes3d`), ``counts`` (:mod:`.counts`), ``calib`` (:mod:`.calib`). Adding one: a module
 with a ``@register_labeler("name")`` function and its name in ``_BUILTIN``.
 
-``labels.json`` (compact deterministic JSON, decimals cut after the 6th)::
+``labels.json`` (compact deterministic JSON, vectors and matrices rounded to 6 decimals)::
 
     {"format": "simgen-labels", "format_version": 1, "frame": 12,
      "instances": {"7": {"name", "prefab", "layer", "layer_name"}},   # every instance in view
@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -91,26 +89,6 @@ def labelers() -> dict[str, Callable]:
     return dict(_LABELERS)
 
 
-def rounded(obj: Any, nd: int = 6) -> Any:
-    """``obj`` as JSON types with floats rounded to ``nd`` decimals (-0.0 -> 0.0)."""
-    if isinstance(obj, dict):
-        return {str(k): rounded(v, nd) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [rounded(v, nd) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return rounded(obj.tolist(), nd)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        if not math.isfinite(x):
-            raise ValueError(f"non-finite label value {x!r}")
-        return round(x, nd) + 0.0
-    return obj
-
-
 def instances_in_view(frame: FrameCapture) -> np.ndarray:
     """Sorted ids of the instances with at least one pixel or LiDAR return in the frame (cached
     on ``frame``)."""
@@ -144,21 +122,18 @@ def label_frame(scene, frame: FrameCapture) -> dict:
     return out
 
 
-_DECIMALS = re.compile(r"(\.\d{6})\d+")
-
-
 def _np_default(o):
     if isinstance(o, np.ndarray):
-        return o.tolist()
+        return np.round(o, 6).tolist() if o.dtype.kind == "f" else o.tolist()
     if isinstance(o, np.generic):
         return o.item()
     raise TypeError(f"cannot write {type(o).__name__} to labels.json")
 
 
 def dumps(lab: dict) -> bytes:
-    """Compact deterministic JSON of a :func:`label_frame` result, decimals cut after the 6th."""
+    """Compact deterministic JSON of a :func:`label_frame` result (arrays rounded to 6 decimals)."""
     text = json.dumps(lab, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_np_default)
-    return (_DECIMALS.sub(r"\1", text) + "\n").encode()
+    return (text + "\n").encode()
 
 
 def label_files(scene, rig, raw: dict[str, Any], world_from_rig: np.ndarray, frame: int) -> dict[str, bytes]:

@@ -16,7 +16,7 @@ the layer most of its faces carry (ties: the lowest id).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,6 +44,7 @@ class InstanceGeometry:
     layer: np.ndarray
     names: list[str]
     prefabs: list[str]
+    _hulls: dict = field(default_factory=dict, repr=False)
 
     @property
     def count(self) -> int:
@@ -52,6 +53,30 @@ class InstanceGeometry:
     def instance_vertices(self, iid: int) -> np.ndarray:
         a, b = self.vrange[iid]
         return self.vertices[a:b]
+
+    def hull(self, iid: int) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices (K, 3), edges (E, 2) indices into them) of the convex hull of the instance's
+        mesh (cached; a flat or degenerate mesh: its own vertices and triangle edges). The hull
+        projects to the same silhouette hull and box extremes as the whole mesh, and clipped at a
+        plane it keeps the same vertices, so the 2D labels can use it instead of the mesh."""
+        got = self._hulls.get(iid)
+        if got is None:
+            from scipy.spatial import ConvexHull, QhullError
+
+            a, b = self.vrange[iid]
+            v = self.vertices[a:b]
+            try:
+                h = ConvexHull(v)
+                keep = np.unique(h.simplices)
+                remap = np.full(len(v), -1, np.int64)
+                remap[keep] = np.arange(len(keep))
+                f = remap[h.simplices]
+                e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+                got = (v[keep], np.unique(np.sort(e, axis=1), axis=0))
+            except (QhullError, ValueError):
+                got = (v, self.instance_edges(iid) - a)
+            self._hulls[iid] = got
+        return got
 
     def instance_edges(self, iid: int) -> np.ndarray:
         """(E, 2) vertex index pairs (into :attr:`vertices`) of the instance's triangle edges."""

@@ -7,8 +7,8 @@ coordinate -- centres at integers -- is the edge coordinate minus 0.5.)
 - ``visible_box``: the extremes of the instance's mask in ``instance.png``:
   ``[u_min, v_min, u_max + 1, v_max + 1]``; ``pixels``: its pixel count.
 - ``amodal_box``: the extremes of the instance's *whole* mesh projected through the pinhole
-  (vertices in front of the near plane, plus the points where mesh edges cross it), clipped to
-  the image; ``amodal_box_unclipped``: before clipping (may reach far outside the image).
+  (its convex hull's vertices in front of the near plane, plus the points where the hull's edges
+  cross it: the same extremes as the mesh's), clipped to the image; ``amodal_box_unclipped``: before clipping (may reach far outside the image).
 - ``amodal_area``: the area (pixels) inside the image of the convex hull of that projection --
   what the instance would cover unoccluded (exact for convex meshes, an upper bound otherwise).
 - ``truncation``: the share of that hull outside the image (0..1).
@@ -43,14 +43,15 @@ def visible_boxes(mask: np.ndarray) -> dict[int, tuple[list[int], int]]:
 
 def camera_points(g, iid: int, world_from_camera: np.ndarray, near: float) -> np.ndarray:
     """(N, 3) camera-frame (x forward) points of instance ``iid``'s mesh in front of the near
-    plane: its vertices there, plus where its triangle edges cross the plane."""
-    a, b = g.vrange[iid]
+    plane: the vertices of its convex hull there, plus where the hull's edges cross the plane
+    (the clipped hull's vertices: its projection has the same extremes and convex hull as the
+    clipped mesh's)."""
+    V, E = g.hull(iid)
     Rt = world_from_camera[:3, :3]
-    p = (g.vertices[a:b] - world_from_camera[:3, 3]) @ Rt
+    p = (V - world_from_camera[:3, 3]) @ Rt
     front = p[:, 0] >= near
     if front.all() or not front.any():
         return p[front]
-    E = g.instance_edges(iid) - a
     fa, fb = front[E[:, 0]], front[E[:, 1]]
     cross = fa != fb
     pa, pb = p[E[cross, 0]], p[E[cross, 1]]
@@ -83,7 +84,7 @@ def polygon_area(poly: np.ndarray | None) -> float:
     if poly is None or len(poly) < 3:
         return 0.0
     x, y = poly[:, 0], poly[:, 1]
-    return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2)
+    return float(abs(np.dot(x[:-1], y[1:]) - np.dot(y[:-1], x[1:]) + x[-1] * y[0] - y[-1] * x[0]) / 2)
 
 
 def clip_polygon(poly: np.ndarray, W: float, H: float) -> np.ndarray:
@@ -128,7 +129,8 @@ def camera_boxes(g, spec, world_from_camera: np.ndarray, mask: np.ndarray) -> li
             full = [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
             hull = _hull(uv)
             a_full = polygon_area(hull)
-            a_in = polygon_area(clip_polygon(hull, W, H)) if hull is not None else 0.0
+            inside = lo[0] >= 0 and lo[1] >= 0 and hi[0] <= W and hi[1] <= H
+            a_in = a_full if inside else (polygon_area(clip_polygon(hull, W, H)) if hull is not None else 0.0)
         else:  # pragma: no cover  (a visible instance has a vertex or edge in front of the camera)
             full, a_full, a_in = [float(v) for v in vbox], 0.0, 0.0
         clipped = [min(max(full[0], 0.0), W), min(max(full[1], 0.0), H), min(max(full[2], 0.0), W),

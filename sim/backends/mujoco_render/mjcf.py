@@ -12,7 +12,6 @@ import numpy as np
 
 from ...errors import ConfigError, SimgenError
 from ...scene import MeshData, Scene
-from ...transforms import is_rigid
 from ._mj import _MODEL_LOCK, _mujoco
 from .tables import CompiledScene
 from .textures import N_TEXTURE_VARIANTS, _image_texture, _resolve_image, procedural_texture
@@ -85,6 +84,60 @@ def _mat2quat_batch(R: np.ndarray) -> np.ndarray:
             s2 = math.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 1e-300)) * 2
             q[i] = [(r[1, 0] - r[0, 1]) / s2, (r[0, 2] + r[2, 0]) / s2, (r[1, 2] + r[2, 1]) / s2, 0.25 * s2]
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _prepare_mesh(md: MeshData, uv_scale: float | None) -> tuple:
+    """(float32 vertices, int32 faces, texcoords, face texcoords, n_faces) as MuJoCo takes them
+    (vertices None for a mesh without area)."""
+    tri = md.vertices[md.faces]
+    if 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum() < 1e-10:
+        return None, None, None, None, md.n_faces
+    v = md.vertices
+    if len(v) < 4:  # MuJoCo wants >= 4 vertices: pad with unreferenced ones next to the first
+        v = np.vstack([v, v[0] + 1e-6 * np.eye(3)[: 4 - len(v)]])
+    tc = ftc = None
+    if uv_scale is not None:
+        if md.uv is not None:
+            tc = md.uv.astype(np.float32).ravel()
+            ftc = md.faces.astype(np.int32).ravel()
+        else:
+            tc = _box_uv(md.vertices, md.faces, uv_scale).ravel()
+            ftc = np.arange(3 * md.n_faces, dtype=np.int32)
+    return v.astype(np.float32).ravel(), md.faces.astype(np.int32).ravel(), tc, ftc, md.n_faces
+
+
+# (id(mesh), transform bytes, uv scale) -> (weakref to the mesh, prepared arrays): derived
+# (randomized) scenes share the prefab meshes of unchanged prefabs, so one iteration's arrays
+# serve the next. Entries are checked against the live mesh object (ids can be reused).
+_PREP: dict = {}
+_PREP_MAX = 20000
+
+
+def _prepared_mesh(mesh: MeshData, T: np.ndarray, uv_scale: float | None) -> tuple:
+    key = (id(mesh), np.ascontiguousarray(T, np.float64).tobytes(), uv_scale)
+    hit = _PREP.get(key)
+    if hit is not None and hit[0]() is mesh:
+        return hit[1]
+    prep = _prepare_mesh(mesh.transformed(T), uv_scale)
+    if len(_PREP) >= _PREP_MAX:
+        _PREP.clear()
+    _PREP[key] = (weakref.ref(mesh), prep)
+    return prep
+
+
+def _rigid_batch(poses: list, tol: float) -> np.ndarray:
+    """:func:`sim.transforms.is_rigid` of many 4x4 poses at once (same tests, same tolerances)."""
+    if not poses:
+        return np.zeros(0, bool)
+    P = np.asarray(poses, np.float64)
+    R = P[:, :3, :3]
+    eye = np.eye(3)
+    ok = np.isfinite(P).all(axis=(1, 2))
+    ok &= (np.abs(R @ R.transpose(0, 2, 1) - eye) <= tol + 1e-5 * eye).all(axis=(1, 2))
+    ok &= np.abs(np.linalg.det(R) - 1) < tol
+    last = np.array([0.0, 0.0, 0.0, 1.0])
+    ok &= (np.abs(P[:, 3] - last) <= tol + 1e-5 * last).all(axis=1)
+    return ok
 
 
 def compile_scene(scene: Scene, *, texture_size: int = 256) -> CompiledScene:
@@ -213,32 +266,28 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
     layer_id = {}
     n_faces = 0
 
-    def add_mesh(md: MeshData, uv_scale: float | None) -> str | None:
-        tri = md.vertices[md.faces]
-        if 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum() < 1e-10:
-            return None  # no area (MuJoCo refuses it; no camera or LiDAR ray can hit it either)
+    reuse = bool(scene.meta.get("one_off"))  # derived scenes share most prefab meshes: reuse their arrays
+
+    def add_mesh(mesh: MeshData, T: np.ndarray, uv_scale: float | None) -> tuple[str | None, int]:
+        prep = _prepared_mesh(mesh, T, uv_scale) if reuse else _prepare_mesh(mesh.transformed(T), uv_scale)
+        if prep[0] is None:
+            return None, prep[4]  # no area (MuJoCo refuses it; no camera or LiDAR ray can hit it either)
         me = spec.add_mesh()
         me.name = f"mesh{len(mesh_names)}"
-        v = md.vertices
-        if len(v) < 4:  # MuJoCo wants >= 4 vertices: pad with unreferenced ones next to the first
-            v = np.vstack([v, v[0] + 1e-6 * np.eye(3)[: 4 - len(v)]])
-        me.uservert = v.astype(np.float32).ravel()
-        me.userface = md.faces.astype(np.int32).ravel()
+        me.uservert = prep[0]
+        me.userface = prep[1]
         me.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
         if uv_scale is not None:
-            if md.uv is not None:
-                me.usertexcoord = md.uv.astype(np.float32).ravel()
-                me.userfacetexcoord = md.faces.astype(np.int32).ravel()
-            else:
-                me.usertexcoord = _box_uv(md.vertices, md.faces, uv_scale).ravel()
-                me.userfacetexcoord = np.arange(3 * md.n_faces, dtype=np.int32)
-        return me.name
+            me.usertexcoord = prep[2]
+            me.userfacetexcoord = prep[3]
+        return me.name, prep[4]
 
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
+    rigid_all = _rigid_batch([inst.pose for inst in scene.instances], tol=1e-6)
     for iid, inst in enumerate(scene.instances, start=1):
         prefab = scene.prefabs[inst.prefab]
-        rigid = is_rigid(inst.pose, tol=1e-6)
+        rigid = bool(rigid_all[iid - 1])
         for k, part in enumerate(prefab.parts):
             if part.mesh.n_faces == 0:
                 continue
@@ -252,15 +301,13 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
                 key = (inst.prefab, k, inst.scale.tobytes(), uv_scale)
                 if key not in mesh_names:
                     T = np.diag([*inst.scale, 1.0]) @ part.transform
-                    md = part.mesh.transformed(T)
-                    mesh_names[key] = add_mesh(md, uv_scale)
-                    n_faces += md.n_faces
+                    mesh_names[key], nf = add_mesh(part.mesh, T, uv_scale)
+                    n_faces += nf
                 pos, R = inst.pose[:3, 3], inst.pose[:3, :3]
             else:
                 key = ("__inst", iid, k, uv_scale)
-                md = part.mesh.transformed(inst.world_from_part(part))
-                mesh_names[key] = add_mesh(md, uv_scale)
-                n_faces += md.n_faces
+                mesh_names[key], nf = add_mesh(part.mesh, inst.world_from_part(part), uv_scale)
+                n_faces += nf
                 pos, R = np.zeros(3), np.eye(3)
             if mesh_names[key] is None:
                 continue
