@@ -252,5 +252,10 @@ def office(seed: int) -> Scene:
             n += 1
     scene.routes["corridor"] = np.column_stack([route, np.zeros(len(route))])
     scene.ground_layers = ["floor", "ground"]
-    scene.meta.update({"ceiling_height": H, "corridor_width": CW})
+    # the default capture region (random mode without --rules): the walkable interior, inside the
+    # facade walls (not the garden around the building)
+    inner = HX - EXT_T - 0.3, HY - EXT_T - 0.3
+    scene.meta.update({"ceiling_height": H, "corridor_width": CW,
+                       "capture_region": {"x": [-inner[0], inner[0]], "y": [-inner[1], inner[1]],
+                                          "height": [1.0, H - 0.8]}})
     return scene

@@ -44,6 +44,8 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     if frames < 1:
         raise ConfigError(None, "--frames", f"expected >= 1, got {frames}")
     out = Path(out)
+    from .io.outdir import check_out, is_dataset
+    check_out(out, command="demo", own=is_dataset, overwrite=overwrite, writes_dataset=True)  # before any work
     t0 = time.perf_counter()
     scene = load_scene("town", seed)
     spec = lidar_preset(lidar, columns=columns)

@@ -78,8 +78,9 @@ def load_rules(path_or_dict, *, source: str | None = None):
 
 
 def default_rules(scene, margin: float = 2.0):
-    """Rules used when none are given: inside the scene's xy bounds (less ``margin`` m),
-    1-3 m above the ground below, 0.5 m from any mesh, pitch and roll within +-10 / +-3 deg,
+    """Rules used when none are given: inside the scene's declared ``meta["capture_region"]``
+    (``{x: [lo, hi], y: [lo, hi], height: [lo, hi]}``, e.g. the office's walkable interior), else
+    inside its xy bounds (less ``margin`` m) and 1-3 m above the ground below; 0.5 m from any mesh, pitch and roll within +-10 / +-3 deg,
     any yaw, at most 70 % sky and at least 2 distinct layers in view."""
     from .capture.rules import CaptureRules
 
@@ -88,9 +89,15 @@ def default_rules(scene, margin: float = 2.0):
         raise ConfigError(None, "scene", "the scene is empty")
     lo, hi = wm.vertices.min(0), wm.vertices.max(0)
     m = min(margin, 0.25 * float(min(hi[0] - lo[0], hi[1] - lo[1])))
+    region = {"x": [float(lo[0] + m), float(hi[0] - m)], "y": [float(lo[1] + m), float(hi[1] - m)]}
+    h_lo, h_hi = 1.0, 3.0
+    declared = (getattr(scene, "meta", None) or {}).get("capture_region")
+    if declared:  # the scene's own default region (e.g. the office: its walkable interior)
+        region = {"x": [float(v) for v in declared["x"]], "y": [float(v) for v in declared["y"]]}
+        h_lo, h_hi = (float(v) for v in declared.get("height", (h_lo, h_hi)))
     return CaptureRules.from_dict({
-        "region": {"x": [float(lo[0] + m), float(hi[0] - m)], "y": [float(lo[1] + m), float(hi[1] - m)]},
-        "height_min": 1.0, "height_max": 3.0, "clearance_min": 0.5,
+        "region": region,
+        "height_min": h_lo, "height_max": h_hi, "clearance_min": 0.5,
         "pitch_deg": [-10, 10], "roll_deg": [-3, 3], "max_sky_fraction": 0.7, "min_distinct_layers": 2,
     }, "default rules")
 
@@ -143,7 +150,8 @@ class _Job:
     draws: dict | None = None  # a scenario's drawn values for this frame (set when cast)
 
 
-def _camera_files(frames, outputs, *, compact: bool = False, float_depth: bool = False) -> dict[str, bytes]:
+def _camera_files(frames, outputs, *, compact: bool = False, float_depth: bool = False,
+                  vis: bool = False) -> dict[str, bytes]:
     from .io import camera_export as ce
 
     fn = getattr(ce, "frame_files", None) or ce._frame_files
@@ -153,7 +161,7 @@ def _camera_files(frames, outputs, *, compact: bool = False, float_depth: bool =
         frames = replace(frames, semantic=None)
     ce.check_exportable(frames)
     if compact:
-        return ce.frame_files(frames, 0, None, 1, compact=True, float_depth=float_depth)
+        return ce.frame_files(frames, 0, None, 1, compact=True, float_depth=float_depth, vis=vis)
     try:
         return fn(frames, 0, None, 1)
     except TypeError:
@@ -320,7 +328,8 @@ def encode_frame(plan: Plan, n: int, j: int, raw: dict[str, list]) -> tuple[dict
                             "returns": int(np.count_nonzero(scan.hit[0]))}
         else:
             fr = raw[s.name][j]
-            fl = _camera_files(fr, set(s.outputs), compact=compact, float_depth="float-depth" in fmt.get("outputs", ()))
+            fl = _camera_files(fr, set(s.outputs), compact=compact, float_depth="float-depth" in fmt.get("outputs", ()),
+                               vis="vis" in fmt.get("outputs", ()))
             sens[s.name] = {"kind": "camera", "dir": d, "world_from_sensor": np.asarray(fr.poses[0]).tolist()}
         files.update({f"{s.name}/{name}": data for name, data in fl.items()})
     from . import labelers  # boxes, counts, calib: labels.json + calib.txt (sim.labelers)

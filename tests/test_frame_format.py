@@ -169,6 +169,18 @@ def test_camera_depth_round_trip(tmp_path):
     assert np.array_equal(got == 0, depth[0] == 0)
     assert np.abs(got - depth[0]).max() <= STEP / 2 + 1e-5
     assert "depth.npy" in ce.frame_files(fr, 0, compact=True, float_depth=True)
+    # ... and through the dataset reader (what trainers and exporters use)
+    import sim.dataset
+    from sim.io.dataset import DatasetWriter
+
+    w = DatasetWriter(tmp_path / "ds", {"scene": {"name": "t"}, "rig": {"sensors": [{"name": "camera", "type": "camera"}]}})
+    w.write_frame(0, {"pose": np.eye(4).tolist(), "sensors": {"camera": {
+        "kind": "camera", "dir": "frames/000000/camera", "world_from_sensor": np.eye(4).tolist()}}},
+        {f"camera/{k}": v for k, v in files.items()})
+    w.finish(1)
+    w.close()
+    sd = sim.dataset.open(tmp_path / "ds")[0]["camera"]
+    assert "depth" in sd and np.array_equal(sd.depth, got)
 
 
 def test_generate_format_flags_are_checked(tmp_path):

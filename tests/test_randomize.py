@@ -349,3 +349,87 @@ def test_scatter_by_category():
         "prefab": "tree_canopy", "count": 3, "region": [-40, -10, -25, 10], "route_clearance_m": 1.0}}}}), 0)
     sc, _ = run.derive(make_town(), None, (0, 0, 0), {}, {})
     assert [i.prefab for i in sc.instances if i.name.startswith("t_")] == ["tree"] * 3
+
+
+# -- sensors a rig lacks, later iterations' placements, objects kept off the road --------------
+def test_randomizers_for_sensors_the_rig_lacks_are_skipped():
+    from sim.capture.rig import rig_from_dict
+    from test_dataset import RIG
+
+    base = _mini_with_library_tree()
+    full = rig_from_dict(RIG)
+    lidar_only = rig_from_dict({"name": "l", "sensors": [RIG["sensors"][0]]})
+    cam_only = rig_from_dict({"name": "c", "sensors": [RIG["sensors"][1]]})
+    sc = load_scenario({"randomizers": {**copy.deepcopy(ALL_SCENE), "pose": {"type": "camera_pose"}}})
+    recs = {}
+    for name, rig in (("full", full), ("lidar", lidar_only), ("cam", cam_only)):
+        run = ScenarioRun(sc, 3)
+        rec: dict = {}
+        _, rg = run.derive(base, rig, (0, 0, 0), {}, rec)
+        T = np.eye(4)
+        for s in rg.sensors:
+            T2 = run.pose(s, T, (0, 0, 0), {}, rec)
+            if s.kind == "lidar":
+                assert np.array_equal(T2, T)
+        recs[name] = rec
+    camera_only = {"fov", "tex", "pose"}
+    lidar_only_r = {"mount", "refl"}
+    assert camera_only | lidar_only_r <= set(recs["full"])
+    assert not camera_only & set(recs["lidar"]) and lidar_only_r <= set(recs["lidar"])
+    assert not lidar_only_r & set(recs["cam"]) and camera_only <= set(recs["cam"])
+    for name in ("lidar", "cam"):  # the draws kept are the full rig's (own streams)
+        for k, v in recs[name].items():
+            if k not in ("oc",):
+                assert v == recs["full"][k], k
+
+
+def _fail_later_scenario():
+    return {"name": "f", "frames_per_iteration": 1, "randomizers": {"t": {"type": "scatter", "params": {
+        "prefab": "tree", "count": {"categorical": [1, 500]}, "region": [-40, -10, -25, 10], "min_spacing_m": 3.0,
+        "max_attempts": 300, "route_clearance_m": 1.0}}}}
+
+
+def test_a_later_iteration_that_cannot_fit_fails_before_anything_is_written(tmp_path):
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate
+
+    sc = load_scenario(_fail_later_scenario())
+    r = sc.randomizers[0]
+    rig = rig_from_dict({"name": "c", "sensors": [GEN_RIG["sensors"][1]]})
+    for seed in range(40):  # a capture seed whose iteration 0 fits (count 1) and a later one cannot (500)
+        run = ScenarioRun(sc, seed)
+        counts = [run.draws(r, (it, it, 0))[0]["count"] for it in range(6)]
+        if counts[0] == 1 and 500 in counts:
+            break
+    else:
+        pytest.skip("no such seed")
+    bad = counts.index(500)
+    with pytest.raises(ConfigError, match=rf"iteration {bad} .*placed only \d+ of 500"):
+        generate(make_town(), "random", rig, bad + 1, tmp_path / "o", seed=seed, rules=RULES,
+                 scenario=_fail_later_scenario(), progress=False, backend="embree")
+    assert not (tmp_path / "o").exists()
+
+
+def test_object_changes_in_generate_keep_moved_objects_off_the_road():
+    from sim.capture.traversals import ObjectChanges, apply_object_changes
+    from sim.randomize.randomizers._util import route_distance
+
+    base = make_town()
+    params = {"move_fraction": 1.0, "remove_fraction": 0.0, "add": 0, "move_m": 10.0, "turn_deg": 0.0}
+    sc = load_scenario({"randomizers": {"oc": {"type": "object_changes", "params": params}}})
+    r = sc.randomizers[0]
+    clear = ObjectChanges().clearance_m
+    unguarded_hits = moved = 0
+    for seed in range(8):
+        run = ScenarioRun(sc, seed)
+        out, _ = run.derive(base, None, (0, 0, 0), {}, {})  # generate: no driven route in env
+        _, rng = run.draws(r, (0, 0, 0))
+        raw, _ = apply_object_changes(base, ObjectChanges(**params), int(rng.integers(2 ** 31)), None)
+        for a, b, c in zip(base.instances, out.instances, raw.instances):
+            d0 = route_distance(base, a.pose[:2, 3])
+            if not np.array_equal(a.pose, b.pose):
+                moved += 1
+                assert route_distance(base, b.pose[:2, 3]) >= min(clear, d0) - 1e-6
+            if route_distance(base, c.pose[:2, 3]) < min(clear, d0) - 1e-6:
+                unguarded_hits += 1
+    assert moved > 0 and unguarded_hits > 0  # without the scene's routes some would land on the road

@@ -149,15 +149,22 @@ def read_depth(folder: str | os.PathLike) -> np.ndarray:
     return cz.dequantize_range(arr["depth"], cz.RANGE_STEP_M)
 
 
+COMPACT_PNG_LEVEL = 1  # zlib level of a compact frame's PNGs: ~3x faster than 6, ~20 % larger
+
+
 def frame_files(frames: Frames, i: int = 0, binary_class: str | None = None, binary_value: int = 1, *,
-                compact: bool = False, float_depth: bool = False) -> dict[str, bytes]:
+                compact: bool = False, float_depth: bool = False, vis: bool | None = None) -> dict[str, bytes]:
     """File name -> content of frame i's folder (what :func:`write_frame` writes; for dataset
     writers that place the files themselves). Call :func:`check_exportable` first. ``compact``
     stores the depth quantised in ``depth.zst`` (:func:`depth_encoding`) instead of
-    ``depth.npy`` (kept too with ``float_depth``)."""
+    ``depth.npy`` (kept too with ``float_depth``), writes its PNGs at zlib level
+    :data:`COMPACT_PNG_LEVEL` (lossless either way) and skips ``semantic_vis.png`` unless
+    ``vis`` (default: on for v1 frames, off for compact ones)."""
+    vis = (not compact) if vis is None else bool(vis)
+    lvl = {"compress_level": COMPACT_PNG_LEVEL} if compact else {}
     out: dict[str, bytes] = {}
     if frames.rgb is not None:
-        out["rgb.png"] = png_bytes(np.ascontiguousarray(frames.rgb[i], np.uint8))
+        out["rgb.png"] = png_bytes(np.ascontiguousarray(frames.rgb[i], np.uint8), **lvl)
     if frames.depth is not None and compact:
         from . import compact as cz
 
@@ -172,16 +179,19 @@ def frame_files(frames: Frames, i: int = 0, binary_class: str | None = None, bin
         lut = _layers(frames).palette()
         if ids is not None:
             mask = np.isin(sem, ids)
-            out["semantic.png"] = png_bytes(mask.astype(np.uint8) * np.uint8(binary_value))
-            vis = np.zeros(sem.shape + (3,), np.uint8)
-            vis[mask] = lut[ids[0]] if ids[0] < len(lut) else 255
+            out["semantic.png"] = png_bytes(mask.astype(np.uint8) * np.uint8(binary_value), **lvl)
+            colours = np.zeros(sem.shape + (3,), np.uint8)
+            colours[mask] = lut[ids[0]] if ids[0] < len(lut) else 255
         else:
-            out["semantic.png"] = png_bytes(sem.astype(np.uint8))
-            vis = lut[np.minimum(sem, len(lut) - 1)]
-        out["semantic_vis.png"] = png_bytes(np.ascontiguousarray(vis))
+            out["semantic.png"] = png_bytes(sem.astype(np.uint8), **lvl)
+            colours = lut[np.minimum(sem, len(lut) - 1)]
+        if vis:
+            out["semantic_vis.png"] = png_bytes(np.ascontiguousarray(colours), **lvl)
     if frames.instance is not None:
-        out["instance.png"] = png_bytes(frames.instance[i].astype(np.uint16))
+        out["instance.png"] = png_bytes(frames.instance[i].astype(np.uint16), **lvl)
     meta = frame_meta(frames, i, binary_class=binary_class, binary_value=binary_value)
+    if "semantic_vis.png" not in out:
+        meta["files"].pop("semantic_vis.png", None)
     if compact and frames.depth is not None:
         meta["encoding"] = depth_encoding(frames.spec)
         meta["files"] = {k: v for k, v in meta["files"].items() if k != "depth.npy" or "depth.npy" in out}

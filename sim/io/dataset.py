@@ -501,8 +501,8 @@ class SensorData:
             raise KeyError(f"sensor '{self.name}' has no '{key}' (has: {', '.join(self.keys())})") from None
 
     def load(self, key: str) -> Any:
-        if key not in self._files and key in self._decoded_keys:
-            return self._decode(key)
+        if key in self._decoded_keys and (key not in self._files or self._files[key].suffix == ".zst"):
+            return self._decode(key)  # a compact frame's array (stored .npy/.bin files win)
         return _load_file(self.path(key))
 
     __getitem__ = load

@@ -68,6 +68,14 @@ class Randomizer:
     params: ClassVar[dict[str, Param]] = {}
     default_scope: ClassVar[str] = "frame"
     doc: ClassVar[str] = ""
+    # the sensor kinds ("camera", "lidar") it acts on; () = any. A randomizer whose kinds the rig
+    # lacks is skipped (no draws recorded); a per-sensor hook (pose, image, lidar_spec, scan) runs
+    # only for sensors of these kinds.
+    sensor_kinds: ClassVar[tuple[str, ...]] = ()
+
+    def acts_on(self, kinds) -> bool:
+        """Whether it acts on a rig (or sensor) with these sensor kinds."""
+        return not self.sensor_kinds or bool(set(self.sensor_kinds) & set(kinds))
 
     def __init__(self, settings: dict | None = None, *, label: str | None = None, scope: str | None = None,
                  source: str | None = None, field: str | None = None):

@@ -98,7 +98,8 @@ def bind_generate(scenario, seed: int, scene, rig, ctx, jobs: list, appearance):
         return scene, jobs
     run = ScenarioRun(scenario, seed)
     K = scenario.frames_per_iteration
-    per_ctx = run.has("scene") or run.has("rig")
+    kinds = {s.kind for s in rig.sensors}
+    per_ctx = run.has("scene", kinds) or run.has("rig", kinds)
     ctx.scene = scene
     if not per_ctx:
         ctx.dr = ContextDR(run, 0, 0, scene, rig, appearance, lazy=False, derived=True, frames_per_iteration=K)
@@ -112,6 +113,8 @@ def bind_generate(scenario, seed: int, scene, rig, ctx, jobs: list, appearance):
         j.ctx = ctxs[it]
     first = ctxs[min(ctxs)]
     first.dr.prepare(first)  # derive the first iteration now: a placement that cannot fit fails before any write
+    # ... and check every later iteration's placements (cheap: no model or BVH is built)
+    run.check_placements(scene, rig, [(it * K, it, 0) for it in sorted(ctxs) if it != first.dr.iteration], {})
     return scene, jobs
 
 

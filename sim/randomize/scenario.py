@@ -209,8 +209,8 @@ class ScenarioRun:
         self.rs = scenario.randomizers
         self.released: list = []  # finished contexts whose derived scenes are still held (sim.randomize.frames)
 
-    def has(self, hook: str) -> bool:
-        return any(hook in r.hooks() for r in self.rs)
+    def has(self, hook: str, kinds=None) -> bool:
+        return bool(self._each(hook, kinds))
 
     @property
     def needs_depth(self) -> bool:
@@ -224,20 +224,41 @@ class ScenarioRun:
         rng = stream(self.seed, r.label, self.index(r, *where))
         return r.draw(rng), rng
 
-    def _each(self, hook: str):
-        return [r for r in self.rs if hook in r.hooks()]
+    def _each(self, hook: str, kinds=None):
+        """The randomizers with ``hook``; with ``kinds`` (sensor kinds), only those acting on them."""
+        return [r for r in self.rs if hook in r.hooks() and (kinds is None or r.acts_on(kinds))]
 
     def derive(self, scene, rig, where: tuple[int, int, int], env: dict, record: dict):
-        """The scene and rig of one iteration/traversal: every scene hook, then every rig hook."""
-        for r in self._each("scene"):
+        """The scene and rig of one iteration/traversal: every scene hook, then every rig hook
+        (of the randomizers acting on the rig's sensor kinds)."""
+        kinds = None if rig is None else {s.kind for s in rig.sensors}
+        for r in self._each("scene", kinds):
             vals, rng = self.draws(r, where)
             scene, rep = r.scene(scene, vals, rng, {**env, "rig": rig})
             record[r.label] = {**vals, **({"report": rep} if rep else {})}
-        for r in self._each("rig"):
+        for r in self._each("rig", kinds):
             vals, rng = self.draws(r, where)
             rig = r.rig(rig, vals, rng, {**env, "scene": scene})
             record[r.label] = vals
         return scene, rig
+
+    def check_placements(self, scene, rig, wheres, env: dict) -> None:
+        """Run the scene hooks up to the last placement randomizer for every ``where`` (frame,
+        iteration, traversal) and drop the result: a placement that cannot fit in any of them
+        raises (saying how many fitted, and in which iteration) before anything is written.
+        No MuJoCo model or BVH is built; the draws are the ones :meth:`derive` makes later."""
+        from ..errors import ConfigError
+
+        hooks = self._each("scene", None if rig is None else {s.kind for s in rig.sensors})
+        last = max((k for k, r in enumerate(hooks) if r.group == "placement"), default=-1)
+        for where in wheres:
+            sc = scene
+            for r in hooks[:last + 1]:
+                vals, rng = self.draws(r, where)
+                try:
+                    sc, _ = r.scene(sc, vals, rng, {**env, "rig": rig})
+                except ConfigError as e:
+                    raise ConfigError(e.source, e.field, f"iteration {where[1]} (frames {where[0]}...): {e.problem}") from None
 
     def drive(self, trav, where, env: dict, record: dict):
         for r in self._each("drive"):
@@ -246,27 +267,27 @@ class ScenarioRun:
             record[r.label] = vals
         return trav
 
-    def _chain(self, hook: str, obj, where, env: dict, record: dict, *args):
-        for r in self._each(hook):
+    def _chain(self, hook: str, obj, where, env: dict, record: dict, *args, kinds=None):
+        for r in self._each(hook, kinds):
             vals, rng = self.draws(r, where)
             obj = getattr(r, hook)(*args, obj, vals, rng, env)
             record[r.label] = {**record.get(r.label, {}), **vals}
         return obj
 
     def appearance(self, app, where, env, record):
-        return self._chain("appearance", app, where, env, record)
+        return self._chain("appearance", app, where, env, record, kinds=("camera",))
 
     def pose(self, sensor, T, where, env, record):
-        return self._chain("pose", T, where, env, record, sensor)
+        return self._chain("pose", T, where, env, record, sensor, kinds=(sensor.kind,))
 
     def image(self, frames, where, env, record):
-        return self._chain("image", frames, where, env, record)
+        return self._chain("image", frames, where, env, record, kinds=("camera",))
 
     def lidar_spec(self, spec, where, env, record):
-        return self._chain("lidar_spec", spec, where, env, record)
+        return self._chain("lidar_spec", spec, where, env, record, kinds=("lidar",))
 
     def scan(self, scans, where, env, record):
-        return self._chain("scan", scans, where, env, record)
+        return self._chain("scan", scans, where, env, record, kinds=("lidar",))
 
 
 def show(scenario: Scenario, samples: int = 3, seed: int = 0) -> str:

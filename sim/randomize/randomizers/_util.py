@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import replace
 
 import numpy as np
 
@@ -23,9 +22,18 @@ def copy_scene(scene: Scene, *, layers: bool = False) -> Scene:
     new.source = scene.source
     new.meta = copy.deepcopy(scene.meta)
     new.meta["one_off"] = True  # a derived scene: set-up work (MuJoCo model) is not cached on disk
-    new.instances = [replace(i, pose=i.pose.copy(), scale=i.scale.copy(), part_layers=dict(i.part_layers),
-                             part_materials=dict(i.part_materials)) for i in scene.instances]
+    new.instances = [_copy_instance(i) for i in scene.instances]
     return new
+
+
+def _copy_instance(i: Instance) -> Instance:
+    """``dataclasses.replace(i, pose=copy, scale=copy, part dicts copied)`` without re-running
+    ``__post_init__`` (the fields are already normalized): a scene copy per randomizer per
+    iteration copies every instance."""
+    c = copy.copy(i)
+    c.pose, c.scale = i.pose.copy(), i.scale.copy()
+    c.part_layers, c.part_materials = dict(i.part_layers), dict(i.part_materials)
+    return c
 
 
 def prefab_radius(scene: Scene, prefab: str, scale=1.0) -> float:

@@ -81,6 +81,7 @@ class MaterialColor(Randomizer):
 
     type_name = "material_color"
     group = "appearance"
+    sensor_kinds = ("camera",)
     params = {"hue_shift": Param("hue_shift", "float", {"uniform": [-0.04, 0.04]}, -1, 1, each=True, doc="per material, turns"),
               "saturation_scale": Param("saturation_scale", "float", {"uniform": [0.75, 1.25]}, 0, 10, each=True, doc="per material"),
               "value_scale": Param("value_scale", "float", {"uniform": [0.75, 1.25]}, 0, 10, each=True, doc="per material"),
@@ -114,6 +115,7 @@ class InstanceColor(Randomizer):
 
     type_name = "instance_color"
     group = "appearance"
+    sensor_kinds = ("camera",)
     params = {"value_scale": Param("value_scale", "float", {"truncated_normal": [1.0, 0.12, 0.6, 1.4]}, 0, 10,
                                    each=True, doc="per instance")}
 
@@ -131,6 +133,7 @@ class Texture(Randomizer):
 
     type_name = "texture"
     group = "appearance"
+    sensor_kinds = ("camera",)
     default_scope = "iteration"
     params = {"texture": Param("texture", "str", {"categorical": ["noise", "checker", "brick", "stripes", "concrete"]}, each=True),
               "probability": Param("probability", "float", 0.3, 0, 1),
@@ -163,6 +166,7 @@ class Reflectivity(Randomizer):
 
     type_name = "reflectivity"
     group = "appearance"
+    sensor_kinds = ("lidar",)
     default_scope = "iteration"
     params = {"scale": Param("scale", "float", {"truncated_normal": [1.0, 0.2, 0.5, 1.5]}, 0, 10, each=True, doc="per material"),
               "materials": Param("materials", "any", None, doc="material names (default: all)")}

@@ -23,6 +23,7 @@ from ..parameters import Param
 class CameraFov(Randomizer):
     type_name = "camera_fov"
     group = "camera"
+    sensor_kinds = ("camera",)
     default_scope = "iteration"
     params = {"fov_scale": Param("fov_scale", "float", {"uniform": [0.9, 1.12]}, 0.1, 5, doc="x the vertical FOV")}
 
@@ -54,6 +55,7 @@ def _rot(roll, pitch, yaw):
 class CameraPose(Randomizer):
     type_name = "camera_pose"
     group = "camera"
+    sensor_kinds = ("camera",)
     params = {"roll_deg": Param("roll_deg", "float", {"truncated_normal": [0, 1.0, -5, 5]}, -30, 30, unit="deg"),
               "pitch_deg": Param("pitch_deg", "float", {"truncated_normal": [0, 2.0, -8, 8]}, -45, 45, unit="deg"),
               "yaw_deg": Param("yaw_deg", "float", {"truncated_normal": [0, 2.0, -8, 8]}, -180, 180, unit="deg"),
@@ -89,6 +91,7 @@ def _blur(img: np.ndarray, length: float, angle: float) -> np.ndarray:
 class CameraEffects(Randomizer):
     type_name = "camera_effects"
     group = "camera"
+    sensor_kinds = ("camera",)
     params = {"exposure_ev": Param("exposure_ev", "float", {"truncated_normal": [0, 0.35, -1.2, 1.2]}, -10, 10, unit="EV"),
               "gamma": Param("gamma", "float", {"uniform": [0.85, 1.2]}, 0.1, 10),
               "white_balance": Param("white_balance", "float", {"truncated_normal": [0, 0.05, -0.15, 0.15]}, -0.9, 0.9,

@@ -24,6 +24,7 @@ from .camera import _rot
 class LidarMount(Randomizer):
     type_name = "lidar_mount"
     group = "lidar"
+    sensor_kinds = ("lidar",)
     default_scope = "traversal"
     params = {"height_m": Param("height_m", "float", {"truncated_normal": [0, 0.05, -0.15, 0.15]}, -2, 2, unit="m"),
               "pitch_deg": Param("pitch_deg", "float", {"truncated_normal": [0, 0.7, -2, 2]}, -30, 30, unit="deg"),
@@ -47,6 +48,7 @@ class LidarMount(Randomizer):
 class LidarNoise(Randomizer):
     type_name = "lidar_noise"
     group = "lidar"
+    sensor_kinds = ("lidar",)
     params = {"range_sigma_m": Param("range_sigma_m", "float", {"uniform": [0.0, 0.03]}, 0, 10, unit="m", doc="added"),
               "dropout": Param("dropout", "float", {"uniform": [0.0, 0.08]}, 0, 1, doc="added base dropout"),
               "dropout_range": Param("dropout_range", "float", {"uniform": [0.0, 0.2]}, 0, 1, doc="added"),

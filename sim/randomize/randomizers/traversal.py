@@ -14,6 +14,24 @@ from ..base import Randomizer, register
 from ..parameters import Param
 
 
+class _SceneRoutes:
+    """All of a scene's route polylines, answering :meth:`sim.capture.vehicle.Route.project`'s
+    lateral distance (m, unsigned: to the nearest route) -- what :func:`apply_object_changes`
+    reads to keep objects off the road when no single route is driven."""
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def project(self, xy):
+        import numpy as np
+
+        from ._util import route_distance
+
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        d = np.array([route_distance(self.scene, p) for p in xy])
+        return None, d
+
+
 @register
 class ObjectChangesR(Randomizer):
     """Parked cars and people moved (along their own axis), turned, removed and added
@@ -35,7 +53,10 @@ class ObjectChangesR(Randomizer):
                            add=int(values["add"]), move_m=values["move_m"], turn_deg=values["turn_deg"])
         if not ch.enabled:
             return scene, {"moved": 0, "removed": 0, "added": 0}
-        sc, rep = apply_object_changes(scene, ch, int(rng.integers(2 ** 31)), env.get("route"))
+        route = env.get("route")
+        if route is None and scene.routes:  # generate (no driven route): keep off every route of the scene
+            route = _SceneRoutes(scene)
+        sc, rep = apply_object_changes(scene, ch, int(rng.integers(2 ** 31)), route)
         return sc, {"moved": len(rep["moved"]), "removed": len(rep["removed"]), "added": len(rep["added"])}
 
 
