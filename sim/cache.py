@@ -16,6 +16,7 @@ and the caller rebuilds it and overwrites it in place. Writes are temp file + re
 processes making the same entry are harmless.
 
 The cache holds only what simgen computed from its own code and the key; nothing a user wrote.
+At most :data:`MAX_ENTRIES` entries are kept per kind (the oldest written are removed).
 Pickles are loaded only from this folder (the user's own cache) and only after the hash check.
 """
 from __future__ import annotations
@@ -173,9 +174,25 @@ def store(kind: str, name: str, key: dict, obj: Any, depends=()) -> Path | None:
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(p, head + body)
+        _evict(p.parent, keep=p)
     except OSError:
         return None
     return p
+
+
+MAX_ENTRIES = 24
+"""Entries kept per kind: beyond it the least recently written are removed (randomized scenes
+each make a new MuJoCo model entry of tens of MB; the cache must not grow without bound)."""
+
+
+def _evict(folder: Path, keep: Path) -> None:
+    entries = [q for q in folder.glob("*.bin") if q.is_file()]
+    if len(entries) <= MAX_ENTRIES:
+        return
+    entries.sort(key=lambda q: q.stat().st_mtime)
+    for q in entries[: len(entries) - MAX_ENTRIES]:
+        if q != keep:
+            q.unlink(missing_ok=True)
 
 
 def get_or_build(kind: str, name: str, key: dict, build: Callable[[], Any], depends=()) -> Any:

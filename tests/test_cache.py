@@ -138,3 +138,17 @@ def test_cached_mujoco_model_equals_fresh_compile(cache_dir, monkeypatch):
     for k in ("geom_layer", "geom_instance", "geom_material", "material_colors"):
         assert np.array_equal(getattr(cached, k), getattr(fresh, k)), k
     assert cached.material_variants == fresh.material_variants
+
+
+def test_entries_per_kind_are_bounded(cache_dir, monkeypatch):
+    monkeypatch.setattr(cache, "MAX_ENTRIES", 3)
+    import os
+    import time
+
+    paths = []
+    for k in range(5):
+        paths.append(cache.store("test", f"e{k}", {"k": k}, k, []))
+        os.utime(paths[-1], (time.time() - 100 + k, time.time() - 100 + k))  # distinct, increasing mtimes
+    left = sorted(p.name for p in (cache_dir / "test").glob("*.bin"))
+    assert len(left) == 3 and paths[-1].name in left and paths[0].name not in left
+    assert cache.load("test", "e4", {"k": 4}) == 4

@@ -13,6 +13,10 @@ more *hooks*, each returning a new object (never changing its input):
 - ``lidar_spec(spec, values, rng, env) -> LidarSpec`` and ``scan(scans, values, rng, env) ->
   ScanBatch`` -- LiDAR noise before/after casting (any scope).
 
+A randomizer may declare ``sensor_kinds`` (``("camera",)``, ``("lidar",)``): on a rig without
+such a sensor it is skipped and records no draws (its stream is its own, so the others' draws
+do not change).
+
 Random streams: every randomizer of a scenario has a unique ``label`` (its name in the scenario)
 and draws from ``np.random.default_rng(SeedSequence(seed, spawn_key=(crc32(label), index)))``,
 where ``index`` is the frame, iteration or traversal its scope is tied to. So a frame's draws

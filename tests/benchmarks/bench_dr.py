@@ -5,6 +5,9 @@ segmentation demo's capture (town, random poses under the demo's rules, a SIZE x
 semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"``,
 alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x).
 The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
+The heavy imports (MuJoCo, Warp, the backends) are done before any timing, and the in-memory
+compiled-model cache is emptied before each run, so every run pays what a fresh process pays
+(neutral: the town's model from the on-disk cache; dr-town: a new model per randomized scene).
 """
 from __future__ import annotations
 
@@ -32,12 +35,19 @@ def main() -> None:
 
     town = load_scene("town", 0)
     rig = _rig(a.size)
+    import sim.backends.mujoco_render.mjcf as mjcf
+    from sim.backends import get_raycaster, resolve_backend
+    from sim.backends.mujoco_render import MujocoRenderer  # noqa: F401  (imports outside the timing)
+
+    resolve_backend("auto")
+    get_raycaster(town, "auto")
     tmp = Path(tempfile.mkdtemp(prefix="bench_dr_"))
     times: dict[str, list[float]] = {"neutral": [], a.scenario: []}
     try:
         for r in range(a.rounds):
             for name, sc in (("neutral", None), (a.scenario, scenario)):
                 out = tmp / f"{name}_{r}"
+                mjcf._CACHE.clear()  # as in a fresh process
                 t = time.perf_counter()
                 generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
                 times[name].append(time.perf_counter() - t)

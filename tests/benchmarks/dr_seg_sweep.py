@@ -73,8 +73,8 @@ def base_cfg(args, sim: str | None, steps: int, eval_test: bool):
         data["sim"] = str(args.out / "data" / sim)
     return RunConfig.from_dict({
         "data": data, "mix": {"real": 0, "val_fraction": 0.0}, "model": {"encoder": "mobilenet_v2"},
-        "train": {"steps": steps, "batch": 4, "lr": args.lr, "checkpoint_every": 50, "log_every": 10,
-                  "precise_bn": 8, "device": "cpu", "eval_test": eval_test},
+        "train": {"steps": steps, "batch": args.batch, "lr": args.lr, "checkpoint_every": 50, "log_every": 10,
+                  "precise_bn": 8, "device": args.device, "eval_test": eval_test},
         "seed": 0})
 
 
@@ -233,6 +233,8 @@ def main(argv=None) -> int:
     p.add_argument("--sim-only", type=int, default=60, help="sim images of the sim-only runs")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--lr", type=float, default=0.002)
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--device", default="cpu", help="training device: cpu | cuda (the GPU script)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--scenario", default="dr-town", help="the randomized sim's scenario (file or built-in name)")
     p.add_argument("--converge-steps", type=lambda t: [int(x) for x in t.split(",")], default=[100, 200, 400, 800])

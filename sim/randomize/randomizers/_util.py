@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import weakref
 
 import numpy as np
 
@@ -108,6 +109,20 @@ class Surface:
         m = r + gap
         return bool(np.any((self.lo[o, 0] - m <= xy[0]) & (self.hi[o, 0] + m >= xy[0])
                            & (self.lo[o, 1] - m <= xy[1]) & (self.hi[o, 1] + m >= xy[1])))
+
+
+_SURFACES: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
+
+
+def surface_of(scene: Scene, ground_layers=GROUND_LAYERS) -> Surface:
+    """The (read-only) :class:`Surface` of a scene, kept while the scene lives: every iteration
+    scatters into the same base scene, and the placement check of later iterations
+    (:meth:`~sim.randomize.scenario.ScenarioRun.check_placements`) runs the same scatter again."""
+    per = _SURFACES.setdefault(scene, {})
+    key = tuple(ground_layers)
+    if key not in per or per[key].wm is not scene.world_mesh():
+        per[key] = Surface(scene, key)
+    return per[key]
 
 
 def route_distance(scene: Scene, xy: np.ndarray) -> float:

@@ -14,7 +14,7 @@ import numpy as np
 from ...scene import Instance, Material, Part, Prefab
 from ..base import Randomizer, register, summarize
 from ..parameters import Param
-from ._util import Surface, copy_scene, prefab_radius, route_distance, scene_region, yaw_pose
+from ._util import copy_scene, surface_of, prefab_radius, route_distance, scene_region, yaw_pose
 
 _COMMON = {
     "count": Param("count", "int", {"int_range": [10, 40]}, 0, 10000, doc="objects to place"),
@@ -36,7 +36,7 @@ def _place(r: Randomizer, scene, values, rng, make, label: str, out=None):
         reg = scene_region(scene)
     reg = np.asarray(reg, float)
     on = values.get("on_layers") or ["ground", "sidewalk"]
-    env_surface = Surface(scene, tuple(on))
+    env_surface = surface_of(scene, tuple(on))
     count = int(values["count"])
     gap = float(values["min_spacing_m"])
     clear = float(values["route_clearance_m"])

@@ -4,7 +4,8 @@ recognition traversals vary through the same mechanism as everything else.
 
 They act in ``generate-placerec`` (scope ``traversal``: one draw per traversal; applied on top of
 each traversal's own conditions). ``object_changes`` also works in ``generate`` (a scene change
-per iteration); ``traversal_drive`` and ``pose_error`` only affect driven traversals.
+per iteration; with no driven route, changed objects keep clear of every route of the scene);
+``traversal_drive`` and ``pose_error`` only affect driven traversals.
 """
 from __future__ import annotations
 
