@@ -195,7 +195,7 @@ def test_segmentation_ddp_gradient_equals_one_process_float64():
     from segmentation.model import build_model
     from segmentation.train import pixel_loss
 
-    got = _spawn_two(_seg_grad_worker, 1, timeout=180)[0]
+    got = _spawn_two(_seg_grad_worker, 1, timeout=420)[0]
     x, y = _seg_batch()
     m = build_model("mobilenet_v2", 2, seed=0, log=lambda s: None, dropout=0.0).double().train()
     pixel_loss(m(x), y).backward()

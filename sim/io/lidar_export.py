@@ -352,13 +352,18 @@ def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = No
         "scene": ({"name": scene.name, "seed": int(scene.seed)} if scene is not None else None),
         "files": {k: FILES[k] for k in sorted(files) + ["meta.json"]},
     }
+    files["meta.json"] = json_bytes(_with_extra(meta, extra_meta))
+    return files
+
+
+def _with_extra(meta: dict, extra_meta: dict | None) -> dict:
+    """``meta`` with the caller's ``extra_meta`` fields added (a clash with a meta field is a bug)."""
     if extra_meta:
         clash = sorted(set(extra_meta) & set(meta))
         if clash:
             raise ValueError(f"extra_meta keys clash with meta.json fields: {', '.join(clash)}")
         meta.update(extra_meta)
-    files["meta.json"] = json_bytes(meta)
-    return files
+    return meta
 
 
 def _compact_scan_files(scan: ScanBatch, i: int, *, scene, seed, extra_meta, no_return_value, vis_scale,
@@ -408,12 +413,7 @@ def _compact_scan_files(scan: ScanBatch, i: int, *, scene, seed, extra_meta, no_
         "outputs": sorted(outputs),
         "files": {k: described[k] for k in sorted(files) + ["meta.json"]},
     }
-    if extra_meta:
-        clash = sorted(set(extra_meta) & set(meta))
-        if clash:
-            raise ValueError(f"extra_meta keys clash with meta.json fields: {', '.join(clash)}")
-        meta.update(extra_meta)
-    files["meta.json"] = json_bytes(meta)
+    files["meta.json"] = json_bytes(_with_extra(meta, extra_meta))
     return files
 
 
