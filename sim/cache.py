@@ -114,8 +114,11 @@ def _key_digest(key: dict) -> str:
 
     import numpy
 
-    blob = json.dumps({"key": key, "simgen": sim.__version__, "python": sys.version, "numpy": numpy.__version__},
-                      sort_keys=True, default=str)
+    # the checkout's folder is part of the key: an entry is checked against the files it was built
+    # from, so one built by another checkout (other sources) must never be found from this one
+    root = str(Path(sim.__file__).resolve().parent.parent)
+    blob = json.dumps({"key": key, "simgen": sim.__version__, "python": sys.version, "numpy": numpy.__version__,
+                       "root": root}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 

@@ -152,3 +152,17 @@ def test_entries_per_kind_are_bounded(cache_dir, monkeypatch):
     left = sorted(p.name for p in (cache_dir / "test").glob("*.bin"))
     assert len(left) == 3 and paths[-1].name in left and paths[0].name not in left
     assert cache.load("test", "e4", {"k": 4}) == 4
+
+
+def test_entry_of_another_checkout_is_not_found(cache_dir, monkeypatch, tmp_path):
+    """Two checkouts share one cache folder: an entry built by the other one (whose own source
+    files are unchanged, so its manifest is fresh) must not be returned for this checkout's sources."""
+    key = {"scene": SCENE, "seed": 5}
+    src = tmp_path / "other_checkout_source.py"
+    src.write_text("x = 1\n")
+    monkeypatch.setattr(sim, "__file__", str(tmp_path / "other" / "sim" / "__init__.py"))
+    cache.store("scene", SCENE, key, "built by the other checkout", [src])
+    assert cache.load("scene", SCENE, key) == "built by the other checkout"
+    monkeypatch.undo()
+    monkeypatch.setenv("SIMGEN_CACHE", str(cache_dir))
+    assert cache.load("scene", SCENE, key) is None

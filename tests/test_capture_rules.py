@@ -238,3 +238,25 @@ def test_cli_impossible_rules_one_line(tmp_path, capsys):
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith("simgen: error: ") and "Traceback" not in err
     assert "rules.yaml: rules.clearance_min: " in err and "rejected most candidates" in err
+
+
+def test_office_default_region_is_its_interior():
+    """Issue 18 A1: without --rules the office is captured inside its facade walls, not in the
+    garden around it (the scene declares meta['capture_region'])."""
+    import numpy as np
+
+    from sim.generate import default_rules
+    from sim.registry import load_scene
+
+    scene = load_scene("office", 0)
+    region = default_rules(scene).region
+    declared = scene.meta["capture_region"]
+    assert region.x == tuple(declared["x"]) and region.y == tuple(declared["y"])
+    wm = scene.world_mesh()
+    walls = wm.face_layer == scene.layers.id_of("wall")
+    wall_v = wm.vertices[np.unique(wm.faces[walls])]
+    lo, hi = wall_v.min(0), wall_v.max(0)
+    assert lo[0] < region.x[0] < region.x[1] < hi[0] and lo[1] < region.y[0] < region.y[1] < hi[1]
+    full_lo, full_hi = wm.vertices.min(0), wm.vertices.max(0)
+    area = (region.x[1] - region.x[0]) * (region.y[1] - region.y[0])
+    assert area < 0.5 * (full_hi[0] - full_lo[0]) * (full_hi[1] - full_lo[1])
