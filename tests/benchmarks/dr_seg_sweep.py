@@ -125,12 +125,24 @@ def sweep_plan(args):
     return plan
 
 
+def _complete(args, ds: str) -> bool:
+    """The sim dataset ``OUT/data/ds`` is finished (``dataset.json`` exists from a run's start;
+    ``complete`` turns true at its end; an interrupted one is regenerated, which resumes)."""
+    import json
+
+    f = args.out / "data" / ds / "dataset.json"
+    try:
+        return bool(json.loads(f.read_text()).get("complete"))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def sweep(args, on_seed=None) -> list[dict]:
     """Every cell of :func:`sweep_plan` for seed 0, then seed 1, ... (``on_seed(rows)`` after each)."""
     rows = []
     for seed in range(args.seeds):
         for kind, folder, ds, cells in sweep_plan(args):
-            if ds and not (args.out / "data" / ds / "dataset.json").is_file():
+            if ds and not _complete(args, ds):
                 print(f"skipping {kind}: no dataset {ds} yet", flush=True)
                 continue
             for row in run_cells(args, folder, ds, cells, args.steps, True, [seed]):
@@ -147,7 +159,7 @@ def tune(args) -> None:
     for spec in args.variants:
         disable = [d for d in spec.split("+") if d and d != "all"]
         ds = sim_folder(args.scenario, disable)
-        if not (args.out / "data" / ds / "dataset.json").is_file():
+        if not _complete(args, ds):
             generate_data(args, args.scenario, disable, n_dr=args.sim_only)
         cells = [(0, args.sim_only)] + ([(args.real, args.tune_sim)] if args.tune_sim else [])
         for row in run_cells(args, f"tune/{ds}", ds, cells, args.steps, False, range(args.tune_seeds)):
@@ -162,7 +174,7 @@ def ablate(args) -> None:
     rows = []
     for g in GROUPS:
         ds = sim_folder(args.scenario, [g])
-        if not (args.out / "data" / ds / "dataset.json").is_file():
+        if not _complete(args, ds):
             generate_data(args, args.scenario, [g], n_dr=max(args.ablate_sim, args.sim_only))
         cells = [(args.real, args.ablate_sim)] + ([(0, args.sim_only)] if args.ablate_sim_only else [])
         for row in run_cells(args, f"ablate/{ds}", ds, cells, args.steps, True, range(args.ablate_seeds)):
