@@ -150,3 +150,31 @@ def test_a_cast_with_no_return_warns(tmp_path, capsys):
     cap = capsys.readouterr()
     assert rc == 0 and "0.0% returns" in cap.out
     assert "simgen: warning: no ray" in cap.err and "0%" in cap.err
+
+
+def test_render_command_writes_a_frame_and_binary_class_is_the_group_mask(tmp_path, capsys):
+    """Issue 18 D6: `simgen render` end to end. The --binary-class image is exactly the full
+    segmentation's pixels in that group's layers; the same command twice gives the same bytes."""
+    import numpy as np
+
+    from sim.io.atomic import read_png
+    from sim.layers import LayerTable
+
+    base = ["render", "--scene", "yard", "--camera", "rgb-320x240", "--appearance-seed", "1"]
+    assert main(base + ["--out", str(tmp_path / "full")]) == 0
+    assert main(base + ["--binary-class", "tree", "--out", str(tmp_path / "tree")]) == 0
+    assert main(base + ["--out", str(tmp_path / "again")]) == 0
+    out = capsys.readouterr().out
+    assert "320x240" in out and "layers visible" in out
+    full, tree = tmp_path / "full", tmp_path / "tree"
+    for name in ("rgb.png", "semantic.png", "instance.png", "depth.npy", "meta.json"):
+        assert (full / name).read_bytes() == (tmp_path / "again" / name).read_bytes(), name
+    assert (full / "rgb.png").read_bytes() == (tree / "rgb.png").read_bytes()
+    sem, binary = read_png(full / "semantic.png"), read_png(tree / "semantic.png")
+    meta = json.loads((full / "meta.json").read_text())
+    layers = LayerTable.from_json(meta["layers"])
+    want = np.isin(sem, layers.group_ids("tree")).astype(np.uint8)
+    assert sem.shape == (240, 320) and want.any() and not want.all()
+    assert np.array_equal(binary, want)
+    depth = np.load(full / "depth.npy")
+    assert depth.shape == (240, 320) and np.all(depth[sem > 0] > 0)
