@@ -190,13 +190,10 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     ck_path = out / "checkpoint_last.pt"
     start_epoch, step, history = 0, 0, []
     if ck_path.is_file():
-        try:
-            ck = torch.load(ck_path, map_location="cpu", weights_only=False)
-        except Exception as e:  # noqa: BLE001  (truncated or damaged: torch raises several types)
-            raise ConfigError(str(ck_path), None, f"damaged or truncated checkpoint ({type(e).__name__}: {e}); "
-                              "delete it to restart the run from its start") from None
-        if not isinstance(ck, dict) or "config" not in ck:
-            raise ConfigError(str(ck_path), None, "not a placerec checkpoint; delete it or use another --out")
+        from sim.checkpoint import load_checkpoint
+
+        ck = load_checkpoint(ck_path, required="config", restart="restart the run from its start",
+                             not_ours="not a placerec checkpoint; delete it or use another --out")
         if ck["config"] != cfg.to_dict():
             raise ConfigError(str(ck_path), None, "this folder holds a run with another config; use another --out")
         model.load_state_dict(ck["model"])

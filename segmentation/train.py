@@ -419,16 +419,10 @@ class _Log:
 
 def _load_checkpoint(path: Path) -> dict:
     """checkpoint.pt as a dict; a truncated or damaged file is a one-line error naming it."""
-    import torch
+    from sim.checkpoint import load_checkpoint
 
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001  (truncated or damaged: torch raises several types)
-        raise ConfigError(str(path), None, f"damaged or truncated checkpoint ({type(e).__name__}: {e}); "
-                          "delete it to restart the run from step 0") from None
-    if not isinstance(state, dict) or "model" not in state:
-        raise ConfigError(str(path), None, "not a simgen segmentation checkpoint (no 'model' state)")
-    return state
+    return load_checkpoint(path, required="model", restart="restart the run from step 0",
+                           not_ours="not a simgen segmentation checkpoint (no 'model' state)")
 
 
 def _eval_row(step: int, split: str, m: dict, names: list[str]) -> dict:

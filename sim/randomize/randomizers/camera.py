@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ...transforms import rot_rpy
 from ..base import Randomizer, register
 from ..parameters import Param
 
@@ -43,14 +44,6 @@ class CameraFov(Randomizer):
         return Rig(out, rig.name, dict(rig.vehicle), rig.source)
 
 
-def _rot(roll, pitch, yaw):
-    r, p, y = np.radians([roll, pitch, yaw])
-    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
 @register
 class CameraPose(Randomizer):
     type_name = "camera_pose"
@@ -66,7 +59,7 @@ class CameraPose(Randomizer):
         if sensor.kind != "camera":
             return T
         J = np.eye(4)
-        J[:3, :3] = _rot(values["roll_deg"], values["pitch_deg"], values["yaw_deg"])
+        J[:3, :3] = rot_rpy(*np.radians([values["roll_deg"], values["pitch_deg"], values["yaw_deg"]]))
         J[:3, 3] = values["shift_m"]
         return T @ J
 

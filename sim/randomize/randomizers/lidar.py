@@ -15,9 +15,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from ...transforms import rot_rpy
 from ..base import Randomizer, register
 from ..parameters import Param
-from .camera import _rot
 
 
 @register
@@ -38,7 +38,7 @@ class LidarMount(Randomizer):
             T = s.rig_from_sensor
             if s.kind == "lidar":
                 T = T.copy()
-                T[:3, :3] = _rot(values["roll_deg"], values["pitch_deg"], 0.0) @ T[:3, :3]
+                T[:3, :3] = rot_rpy(*np.radians([values["roll_deg"], values["pitch_deg"], 0.0])) @ T[:3, :3]
                 T[2, 3] += values["height_m"]
             out.append(RigSensor(s.name, s.kind, s.spec, T, s.outputs))
         return Rig(out, rig.name, dict(rig.vehicle), rig.source)
