@@ -24,6 +24,8 @@ Example (every section and field optional; these are the defaults)::
     train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
             eval_every: 1, batch_size_eval: 32, optimizer: adam}   # optimizer: adam | sgd (momentum 0.9)
     eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
+    sim: null   # streamed sim mixed into every batch, e.g. {stream: dr-town, share: 0.5, rig: RIG.yaml,
+                #   capture: {mode: distance, interval: 1.0}, laps: 20, workers: 2} (sim.stream_spec, placerec.stream_mix)
 """
 from __future__ import annotations
 
@@ -197,6 +199,7 @@ class Config:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    sim: dict | None = None  # streamed sim (sim.stream_spec), checked by sim.frame_sources; None: real only
     source: str | None = None
 
     def test_thresholds(self) -> list[float]:
@@ -205,6 +208,8 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        if d.get("sim") is None:  # real-only runs: the config (and checkpoints) as before streaming existed
+            d.pop("sim")
         return d
 
 
@@ -243,12 +248,17 @@ def config_from_dict(d: dict | None, source: str | None = None) -> Config:
     d = d or {}
     if not isinstance(d, dict):
         raise ConfigError(source, None, "expected a mapping of sections (data, model, loss, batch, augment, train, eval)")
-    sections = {f.name: f for f in dataclasses.fields(Config) if f.name != "source"}
+    sections = {f.name: f for f in dataclasses.fields(Config) if f.name not in ("source", "sim")}
     out = {}
     hints_cache = {}
     for k, v in d.items():
+        if k == "sim":  # streamed sim frames: checked (scenario, rig, ...) by the frame-source registry
+            if v is not None:
+                from sim.frame_sources import frame_source_spec
+                out["sim"] = frame_source_spec(v, source, "sim").to_json()
+            continue
         if k not in sections:
-            raise ConfigError(source, k, f"unknown section (expected one of: {', '.join(sections)})")
+            raise ConfigError(source, k, f"unknown section (expected one of: {', '.join([*sections, 'sim'])})")
         cls = sections[k].default_factory
         if v is None:
             v = {}

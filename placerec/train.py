@@ -3,7 +3,11 @@ an atomic checkpoint per epoch (``checkpoint_last.pt``; a re-run resumes from it
 ends bit-identical to an uninterrupted run: model, optimiser, sampler and augmentation RNG
 states are all saved); ``log.csv`` (one row per epoch: loss, recall@1 per query and threshold);
 evaluation every ``eval_every`` epochs; optional whitening/PCA learned on the training
-descriptors at the end; ``model.pt`` = the final model with its config.
+descriptors at the end; ``model.pt`` = the final model with its config. Before that, the
+batch-norm running statistics are recomputed on the training set (:func:`recompute_bn_stats`,
+"precise BN"): after a short run the momentum-averaged ones lag the weights, and the eval-mode
+network then scored below the untrained one for half of the seeds (issue 18 D3). The per-epoch
+evaluations in ``log.csv`` use the running statistics as they are.
 
 Distributed (``torchrun --nproc_per_node K simgen placerec train ...``, :mod:`sim.ddp`): every
 rank draws the same global P x K batch (and augmentation parameters) and embeds its contiguous
@@ -32,7 +36,7 @@ from .losses import make_loss
 from .mining import HardNegativeCache
 from .model import PlaceRecNet, build_model, learn_pca, learn_whitening
 
-__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening"]
+__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening", "recompute_bn_stats"]
 
 log = logging.getLogger("placerec")
 
@@ -89,7 +93,10 @@ def fit_whitening(model: PlaceRecNet, desc: np.ndarray, positions: np.ndarray, k
         pos, neg = _pairs_for_whitening(positions, pos_thr, neg_thr, np.random.default_rng(seed))
         if len(pos) == 0 or len(neg) == 0:
             raise ConfigError(None, "model.whitening", "no matching or non-matching training pairs to learn whitening")
-        mu, P = learn_whitening(desc, pos, neg, dim, eps=1e-6 if len(pos) > desc.shape[1] else 1e-2)
+        # the matching-pair differences span at most min(pairs, frames - 1) dimensions: with fewer
+        # than the descriptor's, a tiny shrinkage would scale the unseen directions by ~1/sqrt(1e-6)
+        span = min(len(pos), len(desc) - 1)
+        mu, P = learn_whitening(desc, pos, neg, dim, eps=1e-6 if span > desc.shape[1] else 1e-2)
     model.whiten.set(mu, P, kind)
 
 
@@ -144,6 +151,35 @@ def _init_netvlad(model, tr, dev, seed, n_images=64):
     model.pool.init_from_features(local, seed=seed)
 
 
+@torch.no_grad()
+def recompute_bn_stats(model, pset, batch: int, device, ctx=None, seed: int = 0, max_batches: int = 200) -> int:
+    """Precise BN: reset every batch-norm layer's running mean/var and set them to the average
+    over global batches of ``batch`` frames of ``pset`` (seeded order, no augmentation, at most
+    ``max_batches``), forwarded in train mode. Under torchrun each rank forwards its share of every
+    batch (synchronised BN: the statistics of one process). Returns the number of batches used."""
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    world = ctx.world if ctx is not None and ctx.enabled else 1
+    b = min(max(world, int(batch) - int(batch) % world), len(pset) - len(pset) % world)
+    if not bns or b < world or b == 0:
+        return 0
+    order = np.random.default_rng(seed).permutation(len(pset))
+    chunks = [order[i:i + b] for i in range(0, len(pset) - b + 1, b)][:max_batches]
+    momenta, was = [m.momentum for m in bns], model.training
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    model.train()
+    try:
+        for c in chunks:
+            sl = ctx.shard(len(c), "batch (precise BN)") if world > 1 else slice(None)
+            model(pset.batch(c[sl], device), whiten=False)
+    finally:
+        for m, mom in zip(bns, momenta):
+            m.momentum = mom
+        model.train(was)
+    return len(chunks)
+
+
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
           stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
@@ -164,6 +200,9 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     progress = progress and main
     tc = cfg.train
     tr, gal, qs = sets if sets is not None else load_sets(data, cfg, progress)
+    if cfg.sim is not None and batch_fn is None:  # streamed sim frames in every batch (placerec.stream_mix)
+        from .stream_mix import streaming_sampler
+        tr, batch_fn = streaming_sampler(tr, cfg)
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
     model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
     if cfg.model.weights is None:
@@ -248,7 +287,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
             if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
                 return {"stopped": epoch + 1, "history": history, "out": out, "rank": ctx.rank}
             continue
-        if gal is not None and qs and ((epoch + 1) % tc.eval_every == 0 or epoch + 1 == tc.epochs):
+        if gal is not None and qs and ((tc.eval_every and (epoch + 1) % tc.eval_every == 0) or epoch + 1 == tc.epochs):
             res = evaluate_sets(model, gal, qs, ns=[1], thresholds=thresholds, batch_size=tc.batch_size_eval,
                                 device=dev)
             for q, e in res["queries"].items():
@@ -264,6 +303,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}
+    recompute_bn_stats(model, tr, cfg.batch.P * cfg.batch.K, dev, ctx, tc.seed)  # every rank: sync BN
     if not main:
         ctx.barrier()  # rank 0 has written model.pt
         return {"history": history, "out": out, "model": model, "rank": ctx.rank}

@@ -47,7 +47,7 @@ def default_config_yaml() -> str:
     from sim.config_doc import commented_yaml
     from sim.io.mixing import MixSpec
 
-    from .train import DataConfig, ModelConfig, TrainConfig
+    from .config import DataConfig, ModelConfig, TrainConfig
 
     # MixSpec has no valid default (the counts are the experiment): its fields at their defaults
     mix = {f.name: (None if f.default is MISSING else f.default) for f in fields(MixSpec) if f.name != "source"}

@@ -12,7 +12,7 @@ A run is one folder::
     RUN/metrics.json       the final metrics; its presence marks the run as finished
     RUN/train.log          what happened (encoder from scratch or from weights, skipped files...)
 
-Config YAML (all sections optional but ``data``)::
+Config YAML (:mod:`segmentation.config`; all sections optional but ``data``)::
 
     data:
       real: {path: /data/ADE20K/training, kind: ade20k, classes: {tree: [2978]}}   # or a path
@@ -44,265 +44,31 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 
 from sim.errors import ConfigError
-from sim.schema import Int, OneOf, Seq, Str, check, from_dataclass
 from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
-from sim.io.mixing import REAL, SIM, Item, MixSpec, Selection, holdout_test, mixed_batches, select
+from sim.io.mixing import REAL, SIM, Selection, mixed_batches
 
-from .data import IGNORE, ClassMap, SegDataset, open_source, scan
+from .config import DataConfig, ModelConfig, RunConfig, TrainConfig, load_config
+from .data import IGNORE, ClassMap, SegDataset
+from .metrics import confusion_matrix, evaluate, iou_from_confusion
+from .pools import VAL_SEED, Pools, is_stream, make_selection, prepare_pools
+from .run_files import RunLog as _Log
+from .run_files import eval_row as _eval_row
+from .run_files import load_run_checkpoint as _load_checkpoint
+from .run_files import plain as _plain
 
+# the config (segmentation.config), pools and selection (segmentation.pools) and metrics
+# (segmentation.metrics) live in their own modules; their names stay importable from here
 __all__ = ["DataConfig", "ModelConfig", "TrainConfig", "RunConfig", "load_config", "Pools", "prepare_pools",
-           "train_run", "evaluate", "confusion_matrix", "iou_from_confusion", "RunResult", "pixel_loss"]
-
-
-# ---------------------------------------------------------------------------------------------
-# config
-# ---------------------------------------------------------------------------------------------
-def _check_keys(d: dict, cls, source, prefix: str) -> None:
-    names = {f.name for f in fields(cls)} - {"source"}
-    for k in d:
-        if k not in names:
-            raise ConfigError(source, prefix + str(k), f"unknown field (expected one of: {', '.join(sorted(names))})")
-
-
-def _pos_int(v, name, source, allow_none=False, allow_zero=False):
-    if v is None and allow_none:
-        return None
-    if isinstance(v, bool) or not isinstance(v, int) or v < (0 if allow_zero else 1):
-        raise ConfigError(source, name, f"expected a {'non-negative' if allow_zero else 'positive'} integer, got {v!r}")
-    return v
-
-
-@dataclass
-class DataConfig:
-    real: Any = None
-    sim: Any = None
-    test: Any = None
-    test_count: int | None = None
-    target: list = field(default_factory=lambda: ["tree"])
-    size: list = field(default_factory=lambda: [513, 513])
-    # a fixed real-only validation split: this many real images held out after the test set (with
-    # their own fixed seed, the same for every run and mix); replaces the mix's val_fraction split
-    val_count: int | None = None
-
-    def validate(self, source=None) -> "DataConfig":
-        if self.real is None and self.sim is None:
-            raise ConfigError(source, "data.real", "missing: give a real and/or a sim dataset")
-        if isinstance(self.target, str):
-            self.target = [self.target]
-        if not isinstance(self.target, list) or not self.target or not all(isinstance(t, str) and t for t in self.target):
-            raise ConfigError(source, "data.target", f"expected a list of class names, got {self.target!r}")
-        if isinstance(self.size, int) and not isinstance(self.size, bool):
-            self.size = [self.size, self.size]
-        if (not isinstance(self.size, (list, tuple)) or len(self.size) != 2
-                or not all(isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192 for s in self.size)):
-            raise ConfigError(source, "data.size", f"expected [height, width] in pixels (16..8192), got {self.size!r}")
-        self.size = [int(s) for s in self.size]
-        _pos_int(self.test_count, "data.test_count", source, allow_none=True, allow_zero=True)
-        _pos_int(self.val_count, "data.val_count", source, allow_none=True, allow_zero=True)
-        if self.test is not None and self.test_count:
-            raise ConfigError(source, "data.test_count", "give a separate test dataset or test_count, not both")
-        return self
-
-
-@dataclass
-class ModelConfig:
-    encoder: str = "resnet50"
-    weights: str | None = None
-    dropout: float = 0.5           # the ASPP projection's dropout (smp's DeepLabV3+ default)
-
-    def validate(self, source=None) -> "ModelConfig":
-        if not isinstance(self.encoder, str):
-            raise ConfigError(source, "model.encoder", f"expected a name, got {self.encoder!r}")
-        if isinstance(self.dropout, bool) or not isinstance(self.dropout, (int, float)) or not 0 <= self.dropout < 1:
-            raise ConfigError(source, "model.dropout", f"expected a number in [0, 1), got {self.dropout!r}")
-        if self.weights is not None and not isinstance(self.weights, str):
-            raise ConfigError(source, "model.weights", f"expected a file path, got {self.weights!r}")
-        return self
-
-
-@dataclass
-class TrainConfig:
-    steps: int | None = None
-    epochs: int | None = None
-    batch: int = 8
-    lr: float = 1e-4
-    weight_decay: float = 1e-4
-    lr_power: float = 0.9          # poly schedule (DeepLab): lr * (1 - step/steps) ** power
-    optimizer: str = "adamw"       # adamw | sgd (momentum 0.9, the DeepLab papers' choice)
-    eval_every: int = 0            # 0: validation at the end only
-    checkpoint_every: int = 500
-    log_every: int = 10
-    precise_bn: int = 16           # batches to recompute BN statistics with the final weights (0: off)
-    flip: bool = True              # random horizontal flips
-    amp: bool = True               # bf16 autocast on CUDA (ignored on CPU)
-    workers: int = 0               # DataLoader worker processes
-    device: str = "auto"           # auto | cpu | cuda | cuda:N
-    tensorboard: bool = False
-    eval_test: bool = True         # score the test split at the end (false while tuning on validation)
-
-    def validate(self, source=None) -> "TrainConfig":
-        _pos_int(self.steps, "train.steps", source, allow_none=True)
-        _pos_int(self.epochs, "train.epochs", source, allow_none=True)
-        if (self.steps is None) == (self.epochs is None):
-            if self.steps is None:
-                self.steps = 1000
-            else:
-                raise ConfigError(source, "train.epochs", "give steps or epochs, not both")
-        _pos_int(self.batch, "train.batch", source)
-        if self.batch < 2:
-            raise ConfigError(source, "train.batch", "DeepLabV3+ has batch norm on pooled features: batch must be >= 2")
-        for n in ("lr", "weight_decay", "lr_power"):
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(source, f"train.{n}", f"expected a non-negative number, got {v!r}")
-        for n in ("eval_every", "checkpoint_every", "log_every", "workers", "precise_bn"):
-            _pos_int(getattr(self, n), f"train.{n}", source, allow_zero=True)
-        for n in ("flip", "amp", "tensorboard", "eval_test"):
-            if not isinstance(getattr(self, n), bool):
-                raise ConfigError(source, f"train.{n}", f"expected true or false, got {getattr(self, n)!r}")
-        if self.optimizer not in ("adamw", "sgd"):
-            raise ConfigError(source, "train.optimizer", f"expected adamw or sgd, got {self.optimizer!r}")
-        from sim.devices import check_device
-
-        cli = source == "<command line>"
-        check_device(self.device, "--device" if cli else "train.device", None if cli else source)
-        return self
-
-
-# declared-schema fields that accept more than their dataclass type says (sim.schema)
-_SCHEMA_OVERRIDES = {"data": {"target": OneOf((Str(), Seq(Str())), what="a class name or a list of class names"),
-                              "size": OneOf((Int(), Seq(Int())), what="a size in pixels or [height, width]")}}
-
-
-@dataclass
-class RunConfig:
-    data: DataConfig
-    mix: MixSpec
-    model: ModelConfig = field(default_factory=ModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    seed: int = 0
-    source: str | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict, source: str | None = None) -> "RunConfig":
-        if not isinstance(d, dict):
-            raise ConfigError(source, None, "expected a mapping with data/mix/model/train sections")
-        _check_keys(d, cls, source, "")
-        parts = {}
-        for name, sub in (("data", DataConfig), ("model", ModelConfig), ("train", TrainConfig)):
-            v = d.get(name) or {}
-            if not isinstance(v, dict):
-                raise ConfigError(source, name, f"expected a mapping, got {type(v).__name__}")
-            _check_keys(v, sub, source, name + ".")
-            check(v, from_dataclass(sub, _SCHEMA_OVERRIDES.get(name)), source, name)  # types, finiteness
-            parts[name] = sub(**v).validate(source)
-        mix = d.get("mix")
-        if mix is None:
-            mix = {"real": 0} if parts["data"].real is None else None
-            if mix is None:
-                raise ConfigError(source, "mix", "missing: give mix: {real: N, sim: M} (or sim_share / sim_per_real)")
-        if not isinstance(mix, dict):
-            raise ConfigError(source, "mix", f"expected a mapping, got {type(mix).__name__}")
-        seed = d.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError(source, "seed", f"expected an integer, got {seed!r}")
-        return cls(parts["data"], MixSpec.from_dict(mix, source), parts["model"], parts["train"], seed, source)
-
-    def to_json(self) -> dict:
-        data, train = asdict(self.data), asdict(self.train)
-        # fields added later are left out at their defaults: older runs' config.json still match
-        if data["val_count"] is None:
-            del data["val_count"]
-        if train["eval_test"]:
-            del train["eval_test"]
-        return {"data": data, "mix": self.mix.to_json(), "model": asdict(self.model), "train": train,
-                "seed": self.seed}
-
-
-def load_config(path: str | os.PathLike, overrides: dict | None = None) -> RunConfig:
-    """A :class:`RunConfig` from a YAML file; ``overrides`` ({"train.steps": 100, ...}) replace fields."""
-    from sim.yamlio import read_yaml
-
-    d = read_yaml(path) or {}
-    if not isinstance(d, dict):
-        raise ConfigError(str(path), None, "expected a mapping with data/mix/model/train sections")
-    for k, v in (overrides or {}).items():
-        if v is None:
-            continue
-        cur = d
-        *head, last = k.split(".")
-        for h in head:
-            cur = cur.setdefault(h, {})
-            if not isinstance(cur, dict):
-                raise ConfigError(str(path), h, "expected a mapping")
-        cur[last] = v
-    return RunConfig.from_dict(d, str(path))
-
-
-# ---------------------------------------------------------------------------------------------
-# data pools
-# ---------------------------------------------------------------------------------------------
-@dataclass
-class Pools:
-    """The scanned sources: ``sources``/``cmaps`` by domain ("real", "sim", "test"), the kept keys
-    of each and the scan reports."""
-
-    sources: dict
-    cmaps: dict
-    keys: dict
-    reports: dict
-
-    def dataset_for(self, items, size, cache=True) -> SegDataset:
-        return SegDataset(items, self.sources, self.cmaps, size, cache=cache)
-
-
-def prepare_pools(data: DataConfig, *, log: Callable[[str], None] = print, progress: bool = True,
-                  source: str | None = None) -> Pools:
-    """Open and scan every source (target visible, unreadable files reported and skipped)."""
-    sources, cmaps, keys, reports = {}, {}, {}, {}
-    for dom, spec in ((REAL, data.real), (SIM, data.sim), ("test", data.test)):
-        if spec is None:
-            continue
-        src = open_source(spec, source=source, field_name=f"data.{dom}")
-        cm = ClassMap.for_source(src, data.target)
-        rep = scan(src, cm, progress=progress, log=log)
-        log(rep.summary())
-        sources[dom], cmaps[dom], keys[dom], reports[dom] = src, cm, rep.kept, rep
-    # a separate test set's items are tagged "real" by the mixer; map them to the test source
-    return Pools(sources, cmaps, keys, reports)
-
-
-# ---------------------------------------------------------------------------------------------
-# metrics
-# ---------------------------------------------------------------------------------------------
-def confusion_matrix(pred, target, num_classes: int, ignore_index: int = IGNORE):
-    """(C, C) int64 torch confusion matrix, rows = true class, columns = prediction."""
-    import torch
-
-    pred = pred.reshape(-1)
-    target = target.reshape(-1)
-    ok = target != ignore_index
-    idx = target[ok].to(torch.int64) * num_classes + pred[ok].to(torch.int64)
-    return torch.bincount(idx, minlength=num_classes * num_classes).reshape(num_classes, num_classes)
-
-
-def iou_from_confusion(cm) -> np.ndarray:
-    """Per-class IoU = TP / (TP + FP + FN); NaN for a class absent from both truth and prediction."""
-    cm = np.asarray(cm, np.float64)
-    tp = np.diag(cm)
-    denom = cm.sum(0) + cm.sum(1) - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(denom > 0, tp / np.where(denom > 0, denom, 1), np.nan)
+           "train_run", "evaluate", "confusion_matrix", "iou_from_confusion", "RunResult", "pixel_loss",
+           "make_selection", "VAL_SEED", "eval_run"]
 
 
 def _device(name: str):
@@ -315,37 +81,6 @@ def _device(name: str):
     return torch.device(check_device(name, "train.device"))
 
 
-def evaluate(model, ds: SegDataset, num_classes: int, *, batch: int = 8, device=None, amp: bool = True,
-             progress: bool = False, desc: str = "eval") -> dict:
-    """Per-class IoU and mIoU of ``model`` on ``ds`` (one confusion matrix over all pixels)."""
-    import torch
-
-    device = device or next(model.parameters()).device
-    was = model.training
-    model.eval()
-    cm = torch.zeros(num_classes, num_classes, dtype=torch.int64)
-    idx = range(0, len(ds), batch)
-    if progress:
-        from tqdm import tqdm
-        idx = tqdm(idx, desc=desc, unit="batch", leave=False)
-    with torch.no_grad():
-        for b in idx:
-            xs, ys = zip(*(ds.get(i) for i in range(b, min(b + batch, len(ds)))))
-            x = torch.stack(xs).to(device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp and device.type == "cuda"):
-                out = model(x)
-            cm += confusion_matrix(out.argmax(1).cpu(), torch.stack(ys), num_classes)
-    model.train(was)
-    iou = iou_from_confusion(cm.numpy())
-    return {"iou": [None if np.isnan(v) else float(v) for v in iou],
-            "miou": float(np.nanmean(iou)) if np.any(~np.isnan(iou)) else None,
-            "pixel_accuracy": float(np.trace(cm.numpy()) / max(1, cm.sum().item())), "images": len(ds),
-            "confusion": cm.tolist()}
-
-
-# ---------------------------------------------------------------------------------------------
-# training
-# ---------------------------------------------------------------------------------------------
 @dataclass
 class RunResult:
     out: Path
@@ -388,85 +123,6 @@ def _plan(n_train_items, selection: Selection, batch: int, seed: int, flip: bool
             yield [(i, bool(f)) for i, f in zip(batches[b], flips[b])]
             step += 1
         epoch += 1
-
-
-class _Log:
-    """train.log; lines logged before :meth:`start` (while the run is still being checked) are
-    kept in memory, so a refused run writes nothing."""
-
-    def __init__(self, path: Path, echo: bool):
-        self.path = path
-        self.echo = echo
-        self._held: list[str] | None = []
-
-    def start(self) -> None:
-        held, self._held = self._held or [], None
-        if held:
-            with open(self.path, "a", encoding="utf-8") as f:
-                f.writelines(held)
-
-    def __call__(self, line: str) -> None:
-        text = line.rstrip("\n") + "\n"
-        if self._held is not None:
-            self._held.append(text)
-        else:
-            with open(self.path, "a", encoding="utf-8") as f:
-                f.write(text)
-        if self.echo:
-            from tqdm import tqdm
-            tqdm.write(line)
-
-
-def _load_checkpoint(path: Path) -> dict:
-    """checkpoint.pt as a dict; a truncated or damaged file is a one-line error naming it."""
-    from sim.checkpoint import load_checkpoint
-
-    return load_checkpoint(path, required="model", restart="restart the run from step 0",
-                           not_ours="not a simgen segmentation checkpoint (no 'model' state)")
-
-
-def _eval_row(step: int, split: str, m: dict, names: list[str]) -> dict:
-    r = {"step": step, "split": split, "images": m["images"], "miou": m["miou"]}
-    for n, v in zip(names, m["iou"]):
-        r[f"iou_{n}"] = v
-    return r
-
-
-VAL_SEED = 0x76616C  # the fixed real validation hold-out (data.val_count), independent of the run seed
-
-
-def make_selection(cfg: RunConfig, pools: Pools) -> Selection:
-    """The run's :class:`~sim.io.mixing.Selection`. With ``data.val_count`` the validation split is
-    that many real items held out after the test set with :data:`VAL_SEED` (real only, the same for
-    every seed and mix; the mix's ``val_fraction`` split is not drawn), so real train, validation
-    and test are three disjoint splits; the test and training draws are those without it."""
-    test = pools.keys.get("test")
-    same = test is not None and REAL in pools.sources and (
-        pools.sources["test"].root.resolve() == pools.sources[REAL].root.resolve())
-    test_count = cfg.data.test_count if test is None else None
-    n_val = cfg.data.val_count
-    if not n_val:
-        return select(cfg.mix, pools.keys.get(REAL, []), pools.keys.get(SIM, []), seed=cfg.seed,
-                      test=test, test_count=test_count, check_disjoint=same)
-    real = sorted(set(pools.keys.get(REAL, [])))
-    if test is None and test_count:
-        if test_count > len(real):
-            raise ConfigError(cfg.source, "data.test_count", f"{test_count} test items asked for, the real pool "
-                              f"has {len(real)}")
-        test_keys, real = holdout_test(real, int(test_count), 0)
-    else:
-        test_keys = test
-    if n_val > len(real):
-        raise ConfigError(cfg.source, "data.val_count", f"{n_val} validation items asked for, the real pool has "
-                          f"{len(real)}{' after the test hold-out' if test_count else ''}")
-    val_keys, real = holdout_test(real, int(n_val), VAL_SEED)
-    sel = select(replace(cfg.mix, val_fraction=0.0), real, pools.keys.get(SIM, []), seed=cfg.seed,
-                 test=test_keys, check_disjoint=same or test is None)
-    sel.val = [Item(REAL, k) for k in val_keys]
-    sel.spec.update({"val_fraction": None, "val_count": int(n_val), "val_seed": VAL_SEED, "test_count": test_count,
-                     "separate_test": test is not None})
-    sel.pools["val"] = len(val_keys)
-    return sel
 
 
 def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = None, progress: bool = True,
@@ -531,6 +187,10 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     amp = cfg.train.amp and device.type == "cuda"
     per_epoch = len(selection.train) // cfg.train.batch
     total = cfg.train.steps if cfg.train.steps is not None else cfg.train.epochs * per_epoch
+    sim_batches = None
+    if is_stream(cfg.data.sim):  # fresh simulated frames in every batch (segmentation.stream_mix)
+        from .stream_mix import StreamSegBatches, open_seg_stream
+        sim_batches = StreamSegBatches.for_run(train_ds, cfg, total, open_seg_stream)
     log(f"run {out}: {selection.count('train', REAL)} real + {selection.count('train', SIM)} sim training, "
         f"{selection.count('val', REAL)} + {selection.count('val', SIM)} validation, {len(selection.test)} test "
         f"images; {total} steps of batch {cfg.train.batch} at {size[0]}x{size[1]} on {device}"
@@ -553,6 +213,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         step, rows, eval_rows = state["step"], state["rows"], state["eval_rows"]
+        if sim_batches is not None:
+            sim_batches.load_state_dict(state["stream"])
         log(f"resumed from {ck} at step {step}")
     net = wrap_model(model, ctx, device)  # DDP + SyncBN under torchrun; the same Parameter objects
     writer = None
@@ -568,7 +230,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
             return
         buf = io.BytesIO()
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                    "step": step, "rows": rows, "eval_rows": eval_rows}, buf)
+                    "step": step, "rows": rows, "eval_rows": eval_rows,
+                    **({"stream": sim_batches.state_dict()} if sim_batches is not None else {})}, buf)
         atomic_write_bytes(ck, buf.getvalue())
         atomic_write_csv(out / "train_log.csv", rows, ["step", "epoch", "loss", "lr", "images_per_s"])
         cols = ["step", "split", "images", "miou"] + [f"iou_{n}" for n in names]
@@ -577,7 +240,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     plan = _plan(len(selection.train), selection, cfg.train.batch, cfg.seed, cfg.train.flip, step, total)
     if ctx.enabled:
         plan = (b[shard] for b in plan)
-    if cfg.train.workers:
+    if cfg.train.workers and sim_batches is None:
         from torch.utils.data import DataLoader
         batches = iter(DataLoader(train_ds, batch_sampler=list(plan), num_workers=cfg.train.workers,
                                   pin_memory=device.type == "cuda", persistent_workers=False))
@@ -587,6 +250,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
             return torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs])
 
         batches = (_stacked(b) for b in plan)
+    if sim_batches is not None:  # the stream's batches (its workers make the sim frames)
+        batches = ((x[shard], y[shard]) for x, y in sim_batches)
     end = total if stop_at is None else min(total, stop_at)
     bar = None
     if progress:
@@ -691,16 +356,6 @@ def _precise_bn(model, train_ds, selection, cfg: RunConfig, device, amp: bool) -
                 model(x)
     for b, m in zip(bns, saved):
         b.momentum = m
-
-
-def _plain(o):
-    if isinstance(o, dict):
-        return {k: _plain(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_plain(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def eval_run(run: str | os.PathLike, *, split: str = "test", data: DataConfig | None = None, progress=True) -> dict:

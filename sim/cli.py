@@ -181,10 +181,13 @@ def cmd_lidar(args) -> int:
 
 
 def cmd_golden(args) -> int:
-    from .golden import update_goldens
+    from .golden import check_goldens, update_goldens
 
-    update_goldens()
-    return 0
+    root = Path(args.root) if args.root else None
+    if args.action == "update":
+        update_goldens(args.cases or None, backend=args.backend, root=root)
+        return 0
+    return 1 if check_goldens(args.cases or None, backend=args.backend, root=root) else 0
 
 
 def cmd_render(args) -> int:
@@ -195,6 +198,8 @@ def cmd_render(args) -> int:
     from .io.outdir import check_out, claimed
 
     spec = camera_preset(args.camera)
+    if getattr(args, "labels", None) is not None:
+        spec = spec.with_(labels=args.labels)
     pose = _pose_arg(args.pose) if args.pose is not None else None
     policy = dict(own=own_frame, overwrite=args.overwrite)
     check_out(args.out, command="render", **policy)
@@ -202,10 +207,10 @@ def cmd_render(args) -> int:
     if pose is None:
         pose = default_sensor_pose(scene, args.height)
     appearance = Appearance.from_seed(args.appearance_seed) if args.appearance_seed is not None else None
-    from .backends.mujoco_render import MujocoRenderer
+    from .backends.cameras import get_camera_renderer
     from .io.camera_export import write_frame
 
-    with MujocoRenderer(scene, spec, appearance) as renderer:
+    with get_camera_renderer(scene, spec, appearance, backend=args.backend) as renderer:
         frames = renderer.render(pose[None])
     frames.seed = args.seed
     with claimed(args.out, "render", **policy):
@@ -275,6 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--appearance-seed", type=int, default=None, help="lighting/colour variation seed")
     p.add_argument("--binary-class", default=None, help="also write a binary mask for this layer/group (e.g. tree)")
+    p.add_argument("--labels", default=None, choices=["render", "raycast"],
+                   help="segmentation/instance/depth from MuJoCo's label pass (render) or from one ray per pixel on "
+                        "the LiDAR's ray caster (raycast; RGB stays MuJoCo's); default: the camera spec's")
+    p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"], help="ray caster for --labels raycast")
     p.add_argument("--out", required=True, help="frame folder (a new one, or an earlier frame's: it is replaced)")
     p.add_argument("--overwrite", action="store_true", help="replace whatever else is at --out (atomically)")
     p.set_defaults(fn=cmd_render)
@@ -293,7 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
     register_segmentation(sub)
 
     p = sub.add_parser("golden", help="golden panoramas for the regression tests")
-    p.add_argument("action", choices=["update"])
+    p.add_argument("action", choices=["update", "check"], help="update: re-cast and rewrite; check: compare "
+                   "(exit 1 on a mismatch)")
+    p.add_argument("cases", nargs="*", help="case names (default: all; python -m sim.golden list)")
+    p.add_argument("--root", default=None, help="golden folder (default: tests/golden of the checkout)")
+    p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"], help="ray-casting backend")
     p.set_defaults(fn=cmd_golden)
 
     p = sub.add_parser("demo", help="the built-in town, a short drive: LiDAR panoramas, camera RGB/segmentation, a preview")

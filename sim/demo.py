@@ -67,7 +67,7 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
          "xyz": [0.0, 0.0, float(lidar_height)]},
         {"name": "camera", "type": "camera", "preset": camera, "xyz": [0.0, 0.0, float(camera_height)]}]}
     generate(scene, "poses", rig, frames=None, out=out, seed=seed, scene_seed=seed, poses=base,
-             overwrite=overwrite, progress=progress)
+             overwrite=overwrite, progress=progress, frame_format="compact")  # the CLI's default format
     sheet, traj = dataset_preview(out)
     ds = open_dataset(out)
     demo_png = write_preview(out / "preview" / "demo.png", scene, ds, base)

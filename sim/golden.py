@@ -432,6 +432,22 @@ def update_goldens(cases: list[str] | None = None, *, backend: str = "auto", roo
     return out
 
 
+def check_goldens(cases: list[str] | None = None, *, backend: str = "auto", root: Path | None = None,
+                  log=print) -> int:
+    """Cast and compare the cases (all, or the named ones); print one line each. Returns the
+    number of mismatches (a missing golden counts; a case the machine cannot cast is skipped)."""
+    bad = 0
+    for case in (CASES if not cases else [get_case(c) for c in cases]):
+        reason = unavailable_reason(case)
+        if reason:
+            log(f"{case.name}: skipped ({reason})")
+            continue
+        r = check_case(case, backend=backend, root=root)
+        log(r.message)
+        bad += not r.ok
+    return bad
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.golden", description="Golden panoramas of the ray caster.")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -439,6 +455,7 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("cases", nargs="*", help="case names (default: all)")
         p.add_argument("--backend", default="auto")
+        p.add_argument("--root", default=None, help="golden folder (default: tests/golden of the checkout)")
     sub.add_parser("list", help="list the cases")
     a = ap.parse_args(argv)
     from .errors import SimgenError
@@ -447,19 +464,11 @@ def main(argv: list[str] | None = None) -> int:
             for c in CASES:
                 print(f"{c.name:28s} {c.sensor:12s} {c.scene:10s} pose {c.pose} columns {c.columns or 'preset'}")
             return 0
+        root = Path(a.root) if a.root else None
         if a.cmd == "update":
-            update_goldens(a.cases or None, backend=a.backend)
+            update_goldens(a.cases or None, backend=a.backend, root=root)
             return 0
-        bad = 0
-        for case in (CASES if not a.cases else [get_case(c) for c in a.cases]):
-            reason = unavailable_reason(case)
-            if reason:
-                print(f"{case.name}: skipped ({reason})")
-                continue
-            r = check_case(case, backend=a.backend)
-            print(r.message)
-            bad += not r.ok
-        return 1 if bad else 0
+        return 1 if check_goldens(a.cases or None, backend=a.backend, root=root) else 0
     except SimgenError as e:
         print(f"simgen: error: {e}", file=sys.stderr)
         return 2

@@ -4,6 +4,14 @@ Layer ids are what every sensor writes: LiDAR ``label.npy``, camera ``semantic.p
 per-face ids of exported meshes all come from the same :class:`LayerTable`. Id 0 is reserved for
 "none" (no return / sky / background). Groups bundle layers into one class for binary exports
 (e.g. group ``tree`` = ``tree_trunk`` + ``tree_canopy``).
+
+**Thing or stuff** (as COCO panoptic's ``isthing``): an instance whose class layer is a *thing*
+(countable objects: cars, people, poles, trees, furniture ...) gets 2D/3D boxes from the
+labelers (:mod:`sim.labelers`); *stuff* (amorphous or structural regions: ground, road, sidewalk,
+building, window, roof, vegetation, wall, fence, floor, ceiling, and ``none``) gets pixel and
+point counts only, and one segment per layer in the COCO panoptic export. Built-in defaults:
+:data:`STUFF_LAYERS`; a layer added by a scene or library is a thing unless its row says
+``thing: false``. ``to_json`` writes ``thing`` only where it differs from that default.
 """
 from __future__ import annotations
 
@@ -22,6 +30,17 @@ class Layer:
     name: str
     color: tuple[int, int, int]
     group: str | None = None
+    thing: bool = True
+
+
+# Built-in layers that are stuff (no boxes; see the module docstring); every other layer is a thing.
+STUFF_LAYERS = frozenset({"none", "ground", "road", "sidewalk", "building", "window", "roof", "vegetation",
+                          "wall", "fence", "floor", "ceiling"})
+
+
+def default_thing(name: str) -> bool:
+    """The thing/stuff default of a layer name: stuff for :data:`STUFF_LAYERS`, else a thing."""
+    return name not in STUFF_LAYERS
 
 
 # Built-in layers. Ids are stable: datasets written by one version stay readable by the next.
@@ -75,11 +94,13 @@ class LayerTable:
 
     @classmethod
     def builtin(cls) -> "LayerTable":
-        return cls([Layer(i, n, c, g) for i, n, c, g in _BUILTIN])
+        return cls([Layer(i, n, c, g, default_thing(n)) for i, n, c, g in _BUILTIN])
 
     def add(self, name: str, color: tuple[int, int, int] | None = None, id: int | None = None,
-            group: str | None = None, *, source: str | None = None, field: str = "layers") -> Layer:
-        """Add a layer (id = next free one unless given); re-adding an identical layer is a no-op."""
+            group: str | None = None, *, source: str | None = None, field: str = "layers",
+            thing: bool | None = None) -> Layer:
+        """Add a layer (id = next free one unless given; ``thing`` default :func:`default_thing`);
+        re-adding an identical layer is a no-op."""
         if not isinstance(name, str) or not name:
             raise ConfigError(source, field, f"layer name must be a non-empty string, got {name!r}")
         if name in self._by_name:
@@ -97,7 +118,7 @@ class LayerTable:
             rng = np.random.default_rng(int(id))
             color = tuple(int(v) for v in rng.integers(40, 256, 3))
         color = _check_color(color, source, field)
-        layer = Layer(int(id), name, color, group)
+        layer = Layer(int(id), name, color, group, default_thing(name) if thing is None else bool(thing))
         self.layers.append(layer)
         self._index(layer)
         return layer
@@ -136,11 +157,17 @@ class LayerTable:
         return lut
 
     def to_json(self) -> list[dict]:
-        return [{"id": l.id, "name": l.name, "color": list(l.color), "group": l.group} for l in self]
+        return [{"id": l.id, "name": l.name, "color": list(l.color), "group": l.group,
+                 **({} if l.thing == default_thing(l.name) else {"thing": l.thing})} for l in self]
+
+    def thing_ids(self) -> set[int]:
+        """Ids of the layers that are things (get boxes)."""
+        return {l.id for l in self.layers if l.thing}
 
     @classmethod
     def from_json(cls, rows: list[dict]) -> "LayerTable":
-        return cls([Layer(int(r["id"]), r["name"], tuple(r["color"]), r.get("group")) for r in rows])
+        return cls([Layer(int(r["id"]), r["name"], tuple(r["color"]), r.get("group"),
+                          bool(r.get("thing", default_thing(r["name"])))) for r in rows])
 
 
 def _check_color(color, source, field) -> tuple[int, int, int]:

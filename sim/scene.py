@@ -274,35 +274,44 @@ class Scene:
         check_scene_faces(sum(self.prefabs[i.prefab].n_faces for i in self.instances), self.source or None)
         mat_names = sorted(self.materials)
         mat_index = {n: k for k, n in enumerate(mat_names)}
-        verts, faces, f_layer, f_inst, f_mat = [], [], [], [], []
+        verts, faces, counts, p_layer, p_inst, p_mat = [], [], [], [], [], []
         inst_f = np.zeros((len(self.instances), 2), np.int64)
         inst_v = np.zeros((len(self.instances), 2), np.int64)
         nv = nf = 0
-        cur = None
         reuse = bool(self.meta.get("one_off"))  # a derived (randomized) scene: reuse unchanged parts
-        for iid, inst, part, T in self.iter_parts():
-            if cur != iid:
-                cur = iid
-                inst_f[iid - 1, 0] = nf
-                inst_v[iid - 1, 0] = nv
-            m = _transformed_shared(part.mesh, T) if reuse else part.mesh.transformed(T)
-            n = m.n_faces
-            verts.append(m.vertices)
-            faces.append(m.faces + nv)
-            f_layer.append(np.full(n, self.layers.id_of(self.part_layer(inst, part)), np.uint16))
-            f_inst.append(np.full(n, iid, np.uint32))
-            f_mat.append(np.full(n, mat_index[self.part_material(inst, part)], np.uint16))
-            nv += len(m.vertices)
-            nf += n
-            inst_f[iid - 1, 1] = nf
-            inst_v[iid - 1, 1] = nv
+        layer_id: dict[str, int] = {}
+        for i, inst in enumerate(self.instances):  # = iter_parts(), with pose @ S once per instance
+            iid = i + 1
+            parts = self.prefabs[inst.prefab].parts
+            if parts:  # (an instance without parts keeps the range (0, 0))
+                inst_f[i, 0] = nf
+                inst_v[i, 0] = nv
+            PS = inst.pose @ np.diag([*inst.scale, 1.0])  # world_from_part = (pose @ S) @ part.transform
+            for part in parts:
+                T = PS @ part.transform
+                m = _transformed_shared(part.mesh, T) if reuse else part.mesh.transformed(T)
+                n = m.n_faces
+                verts.append(m.vertices)
+                faces.append(m.faces + nv)
+                lname = self.part_layer(inst, part)
+                if lname not in layer_id:
+                    layer_id[lname] = self.layers.id_of(lname)
+                counts.append(n)
+                p_layer.append(layer_id[lname])
+                p_inst.append(iid)
+                p_mat.append(mat_index[self.part_material(inst, part)])
+                nv += len(m.vertices)
+                nf += n
+                inst_f[i, 1] = nf
+                inst_v[i, 1] = nv
         cat = (lambda xs, shape, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt))
+        per_face = (lambda xs, dt: np.repeat(np.asarray(xs, dt), counts) if xs else np.zeros((0,), dt))
         wm = WorldMesh(
             vertices=cat(verts, (0, 3), np.float32),
             faces=cat(faces, (0, 3), np.int32),
-            face_layer=cat(f_layer, (0,), np.uint16),
-            face_instance=cat(f_inst, (0,), np.uint32),
-            face_material=cat(f_mat, (0,), np.uint16),
+            face_layer=per_face(p_layer, np.uint16),
+            face_instance=per_face(p_inst, np.uint32),
+            face_material=per_face(p_mat, np.uint16),
             materials=mat_names,
             reflectivity=np.array([self.materials[n].reflectivity for n in mat_names], np.float32),
             instance_faces=inst_f,

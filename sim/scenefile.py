@@ -5,7 +5,7 @@ A scene file (see README "Scene files")::
     name: yard
     seed: 0                      # scene seed; scatter rngs derive from it
     library: builtin             # builtin (default) | none | [list of prefab-library YAML files]
-    layers: [{name: puddle, color: [40, 40, 200], group: null}]
+    layers: [{name: puddle, color: [40, 40, 200], group: null, thing: false}]   # thing: boxes (default true)
     materials: {steel: {color: [0.6, 0.6, 0.65], reflectivity: 0.8, texture: null}}
     prefabs:                     # same format as a library file's prefabs
       crate: {mesh: meshes/crate.obj, layer: crate, material: wood}
@@ -201,9 +201,9 @@ def load_library(scene: Scene, path: Path) -> None:
 
 def _apply_defs(scene: Scene, data: dict, base: Path, source: str) -> None:
     for k, row in enumerate(data.get("layers") or []):
-        _check_keys(row, {"name", "color", "id", "group"}, source, f"layers[{k}]")
+        _check_keys(row, {"name", "color", "id", "group", "thing"}, source, f"layers[{k}]")
         scene.layers.add(row.get("name"), row.get("color"), row.get("id"), row.get("group"),
-                         source=source, field=f"layers[{k}]")
+                         source=source, field=f"layers[{k}]", thing=row.get("thing"))
     mats = data.get("materials") or {}
     _check_keys(mats, set(mats), source, "materials")
     for name, d in mats.items():

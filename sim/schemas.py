@@ -7,7 +7,8 @@ Each loader checks the raw YAML against its schema before it reads a field:
 - custom LiDAR files (:func:`sim.sensors.spec.spec_from_dict`): :data:`LIDAR`;
 - camera specs (:func:`sim.sensors.camera.camera_from_dict`): :data:`CAMERA`;
 - rig files (:mod:`sim.capture.rig`): :data:`RIG`;
-- capture rules (:meth:`sim.capture.rules.CaptureRules.from_dict`): :data:`RULES`.
+- capture rules (:meth:`sim.capture.rules.CaptureRules.from_dict`): :data:`RULES`;
+- a training config's streamed sim (``sim: {stream: ...}``, :mod:`sim.stream_spec`): :data:`STREAM`.
 
 Units: metres and degrees. World coordinates and poses are bounded by
 :data:`~sim.schema.MAX_COORD` (1e6 m).
@@ -19,7 +20,7 @@ import inspect
 from .errors import ConfigError
 from .schema import MAX_COORD, AnyValue, Bool, Int, Map, Null, Num, OneOf, Seq, Str, check, Nullable, show
 
-__all__ = ["SCENE", "LIBRARY", "LIDAR", "CAMERA", "RIG", "RULES", "check_generator_params"]
+__all__ = ["SCENE", "LIBRARY", "LIDAR", "CAMERA", "RIG", "RULES", "STREAM", "check_generator_params"]
 
 # -- building blocks ---------------------------------------------------------------------------
 COORD = Num(-MAX_COORD, MAX_COORD, what="a finite coordinate (m)")
@@ -36,7 +37,7 @@ ANY_PARAM = AnyValue()
 
 # -- scene files -------------------------------------------------------------------------------
 LAYER = Map({"name": NAME, "color": Seq(Int(0, 255), length=3, what="3 integers 0-255"),
-             "id": Int(1, 65535), "group": Nullable(Str())}, required=("name",))
+             "id": Int(1, 65535), "group": Nullable(Str()), "thing": Bool()}, required=("name",))
 MATERIAL = Map({"color": Seq(Num(0.0, 1.0), min_len=3, max_len=4, what="3 or 4 numbers in [0, 1] (RGB(A))"),
                 "reflectivity": Num(0.0, 1.0), "texture": Nullable(Str()),
                 "texture_scale": Num(0.0, 1e6, lo_open=True)})
@@ -76,7 +77,9 @@ SCENE = Map({
 
 # -- sensors -----------------------------------------------------------------------------------
 NOISE = Map({"range_sigma_m": Num(0.0, 100.0), "dropout_base": Num(0.0, 1.0), "dropout_range": Num(0.0, 1.0),
-             "dropout_low_intensity": Num(0.0, 1.0)})
+             "dropout_low_intensity": Num(0.0, 1.0), "range_sigma_per_m": Num(0.0, 1.0),
+             "range_sigma_footprint_rad": Num(0.0, 1.0), "detection_range_m": Num(0.0, 1e5),
+             "detection_steepness": Num(0.1, 50.0)})
 ELEV = Num(-90.0, 90.0, what="a finite elevation (deg)")
 LIDAR = Map({
     "name": LABEL, "source": Str(), "base": Str(),
@@ -95,14 +98,17 @@ CAMERA = Map({
     "fx": Nullable(Num(0.0, 1e8, lo_open=True)), "fy": Nullable(Num(0.0, 1e8, lo_open=True)),
     "cx": Nullable(Num(-1e5, 1e5)), "cy": Nullable(Num(-1e5, 1e5)),
     "near": Num(0.0, 1e6, lo_open=True), "far": Num(0.0, 1e9, lo_open=True),
+    "labels": Str(choices=("render", "raycast")),
 }, what="a mapping of camera fields")
 
 # -- rigs --------------------------------------------------------------------------------------
 RIG_SENSOR = Map({
     "name": AnyValue(), "type": Str(choices=("lidar", "camera")), "preset": Str(nonempty=True),
-    "options": Nullable(Map(values=OneOf((Num(), Str(), Bool())))), "noise": Bool(),
+    "options": Nullable(Map(values=OneOf((Num(), Str(), Bool())))),
+    "noise": OneOf((Bool(), NOISE), what="true/false (the preset's noise model) or a noise mapping"),
     "spec": Nullable(Map(values=ANY_PARAM)), "file": Str(nonempty=True), "xyz": XYZ, "rpy_deg": RPY,
     "matrix": Nullable(MATRIX), "outputs": Nullable(Seq(Str(), min_len=1)), "motion_distortion": Bool(),
+    "labels": Str(choices=("render", "raycast")),
 }, what="a mapping with name, preset|spec|file, xyz, rpy_deg")
 # each sensor is checked against RIG_SENSOR under its name (sensors.NAME.field) by sim.capture.rig
 RIG = Map({"name": LABEL, "description": Str(), "sensors": Seq(AnyValue(), min_len=1, what="a non-empty list of sensors"),
@@ -126,6 +132,20 @@ RULES = Map({
                           "fovy_deg": Nullable(Num(1.0, 179.0)), "max_distance": Nullable(Num(1e-3, 1e7))})),
 }, what="a mapping of capture rules")
 
+
+# -- streamed sim in training configs (sim.stream_spec; a trainer's ``sim:`` section) ------------
+STREAM = Map({
+    "stream": OneOf((Str(nonempty=True), Map(values=AnyValue())),
+                    what="a scenario: a built-in name, a scenario file or a mapping"),
+    "share": Num(0.0, 1.0), "mode": Str(choices=("random", "drive")), "scene": Nullable(Str(nonempty=True)),
+    "rig": Nullable(Str(nonempty=True)), "frames": Nullable(Int(1, 1e9)), "seed": Int(), "scene_seed": Int(),
+    "rules": Nullable(Str(nonempty=True)), "route": Nullable(Str(nonempty=True)),
+    "capture": Nullable(Map({"mode": Str(choices=("time", "distance")), "interval": Num(0.0, 1e6, lo_open=True),
+                             "offset": Num(0.0, 1e6)})),
+    "laps": Num(0.0, 1e6, lo_open=True), "disable": Nullable(NAMES), "frames_per_iteration": Nullable(Int(1, 1e9)),
+    "backend": Str(choices=("auto", "warp", "embree")), "batch": Int(1, 4096), "group": Int(1, 4096),
+    "block": Int(1, 4096), "workers": Int(0, 256), "prefetch": Int(1, 64),
+}, required=("stream",), what="a mapping {stream: SCENARIO, share, mode, rig, seed, ...}")
 
 # -- generator parameters ----------------------------------------------------------------------
 MAX_GRID_CELLS = 4_000_000      # terrain / ground tiles: (size / cell)^2

@@ -95,6 +95,29 @@ def test_random_and_traversal_modes_same_bytes(ray_local, tmp_path):
 
 
 @needs_ray
+def test_compact_frames_two_workers_same_bytes_as_serial(ray_local, tmp_path):
+    """--format compact on Ray workers (issue 17): the workers encode compact frames too (the format is in
+    the plan's recipe), byte-identical to a serial compact run, in drive and traversal modes."""
+    from sim.capture.rig import rig_from_dict
+    from sim.generate import generate_placerec
+
+    kw = dict(frames=4, frame_format="compact", outputs=["points"])
+    a = gen_drive(tmp_path / "c1", **kw)
+    b = gen_drive(tmp_path / "c2", workers=2, **kw)
+    ta, tb = tree_bytes(a), tree_bytes(b)
+    assert ta == tb
+    assert json.loads((Path(a) / "dataset.json").read_text())["frame_format"] == {"name": "compact", "outputs": ["points"]}
+    names = {Path(k).name for k in ta}
+    assert {"panorama.zst", "depth.zst", "points.bin"} <= names and "range.npy" not in names  # compact, not v1
+    lidar_only = rig_from_dict({**RIG, "sensors": RIG["sensors"][:1]})
+    kw = dict(rig=lidar_only, frames=2, capture={"mode": "distance", "interval": 6.0}, seed=4, progress=False,
+              backend="embree", batch=2, frame_format="compact")
+    a = generate_placerec(make_town(), ["train", "q1"], tmp_path / "p1", **kw)
+    b = generate_placerec(make_town(), ["train", "q1"], tmp_path / "p2", workers=2, **kw)
+    assert tree_bytes(a) == tree_bytes(b) and "panorama.zst" in {Path(k).name for k in tree_bytes(a)}
+
+
+@needs_ray
 def test_killed_worker_is_restarted_without_duplicates(ray_local, serial_drive, tmp_path, monkeypatch, count_writes):
     marker = tmp_path / "fault-fired"
     monkeypatch.setenv("SIMGEN_FAULT_EXIT_FRAME", "3")  # the worker that makes frame 3 dies once (os._exit)

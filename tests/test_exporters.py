@@ -115,7 +115,7 @@ def test_kitti_objects_layout_reads_back(ds, tmp_path):
         b2 = {r["instance"]: r for r in lab["boxes_2d"]["cam"]}
         objs = [_parse_kitti_label(l) for l in (tr / "label_2" / f"{name}.txt").read_text().splitlines()]
         want = [b for b in lab["boxes_3d"] if b["instance"] in b2 and b["kitti"]["center"][2] > 0]
-        assert len(objs) == len(want) > 0
+        assert len(objs) == len(want)  # things only (stuff gets no boxes): a frame may have none
         for o, b in zip(objs, want):
             k3, r = b["kitti"], b2[b["instance"]]
             layer = lab["instances"][str(b["instance"])]["layer_name"]
@@ -293,3 +293,108 @@ def test_rerun_recording_reads_back_with_the_dataframe_api(ds, tmp_path):
         b = d.filter_contents(f"/world/{seq}/boxes").reader(index="frame").to_arrow_table()
         n_boxes = [len(v.as_py()) for v in b.column(f"/world/{seq}/boxes:Boxes3D:centers")]
         assert n_boxes == [len(_labels(f)["boxes_3d"]) for f in sub]
+
+
+def test_coco_panoptic_segments_are_the_instance_and_layer_masks(ds, tmp_path):
+    """Decode the panoptic PNGs here (id = R + 256 G + 256^2 B) and check every segment against
+    the dataset's own images: a thing segment is its instance's mask in instance.png, a stuff
+    segment its layer's mask in semantic.png less the thing instances' pixels (things = every
+    instance but make_town's ground, roads and buildings); areas and bboxes from the masks and
+    from pycocotools' RLE utilities."""
+    pytest.importorskip("pycocotools")
+    from pycocotools import mask as mask_util
+
+    from sim.cli import main
+    from sim.io.atomic import read_png
+    from test_labelers import _things
+
+    out = tmp_path / "pan"
+    assert main(["dataset", "export-coco", str(ds.root), "--panoptic", "--out", str(out)]) == 0
+    doc = json.loads((out / "annotations" / "panoptic_cam.json").read_text())
+    cats = {c["id"]: c for c in doc["categories"]}
+    assert {c["id"] for c in cats.values()} == {l.id for l in ds.layers if l.id}
+    assert {i for i, c in cats.items() if c["isthing"] == 0} == {ds.layers[n].id for n in (
+        "ground", "road", "sidewalk", "building", "window", "roof", "vegetation", "wall", "fence", "floor", "ceiling")}
+    things = _things(_town())
+    frames = {f.index: f for f in ds}
+    n_thing = n_stuff = 0
+    for im, ann in zip(doc["images"], doc["annotations"]):
+        assert ann["image_id"] == im["id"]
+        f = frames[im["frame"]]
+        rgb = read_png(out / "annotations" / "panoptic_cam" / ann["file_name"]).astype(np.int64)
+        pid = rgb[..., 0] + 256 * rgb[..., 1] + 256 ** 2 * rgb[..., 2]
+        inst, sem = f["cam"].instance.astype(np.int64), f["cam"].semantic.astype(np.int64)
+        on_thing = np.isin(inst, sorted(things))
+        segs = ann["segments_info"]
+        assert len({s["id"] for s in segs}) == len(segs) and 0 not in {s["id"] for s in segs}
+        covered = np.zeros(pid.shape, bool)
+        for s in segs:
+            m = pid == s["id"]
+            if cats[s["category_id"]]["isthing"]:
+                want = inst == s["id"]  # a thing segment's id is its instance id
+                assert s["id"] in things
+                n_thing += 1
+            else:
+                want = (sem == s["category_id"]) & ~on_thing
+                n_stuff += 1
+            np.testing.assert_array_equal(m, want)
+            rows, cols = np.nonzero(m)
+            assert s["area"] == m.sum() and s["iscrowd"] == 0
+            assert s["bbox"] == [cols.min(), rows.min(), cols.max() - cols.min() + 1, rows.max() - rows.min() + 1]
+            rle = mask_util.encode(np.asfortranarray(m.astype(np.uint8)))
+            assert mask_util.area(rle) == s["area"]
+            np.testing.assert_allclose(mask_util.toBbox(rle), s["bbox"])
+            covered |= m
+        assert np.all(pid[~covered] == 0)  # the rest is void: sky / background (layer 0)
+        assert np.all(sem[~covered & ~on_thing] == 0)
+    assert n_thing >= 5 and n_stuff >= 3
+
+
+def test_rerun_recording_contents_are_deterministic(ds, tmp_path):
+    """Two exports of the same dataset hold the same data, compared through rerun's dataframe API
+    (every entity, on both timelines). Their bytes differ: rerun stamps row, chunk and store-info
+    ids from the clock and orders the footer's manifest columns by a hash map (rerun-sdk 0.46)."""
+    rr = pytest.importorskip("rerun")
+    pytest.importorskip("datafusion")
+    from sim.io.exporters import export
+
+    a, _ = export("rerun", ds.root, tmp_path / "a")
+    b, _ = export("rerun", ds.root, tmp_path / "b")
+    server = rr.server.Server(datasets={"a": [str(a / "recording.rrd")], "b": [str(b / "recording.rrd")]})
+    client = rr.catalog.CatalogClient(server.url())
+    for index in ("frame", "capture_time"):
+        ta = client.get_dataset("a").reader(index=index).to_arrow_table()
+        tb = client.get_dataset("b").reader(index=index).to_arrow_table()
+        want = {"frame": {f.index for f in ds}, "capture_time": {f.timestamp for f in ds}}[index]
+        assert ta.num_rows == len(want) and ta.num_columns > 10  # a row per index value (sequences share them)
+        assert ta.schema.names == tb.schema.names and ta.equals(tb)
+
+
+def test_labelers_flag_is_recorded_and_exports_refuse_what_is_missing(tmp_path, capsys):
+    """--labelers picks the labelers (recorded in dataset.json and labels.json); COCO without
+    2D boxes and KITTI objects without 3D boxes refuse in one line (exit 2), writing nothing."""
+    from sim.capture.rig import rig_from_dict
+    from sim.cli import main
+    from sim.generate import generate
+    from sim.io.dataset import open as open_dataset
+
+    assert main(["generate", "--labelers", "boxes2d,nope", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--labelers" in err and "'nope'" in err and not (tmp_path / "bad").exists()
+    counts = generate(make_town(), "drive", rig_from_dict(RIG), frames=1, out=tmp_path / "counts", seed=1,
+                      progress=False, backend="embree", labelers="counts")
+    none = generate(make_town(), "drive", rig_from_dict(RIG), frames=1, out=tmp_path / "none", seed=1,
+                    progress=False, backend="embree", labelers="none")
+    d = open_dataset(counts)
+    assert d.info["labelers"] == ["counts"] and open_dataset(none).info["labelers"] == []
+    lab = _labels(d[0])
+    assert lab["labelers"] == ["counts"] and "counts" in lab and "boxes_2d" not in lab and "boxes_3d" not in lab
+    assert not any(k.endswith("calib.txt") for k in d[0].record["files"])
+    assert not any(k.endswith("labels.json") for f in open_dataset(none) for k in f.record["files"])
+    out = tmp_path / "x"
+    for argv, what in ((["export-coco", str(counts)], "no 2D boxes"), (["export-kitti", str(counts), "--objects"], "no 3D boxes"),
+                       (["export-coco", str(none)], "--labelers none")):
+        assert main(["dataset", *argv, "--out", str(out)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and what in err, err
+        assert not out.exists()

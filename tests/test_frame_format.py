@@ -187,7 +187,8 @@ def test_generate_format_flags_are_checked(tmp_path):
     from sim.cli import main
 
     out = tmp_path / "ds"
-    assert main(["generate", "--scene", "yard", "--frames", "1", "--outputs", "points", "--out", str(out)]) == 2
+    assert main(["generate", "--scene", "yard", "--frames", "1", "--format", "v1", "--outputs", "points",
+                 "--out", str(out)]) == 2
     assert main(["generate", "--scene", "yard", "--frames", "1", "--format", "compact", "--outputs", "nope",
                  "--out", str(out)]) == 2
     assert not out.exists()

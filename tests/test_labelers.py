@@ -57,15 +57,28 @@ def test_labels_file_is_indexed_and_small(ds):
     assert d.verify().ok
 
 
+STUFF_PREFABS = ("ground", "road", "bld")  # make_town's ground, road and building layers: stuff (sim.layers)
+
+
+def _things(scene) -> set[int]:
+    """Instance ids whose class layer is a thing, from the prefab names (independent of the labelers)."""
+    return {i for i, inst in enumerate(scene.instances, start=1) if inst.prefab not in STUFF_PREFABS}
+
+
 def test_visible_boxes_are_mask_extremes(ds):
-    d, _ = ds
-    n = 0
+    d, scene = ds
+    n = stuff_seen = 0
     for f in d:
         lab = _labels(f)
         inst = f["cam"].instance
         recs = {r["instance"]: r for r in lab["boxes_2d"]["cam"]}
-        ids = set(np.unique(inst).tolist()) - {0}
-        assert ids == set(recs)
+        seen = set(np.unique(inst).tolist()) - {0}
+        ids = seen & _things(scene)
+        assert ids == set(recs)  # things get boxes, stuff (ground, road, buildings) does not ...
+        stuff = seen - ids
+        assert {int(k) for k in lab["counts"]["cam"]["instances"]} == seen  # ... but is counted
+        assert {b["instance"] for b in lab["boxes_3d"]} <= _things(scene)
+        stuff_seen += len(stuff)
         for i in ids:
             rows, cols = np.nonzero(inst == i)
             assert recs[i]["visible_box"] == [cols.min(), rows.min(), cols.max() + 1, rows.max() + 1]
@@ -75,7 +88,7 @@ def test_visible_boxes_are_mask_extremes(ds):
         sem = f["cam"].semantic
         cnt = lab["counts"]["cam"]["layers"]
         assert {int(k): v for k, v in cnt.items()} == {int(k): int(v) for k, v in zip(*np.unique(sem, return_counts=True))}
-    assert n >= 10
+    assert n >= 10 and stuff_seen >= 3
 
 
 def _instance_mesh(scene, iid):
@@ -113,7 +126,7 @@ def test_amodal_boxes_are_the_projected_mesh(ds):
             uv = (v @ K.T)[:, :2] / v[:, 2:3] + 0.5  # OpenCV pixel centres -> pixel edges
             lo, hi = uv.min(0), uv.max(0)
             want = [np.clip(lo[0], 0, W), np.clip(lo[1], 0, H), np.clip(hi[0], 0, W), np.clip(hi[1], 0, H)]
-            np.testing.assert_allclose(r["amodal_box"], want, atol=2e-3)
+            np.testing.assert_allclose(r["amodal_box"], want, atol=6e-3)  # written at 0.01 px
             vb = r["visible_box"]  # every visible pixel centre lies inside the amodal box
             assert r["amodal_box"][0] <= vb[0] + 0.5 and vb[2] - 0.5 <= r["amodal_box"][2]
             assert r["amodal_box"][1] <= vb[1] + 0.5 and vb[3] - 0.5 <= r["amodal_box"][3]
@@ -143,7 +156,7 @@ def test_truncation_and_visibility_of_a_lone_box():
     with MujocoRenderer(sc, spec) as r:
         fr = r.render(pose[None], rgb=False, depth=False, segmentation=True)
     g = instance_geometry(sc)
-    rec = camera_boxes(g, spec, pose, fr.instance[0])[0]
+    rec = _rows(camera_boxes(g, spec, pose, fr.instance[0]))[0]
     # the square spans u_edge = 49.5 + 0.5 + [45, 65] = [95, 115]: 5 of its 20 px columns inside
     np.testing.assert_allclose(rec["amodal_box_unclipped"], [95.0, 40.0, 115.0, 60.0], atol=0.05)
     assert rec["truncation"] == pytest.approx(0.75, abs=0.01)
@@ -152,8 +165,13 @@ def test_truncation_and_visibility_of_a_lone_box():
     sc.add_instance(Instance("wall", pose_matrix((5.0, 0.0, 0.5))))  # z 0..1 m at 5 m: rows 30..50, the square's top half
     with MujocoRenderer(sc, spec) as r:
         fr = r.render(pose[None], rgb=False, depth=False, segmentation=True)
-    rec = [x for x in camera_boxes(instance_geometry(sc), spec, pose, fr.instance[0]) if x["instance"] == 1][0]
+    rec = [x for x in _rows(camera_boxes(instance_geometry(sc), spec, pose, fr.instance[0])) if x["instance"] == 1][0]
     assert rec["visible_fraction"] == pytest.approx(0.5, abs=0.06) and rec["occlusion_level"] == 1
+
+
+def _rows(cols: dict) -> list[dict]:
+    """Columnar box fields (labels.json v2) -> one dict per box."""
+    return [{k: v[i] for k, v in cols.items()} for i in range(len(cols["instance"]))]
 
 
 def _world_points(f, name="lidar"):
@@ -197,7 +215,7 @@ def test_3d_boxes_hold_their_mesh_and_count_points_by_brute_force(ds):
             assert 0 <= rec["visible_share"] <= 1
             # the box in the sensor frame is the world box moved by the sensor pose
             T = f.sensor_pose("lidar")
-            np.testing.assert_allclose(T[:3, :3] @ np.asarray(rec["center"]) + T[:3, 3], c, atol=1e-5)
+            np.testing.assert_allclose(T[:3, :3] @ np.asarray(rec["center"]) + T[:3, 3], c, atol=2e-4)  # 0.1 mm steps
             checked += 1
             with_points += rec["points_in_box"] > 0
     assert checked >= 10 and with_points >= 5
@@ -228,7 +246,7 @@ def test_kitti_boxes_rebuild_the_world_box(ds):
             assert dist.min(1).max() < 1e-3
             xz = np.asarray(k["location"])
             a = (ry - np.arctan2(xz[0], xz[2]) + np.pi) % (2 * np.pi) - np.pi
-            assert abs((k["alpha"] - a + np.pi) % (2 * np.pi) - np.pi) < 1e-5
+            assert abs((k["alpha"] - a + np.pi) % (2 * np.pi) - np.pi) < 5e-5  # angles at 1e-5 rad, location 0.1 mm
             n += 1
     assert n >= 10
 
@@ -296,3 +314,36 @@ def test_rays_on_box_match_trimesh_ray_casts(ds):
         assert abs(rec["rays_on_box"] - want) <= max(2, 0.01 * want), (b["instance"], rec["rays_on_box"], want)
         checked += want > 0
     assert checked >= 5
+
+
+def test_thing_and_stuff_layers(tmp_path):
+    """The layer table's thing flag (defaults: the built-in stuff layers; a new layer is a thing
+    unless its scene row says thing: false) decides which instances get boxes."""
+    from sim.labelers._geometry import instance_geometry
+    from sim.labelers.boxes2d import camera_boxes
+    from sim.layers import LayerTable
+    from sim.procedural.primitives import box_mesh
+    from sim.scene import Instance, Part, Prefab, Scene
+    from sim.scenefile import load_scene_file
+    from sim.sensors.camera import CameraSpec
+    from sim.transforms import pose_matrix
+
+    lt = LayerTable.builtin()
+    assert not lt["road"].thing and not lt["building"].thing and lt["car"].thing and lt["tree_canopy"].thing
+    assert all("thing" not in r for r in lt.to_json())  # defaults are not written: tables keep their bytes
+    p = tmp_path / "s.yaml"
+    p.write_text("name: s\nlibrary: none\nlayers: [{name: puddle, thing: false}, {name: drone}]\n"
+                 "prefabs: {a: {generator: box, params: {size: [1, 1, 1]}, layer: puddle},"
+                 " b: {generator: box, params: {size: [1, 1, 1]}, layer: drone}}\n"
+                 "instances: [{prefab: a, position: [5, 0, 0]}, {prefab: b, position: [5, 2, 0]}]\n")
+    sc = load_scene_file(p)
+    assert not sc.layers["puddle"].thing and sc.layers["drone"].thing
+    back = LayerTable.from_json(sc.layers.to_json())
+    assert not back["puddle"].thing and back["drone"].thing
+    assert instance_geometry(sc).thing.tolist() == [False, False, True]
+    mask = np.zeros((20, 20), np.uint16)
+    mask[5:8, 5:8], mask[10:12, 10:14] = 1, 2
+    spec = CameraSpec("t", 20, 20, fx=10.0, fy=10.0, near=0.05, far=100.0)
+    cols = camera_boxes(instance_geometry(sc), spec, np.eye(4), mask)
+    assert cols["instance"] == [2] and cols["visible_box"] == [[10, 10, 14, 12]] and cols["pixels"] == [8]
+    assert camera_boxes(instance_geometry(sc), spec, np.eye(4), mask, things_only=False)["instance"] == [1, 2]

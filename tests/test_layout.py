@@ -27,17 +27,6 @@ REGISTRY_CYCLES = {
                "sim.randomize.scenario"}),
 }
 
-# Modules over 600 lines that other work is splitting or growing right now; each is listed, none
-# is exempt silently. Remove a line once its module is under the limit.
-OVER_600_ALLOWED = {
-    "sim/capture/rules.py",       # capture rules + sampler (validation work in progress)
-    "sim/capture/vehicle.py",     # route, bicycle model, speed profile, schedules (motion moved out)
-    "sim/generate.py",            # generation plans + execution (domain-randomization work in progress)
-    "sim/io/dataset.py",          # dataset writer/reader/exports (reliability work in progress)
-    "segmentation/train.py",      # config, training loop, evaluation
-}
-
-
 def _modules(pkg: str = "sim") -> dict[str, Path]:
     out = {}
     for p in (ROOT / pkg).rglob("*.py"):
@@ -128,8 +117,9 @@ def test_cycle_finder_finds_a_cycle():
 
 def test_graph_sees_function_level_and_relative_imports():
     g = import_graph()
-    assert "sim.io.real.kitti" in g["sim.capture.vehicle"] or "sim.io.real" in g["sim.capture.vehicle"]
-    assert "sim.rigtypes" in g["sim.io.dataset"] and "sim.capture.rig" not in g["sim.io.dataset"]
+    # the route reader's lazy KITTI import (sim.capture.route._read_kitti_route)
+    assert "sim.io.real.kitti" in g["sim.capture.route"] or "sim.io.real" in g["sim.capture.route"]
+    assert "sim.rigtypes" in g["sim.io.dataset_reader"] and "sim.capture.rig" not in g["sim.io.dataset_reader"]
     assert "sim.backends._post" in g["sim.backends.embree_raycast"]
 
 
@@ -141,8 +131,14 @@ def test_no_import_cycle_outside_the_registries():
     g = import_graph()
     assert "sim.cli" not in g["sim.capture.cli_commands"]
     assert "sim.generate" not in g["sim.distributed"]
+    assert not any(d.startswith("sim.generation") for d in g["sim.distributed"])
+    # sim.generate is the facade over sim.generation: nothing there imports it back
+    assert not any("sim.generate" in deps for m, deps in g.items() if m.startswith("sim.generation"))
     assert "sim.backends.warp_raycast" not in g["sim.backends.embree_raycast"]
-    assert not any(d.startswith("sim.capture") for d in g["sim.io.dataset"] | g["sim.io.real.export"])
+    io_dataset = [m for m in g if m == "sim.io.dataset" or m.startswith("sim.io.dataset_")]
+    assert len(io_dataset) >= 6  # the facade + its modules (index, writer, verify, reader, kitti)
+    assert not any(d.startswith(("sim.capture", "sim.generat")) for m in io_dataset + ["sim.io.real.export"]
+                   for d in g[m])
 
 
 def test_segmentation_and_placerec_never_import_the_ray_caster_or_renderer():
@@ -162,5 +158,38 @@ def test_no_module_over_600_lines():
             n = len(p.read_text(encoding="utf-8").splitlines())
             if n > 600:
                 over[str(p.relative_to(ROOT))] = n
-    new = {k: v for k, v in over.items() if k not in OVER_600_ALLOWED}
-    assert not new, f"modules over 600 lines (split them, or list them in OVER_600_ALLOWED with why): {new}"
+    assert not over, f"modules over 600 lines (split them by concern): {over}"
+
+
+def test_split_modules_keep_their_old_import_paths():
+    """sim.generate and sim.io.dataset were split (issue 18 C); every name they had is still there,
+    the same object as in its new module (callers, tests and Ray's pickled references keep working)."""
+    import importlib
+
+    moved = {
+        "sim.generate": {
+            "sim.generation.inputs": ["sensor_seed", "load_rules", "default_rules", "_check_frames", "_check_workers",
+                                      "_frame_format", "_scene", "_rig", "_scene_json", "_portable_scene"],
+            "sim.generation.plan": ["Plan", "_Context", "_Job"],
+            "sim.generation.drive": ["_drive_setup", "_drive_jobs", "_drive_stats"],
+            "sim.generation.frames": ["_camera_files", "encode_workers", "_cast_chunk", "encode_frame", "run_chunk",
+                                      "_prepare"],
+            "sim.generation.execute": ["build_plan", "_run_serial", "_execute", "_write_jobs", "_write_scenario"],
+            "sim.generation.plan_generate": ["_plan_generate"],
+            "sim.generation.plan_placerec": ["_plan_placerec"]},
+        "sim.io.dataset": {
+            "sim.io.dataset_index": ["FORMAT", "FORMAT_VERSION", "FRAME_DIGITS", "plain", "jsonl_line", "frame_id",
+                                     "_read_json_dict", "_sha256", "_sha256_file", "_record_problem"],
+            "sim.io.dataset_writer": ["DatasetWriter"],
+            "sim.io.dataset_verify": ["VerifyReport", "verify"],
+            "sim.io.dataset_reader": ["SensorData", "Frame", "Dataset", "open", "_load_file", "_load_file_raw"],
+            "sim.io.dataset_kitti": ["SENSOR_FROM_OPTICAL", "own_kitti", "export_kitti", "_kitti_row"]},
+    }
+    for old, parts in moved.items():
+        o = importlib.import_module(old)
+        for new, names in parts.items():
+            n = importlib.import_module(new)
+            for name in names:
+                assert getattr(o, name) is getattr(n, name), (old, new, name)
+    import sim.generate as G
+    assert callable(G.generate) and callable(G.generate_placerec)

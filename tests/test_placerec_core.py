@@ -350,8 +350,253 @@ def test_augment_flags_and_determinism():
     a = Augment(cfg, torch.Generator().manual_seed(7), p=1.0)(x)
     b = Augment(cfg, torch.Generator().manual_seed(7), p=1.0)(x)
     assert a.shape == x.shape and torch.equal(a, b)
-    r = Augment(AugmentConfig(roll=True), torch.Generator().manual_seed(1))(x)
-    for i in range(4):  # a pure roll keeps each row's multiset of values
-        assert any(torch.equal(torch.roll(x[i], s, -1), r[i]) for s in range(32))
     f = Augment(AugmentConfig(roll=False, flip180=True), torch.Generator().manual_seed(1), p=1.0)(x)
     assert torch.equal(f, torch.roll(x, 16, -1))
+
+
+def test_roll_augmentation_shifts_by_a_uniform_column_count():
+    """Each sample is x rolled by one whole column count (recovered from the pixels), the counts
+    cover [0, W) uniformly (chi-square), are not all 0, and equal the drawn parameter."""
+    from scipy.special import gammaincc
+
+    from placerec.augment import Augment
+    from placerec.config import AugmentConfig
+
+    B, W = 320, 16
+    x = torch.rand(1, 2, 4, W, generator=torch.Generator().manual_seed(3)).expand(B, -1, -1, -1).contiguous()
+    aug = Augment(AugmentConfig(roll=True), torch.Generator().manual_seed(11))
+    r = aug(x)
+    rolls = torch.stack([torch.roll(x[0], s, -1) for s in range(W)])          # (W, C, H, W)
+    same = (r[:, None] == rolls[None]).flatten(2).all(-1)                     # (B, W): r[i] == roll(x, s)
+    assert (same.sum(1) == 1).all()   # each a pure roll by one whole column count, alike in every row/channel
+    shifts = same.int().argmax(1).tolist()
+    counts = np.bincount(shifts, minlength=W)
+    assert (counts > 0).all() and counts[0] < B / 4   # every shift occurs, 0 only as often as the others
+    stat = float(np.sum((counts - B / W) ** 2 / (B / W)))
+    assert gammaincc((W - 1) / 2, stat / 2) > 1e-3, counts          # chi-square p-value, W - 1 dof
+    params = Augment(AugmentConfig(roll=True), torch.Generator().manual_seed(11)).draw(B, 4, W)
+    assert [p["roll"] for p in params] == shifts
+
+
+def test_hflip_erase_and_crop_change_the_pixels_as_documented():
+    from scipy.ndimage import map_coordinates
+
+    from placerec.augment import Augment
+    from placerec.config import AugmentConfig
+
+    g = torch.Generator().manual_seed(0)
+    B, C, H, W = 24, 2, 16, 48
+    x = torch.rand(B, C, H, W, generator=g, dtype=torch.float64) * 0.9 + 0.1   # never 0
+    # horizontal flip: the mirror image, for every sample at p = 1, for about half at p = 0.5
+    hf = Augment(AugmentConfig(roll=False, hflip=True), torch.Generator().manual_seed(1), p=1.0)(x)
+    assert torch.equal(hf, torch.flip(x, dims=(-1,))) and not torch.equal(hf, x)
+    half = Augment(AugmentConfig(roll=False, hflip=True), torch.Generator().manual_seed(1), p=0.5)(x)
+    flipped = [torch.equal(half[i], x[i].flip(-1)) for i in range(B)]
+    kept = [torch.equal(half[i], x[i]) for i in range(B)]
+    assert all(f != k for f, k in zip(flipped, kept)) and 4 <= sum(flipped) <= B - 4
+    # random erasing: one axis-aligned rectangle, the same in every channel, set to 0; the rest untouched
+    er = Augment(AugmentConfig(roll=False, erase=True), torch.Generator().manual_seed(2), p=1.0)(x)
+    areas = []
+    for i in range(B):
+        m = (er[i] != x[i]).numpy()
+        assert (m == m[0]).all()      # every channel alike
+        m = m[0]
+        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+        assert len(rows) and np.array_equal(rows, np.arange(rows[0], rows[-1] + 1))
+        assert np.array_equal(cols, np.arange(cols[0], cols[-1] + 1))
+        box = np.zeros_like(m)
+        box[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1] = True
+        assert np.array_equal(m, box) and float(er[i][:, m].abs().max()) == 0.0
+        areas.append(m.mean())
+    assert 0.01 <= min(areas) and max(areas) <= 0.25 and max(areas) > 2 * min(areas)  # 2-22 % of the image, varied
+    # random crop: a window of 80-100 % of each side resized back, bilinear with half-pixel centres
+    aug = Augment(AugmentConfig(roll=False, crop=True), torch.Generator().manual_seed(3), p=1.0)
+    cr = aug(x)
+    params = Augment(AugmentConfig(roll=False, crop=True), torch.Generator().manual_seed(3), p=1.0).draw(B, H, W)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    ramp = torch.from_numpy(0.3 * yy + 0.05 * xx)[None, None]
+    for i, p in enumerate(params):
+        i0, j0, h, w = p["crop"]
+        assert 0.8 * H - 1 <= h <= H and 0.8 * W - 1 <= w <= W and i0 + h <= H and j0 + w <= W
+        # source coordinates of each output pixel centre (clamped to the window's edge pixels)
+        sy = np.clip((np.arange(H) + 0.5) * h / H - 0.5, 0, h - 1) + i0
+        sx = np.clip((np.arange(W) + 0.5) * w / W - 0.5, 0, w - 1) + j0
+        gy, gx = np.meshgrid(sy, sx, indexing="ij")
+        for c in range(C):
+            ref = map_coordinates(x[i, c].numpy(), [gy, gx], order=1, mode="nearest")
+            np.testing.assert_allclose(cr[i, c].numpy(), ref, atol=1e-12)
+        # bilinear interpolation is exact on a linear image: 0.3 y + 0.05 x at the source coordinates
+        out = Augment.apply(ramp, [p])[0, 0].numpy()
+        np.testing.assert_allclose(out, 0.3 * gy + 0.05 * gx, atol=1e-12)
+    assert len({p["crop"][2:] for p in params}) > 3   # the window size varies
+
+
+# --------------------------------------------------------------------------------------------- issue 18 D3
+def test_netvlad_equals_numpy_residual_aggregation_after_kmeans_init():
+    """NetVLAD after its k-means initialisation, against numpy: the soft assignment is
+    softmax_k(-alpha ||x - c_k||^2) (w = 2 alpha c, b = -alpha ||c||^2 on unit x), the centres are
+    a k-means fixed point, alpha = -log(0.01) / mean(d2 - d1), and the output is the residual sum
+    intra-normalised per cluster."""
+    from placerec.pooling import NetVLAD
+
+    rng = np.random.default_rng(4)
+    C, K = 5, 3
+    dirs = np.linalg.qr(rng.normal(size=(C, C)))[0][:K]                      # 3 orthonormal directions
+    local = np.concatenate([d + 0.15 * rng.normal(size=(200, C)) for d in dirs]).astype(np.float32)
+    nv = NetVLAD(C, clusters=K, generator=torch.Generator().manual_seed(0))
+    nv.init_from_features(local, seed=0)
+    c = nv.centroids.detach().double().numpy()
+    u = local / np.linalg.norm(local, axis=1, keepdims=True)
+    d2 = ((u[:, None, :] - c[None]) ** 2).sum(-1)
+    lab = d2.argmin(1)
+    assert sorted(np.bincount(lab, minlength=K).tolist()) == [200, 200, 200]   # the three clusters found
+    for k in range(K):
+        np.testing.assert_allclose(c[k], u[lab == k].mean(0), atol=1e-4)     # k-means fixed point
+    s = np.sort(d2, axis=1)
+    assert nv.alpha == pytest.approx(-math.log(0.01) / np.mean(s[:, 1] - s[:, 0]), rel=1e-4)
+    x = torch.randn(2, C, 3, 4, generator=torch.Generator().manual_seed(1))
+    y = nv(x).detach().double().numpy()
+    for b in range(2):
+        X = x[b].double().numpy().reshape(C, -1).T
+        X = X / np.linalg.norm(X, axis=1, keepdims=True)
+        logit = -nv.alpha * ((X[:, None, :] - c[None]) ** 2).sum(-1)
+        A = np.exp(logit - logit.max(1, keepdims=True))
+        A /= A.sum(1, keepdims=True)
+        V = np.stack([(A[:, k:k + 1] * (X - c[k])).sum(0) for k in range(K)])
+        V /= np.linalg.norm(V, axis=1, keepdims=True)
+        np.testing.assert_allclose(y[b], V.reshape(-1), rtol=1e-4, atol=1e-5)
+
+
+def test_contrastive_and_hermans_on_a_hand_computed_case():
+    """Four unit embeddings at angles 0, 60, 150, 200 degrees (chord D = 2 sin(dtheta / 2)), two
+    places 10 m apart: matching D01 = 1, D23 = 2 sin 25; non-matching D02 = 2 sin 75,
+    D03 = 2 sin 80, D12 = 2 sin 45, D13 = 2 sin 70. (The PML distance normalises embeddings: the
+    model's are unit vectors anyway.)"""
+    from pytorch_metric_learning import losses as pml_losses, miners
+
+    from placerec.losses import PlaceRecLoss
+
+    ang = np.deg2rad([0.0, 60.0, 150.0, 200.0])
+    e = torch.from_numpy(np.c_[np.cos(ang), np.sin(ang)])
+    pos = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [10.0, 0, 0], [11.0, 0, 0]], dtype=torch.float64)
+    sd = lambda deg: 2 * math.sin(math.radians(deg))  # noqa: E731
+    m = 2.0
+    pos_term = 0.5 * (2 * 1.0 ** 2 + 2 * sd(25) ** 2) / 4                                # 4 ordered pairs
+    neg_term = 0.5 * 2 * sum((m - sd(a)) ** 2 for a in (75, 80, 45, 70)) / 8             # 8 ordered pairs
+    assert float(PlaceRecLoss("contrastive", m, 5.0)(e, pos)) == pytest.approx(pos_term + neg_term, abs=1e-6)
+    # batch-hard soft margin log(1 + exp(dp - dn)): anchors 0..3 hardest (dp, dn) =
+    # (1, 2 sin 75), (1, 2 sin 45), (2 sin 25, 2 sin 45), (2 sin 25, 2 sin 70)
+    pairs = [(sd(30), sd(75)), (sd(30), sd(45)), (sd(25), sd(45)), (sd(25), sd(70))]
+    want = np.mean([math.log1p(math.exp(dp - dn)) for dp, dn in pairs])
+    got = float(PlaceRecLoss("hermans", m, 5.0)(e, pos))
+    assert got == pytest.approx(want, abs=1e-6)
+    # and pytorch-metric-learning's own batch-hard miner on place labels gives the same value
+    labels = torch.tensor([0, 0, 1, 1])
+    ref = pml_losses.TripletMarginLoss(margin=0.0, smooth_loss=True)
+    assert got == pytest.approx(float(ref(e.float(), labels, miners.BatchHardMiner()(e.float(), labels))), abs=1e-6)
+
+
+class _PositionOracle(torch.nn.Module):
+    """A 'model' whose descriptor is the position written in the image (metres / 100), or a
+    scrambled function of it (a wrong model)."""
+
+    def __init__(self, scramble: bool = False):
+        super().__init__()
+        self.scramble = scramble
+
+    def forward(self, x):
+        u = x[:, 0, 0, :2].double()
+        if self.scramble:
+            u = torch.sin(u * 731.0)
+        return u.float()
+
+
+def _coded_set(xy):
+    from placerec.data import PanoramaSet
+
+    xy = np.asarray(xy, np.float64)
+    img = torch.zeros(len(xy), 1, 2, 4)
+    img[:, 0, 0, :2] = torch.from_numpy(xy / 100.0).float()
+    pos = np.c_[xy, np.zeros(len(xy))]
+    return PanoramaSet(img, pos, np.arange(len(xy), dtype=np.float64), ["s"] * len(xy), [str(k) for k in range(len(xy))])
+
+
+def test_retrieval_on_disjoint_gallery_and_query_equals_analytic_and_brute_force():
+    """Gallery every 2 m along a line, queries between them at known offsets d = 0.2, 0.6, 0.9,
+    0.4 m: a correct model's recall@1 is 1 / 0.75 / 0.5 / 0.25 / 0 at 1.0 / 0.7 / 0.5 / 0.3 / 0.1 m
+    (its nearest gallery frame is at d; the next at 2 - d >= 1.1 m). evaluate_sets (faiss) equals
+    numpy/scipy brute force for it and for a wrong model, which scores below it."""
+    from scipy.spatial.distance import cdist
+
+    from placerec.evaluate import evaluate_sets
+
+    gal = _coded_set(np.c_[np.arange(30) * 2.0, np.zeros(30)])
+    d = np.tile([0.2, 0.6, 0.9, 0.4], 5)
+    qry = _coded_set(np.c_[np.arange(20) * 2.0 + d, np.zeros(20)])
+    taus, ns = [1.0, 0.7, 0.5, 0.3, 0.1], [1, 2, 5]
+    good = evaluate_sets(_PositionOracle(), gal, {"q": qry}, ns=ns, thresholds=taus)["queries"]["q"]
+    np.testing.assert_allclose(good["recall"][:, 0], [1.0, 0.75, 0.5, 0.25, 0.0])
+    np.testing.assert_allclose(good["recall"][:, 1], [1.0, 0.75, 0.5, 0.25, 0.0])  # 2nd nearest: 2 - d > 1 m
+    assert good["top1_index"].tolist() == list(range(20))
+    np.testing.assert_allclose(good["top1_distance"], d / 100.0, atol=1e-6)
+    wrong = evaluate_sets(_PositionOracle(scramble=True), gal, {"q": qry}, ns=ns, thresholds=taus)["queries"]["q"]
+    for res, model in ((good, _PositionOracle()), (wrong, _PositionOracle(scramble=True))):
+        with torch.no_grad():
+            G = model(gal.batch(np.arange(len(gal)))).numpy()
+            Q = model(qry.batch(np.arange(len(qry)))).numpy()
+        rank = np.argsort(cdist(Q, G), axis=1, kind="stable")
+        geo = cdist(qry.positions, gal.positions)
+        ref = np.array([[np.mean([(geo[j, rank[j, :n]] <= t).any() for j in range(len(qry))]) for n in ns] for t in taus])
+        np.testing.assert_allclose(res["recall"], ref)
+        assert res["top1_index"].tolist() == rank[:, 0].tolist()
+    assert wrong["recall"][0, 0] < 0.5 and np.all(wrong["recall"] <= good["recall"])
+
+
+def test_fit_whitening_does_not_blow_up_directions_the_training_frames_do_not_span():
+    """20 training frames of 32-d descriptors (85 matching pairs, but a 19-d span): a held-out
+    descriptor's whitened norm stays within 20x the training ones' (a 1e-6 shrinkage gave ~800x)."""
+    from placerec.config import ModelConfig
+    from placerec.model import build_model
+    from placerec.train import fit_whitening
+
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(20, 32))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    held = rng.normal(size=(10, 32))
+    held /= np.linalg.norm(held, axis=1, keepdims=True)
+    m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=0)
+    fit_whitening(m, desc, np.c_[np.arange(20.0), np.zeros((20, 2))], "learned", pos_thr=5.0, neg_thr=5.0)
+    mu, P = m.whiten.mu.double().numpy(), m.whiten.P.double().numpy()
+    train_norm = np.linalg.norm((desc - mu) @ P, axis=1).max()
+    assert np.linalg.norm((held - mu) @ P, axis=1).max() < 20 * train_norm
+
+
+def test_recompute_bn_stats_sets_the_running_statistics_of_the_data():
+    """Precise BN (placerec.train.recompute_bn_stats) with one batch of the whole set: every
+    batch-norm layer's running mean / unbiased variance equal those of its input in a train-mode
+    forward pass (hooks; train mode normalises by batch statistics, so the inputs do not depend
+    on the running ones); momentum and mode are restored."""
+    from placerec.config import ModelConfig
+    from placerec.data import from_arrays
+    from placerec.model import build_model
+    from placerec.train import recompute_bn_stats
+
+    rng = np.random.default_rng(0)
+    ps = from_arrays(rng.uniform(1, 60, (12, 16, 64)).astype(np.float32), np.zeros((12, 3)), max_range=80.0)
+    m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=0).eval()
+    bns = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    assert len(bns) >= 4
+    seen = {}
+    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
+             for k, b in enumerate(bns)]
+    with torch.no_grad():
+        m.train()(ps.batch(np.arange(12)))
+    m.eval()
+    for h in hooks:
+        h.remove()
+    assert recompute_bn_stats(m, ps, 12, "cpu") == 1
+    assert not m.training and all(b.momentum == 0.1 for b in bns)
+    for k, b in enumerate(bns):
+        x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
+        np.testing.assert_allclose(b.running_mean.double().numpy(), x.mean(1).numpy(), rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(b.running_var.double().numpy(), x.var(1, unbiased=True).numpy(), rtol=1e-4, atol=1e-6)

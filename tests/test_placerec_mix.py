@@ -283,7 +283,25 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     text = (out / "results.csv").read_text()
     assert text.splitlines()[0].startswith("sim_share,seed,real,sim,query,r@1_25m")
     m = json.loads((out / "runs" / "share0.5_seed1" / "metrics.json").read_text())
-    assert m["train"] == {"real": 30, "sim": 30} and 0 <= m["queries"]["q1"]["r@1_5m"] <= 1
+    assert m["train"] == {"real": 30, "sim": 30}
+    # every recall in metrics.json equals one recomputed by brute force from the run's saved
+    # embeddings (themselves the saved model's forward pass) and the frames' positions
+    from scipy.spatial.distance import cdist
+
+    from placerec.evaluate import embed
+    from placerec.mix import load_pools
+    from placerec.train import load_model
+
+    run = out / "runs" / "share0.5_seed1"
+    G, Q = np.load(run / "eval" / "gallery_embeddings.npy"), np.load(run / "eval" / "q1_embeddings.npy")
+    pools = load_pools(ds["real"], ds["sim"], cfg, progress=False)
+    model, _ = load_model(run / "model.pt")
+    np.testing.assert_allclose(G, embed(model, pools.gallery), atol=1e-5)
+    np.testing.assert_allclose(Q, embed(model, pools.queries["q1"]), atol=1e-5)
+    top1 = np.argmin(cdist(Q, G), axis=1)
+    geo = np.linalg.norm(pools.gallery.positions[top1] - pools.queries["q1"].positions, axis=1)
+    for t in cfg.test_thresholds():
+        assert m["queries"]["q1"][f"r@1_{t:g}m"] == pytest.approx(np.mean(geo <= t), abs=1e-6), t
     sel = json.loads((out / "runs" / "share0.5_seed1" / "selection.json").read_text())
     assert all(k.startswith("train/") for d, k in sel["train"] if d == "real")
     # resumable: a finished sweep is not retrained; a removed cell is redone identically

@@ -93,29 +93,143 @@ def test_training_loss_decreases_and_resume_equals_uninterrupted(pr_data, pr_set
     for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
         if torch.is_tensor(v):
             assert torch.equal(v, w), k
-    # trained beats the untrained network on the same-route query at 10 m
-    r_tr = full["eval"]["queries"]["q1"]["recall"]
-    from placerec.evaluate import evaluate_sets
-    from placerec.model import build_model
+    # trained beats the untrained network (same seed) on frames it never saw: how well the gallery
+    # traversal's descriptors order places -- the share of (anchor, positive within 5 m, negative
+    # beyond 10 m) triples whose positive is nearer in descriptor space. Measured over training
+    # seeds 0-5 (2-core box, 2026-12-17): trained 0.859-0.967, untrained 0.756-0.874, gain +0.083
+    # to +0.208 (before the trainer recomputed batch-norm statistics, 3 of 6 seeds scored below
+    # the untrained net). recall@1 on q1 (rain, 1 m lane offset) does not improve in this
+    # 18-step run for most seeds, so it is not asserted.
     from placerec.config import config_from_dict
+    from placerec.model import build_model
+
     untrained = build_model(config_from_dict(CFG).model, 1, seed=0)
-    r0 = evaluate_sets(untrained, pr_sets[1], pr_sets[2], ns=[1, 5], thresholds=[25, 10, 5, 2])["queries"]["q1"]["recall"]
-    assert r_tr[1, 0] >= r0[1, 0] - 0.05  # not worse: the tiny run is only a smoke check of learning
+    gain = _place_ordering(full["model"], pr_sets[1]) - _place_ordering(untrained, pr_sets[1])
+    assert gain >= 0.05, gain
 
 
-@pytest.mark.parametrize("loss,extra", [("hermans", {"augment": {"roll": True, "flip180": True}}),
-                                        ("contrastive", {"batch": {"P": 4, "K": 3, "hard_negatives": 2, "refresh_every": 4},
-                                                         "model": {"backbone": "tiny", "tiny_width": 4, "pool": "netvlad",
-                                                                   "netvlad_clusters": 4, "whitening": "learned"}})])
-def test_other_losses_heads_and_whitening_train(pr_data, pr_sets, tmp_path, loss, extra):
+def _place_ordering(model, ps, pos_m=5.0, neg_m=10.0) -> float:
+    """Mean over anchors of the share of (positive, negative) pairs ranked right (brute force)."""
+    from scipy.spatial.distance import cdist
+
+    from placerec.evaluate import embed
+
+    e = embed(model, ps)
+    D, G = cdist(e, e), cdist(ps.positions, ps.positions)
+    acc = []
+    for i in range(len(ps)):
+        p, n = (G[i] <= pos_m) & (np.arange(len(ps)) != i), G[i] > neg_m
+        if p.any() and n.any():
+            acc.append(np.mean(D[i, p][:, None] < D[i, n][None, :]))
+    return float(np.mean(acc))
+
+
+class _FixedBatches:
+    """Batches given in advance (``train``'s ``batch_fn``), so a step's loss can be recomputed."""
+
+    def __init__(self, batches):
+        self.batches, self.i = batches, 0
+
+    def __call__(self):
+        b = self.batches[self.i % len(self.batches)]
+        self.i += 1
+        return np.asarray(b, np.int64), None
+
+    def state_dict(self):
+        return {"i": self.i}
+
+    def load_state_dict(self, s):
+        self.i = int(s["i"])
+
+
+def test_hermans_step_with_roll_and_flip_equals_a_hand_computed_loss(pr_data, pr_sets, tmp_path):
+    """One training step: the logged loss is the batch-hard soft-margin loss, computed here by
+    direct loops, of the untrained network's embeddings (train mode) of the batch rolled and
+    flipped by 180 degrees as the augmentation generator (train seed + 1) draws them."""
+    import math
+
+    from placerec.augment import Augment
+    from placerec.config import config_from_dict
+    from placerec.model import build_model
     from placerec.train import train
 
-    cfg = {**CFG, "loss": {"name": loss, "margin": 0.5}, "train": {**CFG["train"], "epochs": 1, "steps_per_epoch": 4},
-           **extra}
+    tr = pr_sets[0]
+    cfg = {**CFG, "loss": {"name": "hermans", "margin": 0.5}, "augment": {"roll": True, "flip180": True},
+           "train": {**CFG["train"], "epochs": 1, "steps_per_epoch": 1}}
+    batch = [0, 1, 2, 12, 13, 14, 25, 26, 27, 37, 38, 39]
+    s = train(pr_data, cfg, tmp_path, device="cpu", progress=False, sets=pr_sets, batch_fn=_FixedBatches([batch]))
+    c = config_from_dict(cfg)
+    net = build_model(c.model, 1, seed=c.train.seed).train()
+    aug = Augment(c.augment, torch.Generator().manual_seed(c.train.seed + 1))
+    x = tr.batch(batch)
+    params = aug.draw(len(batch), *x.shape[-2:])
+    assert any(p["roll"] for p in params) and any(p.get("flip180") for p in params)
+    with torch.no_grad():
+        e = net(Augment.apply(x, params), whiten=False).double()
+    geo = np.linalg.norm(tr.positions[batch][:, None] - tr.positions[batch][None], axis=-1)
+    terms = []
+    for a in range(len(batch)):
+        d = [float(torch.linalg.norm(e[a] - e[j])) for j in range(len(batch))]
+        dp = [d[j] for j in range(len(batch)) if j != a and geo[a, j] <= c.data.pos_threshold_m]
+        dn = [d[j] for j in range(len(batch)) if geo[a, j] > c.data.neg_threshold_m]
+        if dp and dn:
+            terms.append(math.log1p(math.exp(max(dp) - min(dn))))
+    assert len(terms) == len(batch)
+    assert s["history"][0]["loss"] == pytest.approx(float(np.mean(terms)), rel=1e-5)
+
+
+def test_contrastive_netvlad_and_learned_whitening_train(pr_data, pr_sets, tmp_path):
+    """A run with hard negatives, NetVLAD and learned whitening, its model checked against numpy:
+    NetVLAD was k-means initialised (alpha set, centres near unit length) and its output is the
+    soft-assigned residual sum of the trained weights; the whitening makes the matching-pair
+    differences of the training descriptors (every pair within the positive threshold) have
+    identity covariance, and the final descriptor is normalise((v - mu) P)."""
+    from scipy.spatial.distance import pdist, squareform
+
+    from placerec.config import config_from_dict
+    from placerec.train import train
+
+    cfg = {**CFG, "loss": {"name": "contrastive", "margin": 0.5},
+           "train": {**CFG["train"], "epochs": 1, "steps_per_epoch": 4},
+           "batch": {"P": 4, "K": 3, "hard_negatives": 2, "refresh_every": 4},
+           "model": {"backbone": "tiny", "tiny_width": 2, "pool": "netvlad", "netvlad_clusters": 2,
+                     "whitening": "learned"}}   # 32-d: fewer than the 40 frames and the 77 matching pairs
     s = train(pr_data, cfg, tmp_path, device="cpu", progress=False, sets=pr_sets)
-    assert np.isfinite(s["history"][0]["loss"])
-    if extra.get("model", {}).get("whitening") == "learned":
-        assert s["model"].whiten.fitted
+    h = s["history"][0]["loss"]
+    assert np.isfinite(h) and h > 0
+    m = s["model"].eval()
+    nv = m.pool
+    assert nv.alpha != 100.0                                   # set by the k-means initialisation
+    assert float(nv.centroids.detach().norm(dim=1).max()) < 1.1         # means of unit local features (+ 4 steps)
+    tr = pr_sets[0]
+    x = tr.batch(np.arange(len(tr)))
+    with torch.no_grad():
+        f = m.forward_features(x).double().numpy()
+        pooled = nv(torch.from_numpy(f).float()).double().numpy()
+        y = m(x).double().numpy()
+    Wc = nv.conv.weight.detach().double().numpy()[:, :, 0, 0]
+    bc = nv.conv.bias.detach().double().numpy()
+    cen = nv.centroids.detach().double().numpy()
+    for b in (0, 17, len(tr) - 1):
+        X = f[b].reshape(f.shape[1], -1).T
+        X = X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)
+        lg = X @ Wc.T + bc
+        A = np.exp(lg - lg.max(1, keepdims=True))
+        A /= A.sum(1, keepdims=True)
+        V = A.T @ X - cen * A.sum(0)[:, None]
+        V /= np.linalg.norm(V, axis=1, keepdims=True)
+        np.testing.assert_allclose(pooled[b], V.reshape(-1), rtol=1e-4, atol=1e-5)
+    v = pooled / np.linalg.norm(pooled, axis=1, keepdims=True)  # what the whitening was learned on
+    assert m.whiten.fitted and m.whiten.kind == "learned"
+    mu, P = m.whiten.mu.double().numpy(), m.whiten.P.double().numpy()
+    np.testing.assert_allclose(mu, v.mean(0), atol=1e-5)
+    G = squareform(pdist(tr.positions)) <= config_from_dict(cfg).data.pos_threshold_m
+    i, j = np.nonzero(np.triu(G, 1))
+    assert len(i) > v.shape[1] and np.linalg.matrix_rank(v[i] - v[j]) == v.shape[1] == 32
+    dS = (v[i] - v[j]) @ P
+    np.testing.assert_allclose(dS.T @ dS / len(dS), np.eye(P.shape[1]), atol=2e-3)
+    w = (v - mu) @ P
+    np.testing.assert_allclose(y, w / np.linalg.norm(w, axis=1, keepdims=True), atol=1e-4)
 
 
 class _R:
@@ -184,6 +298,22 @@ def test_real_ouster_frames_through_eval(shared_dir, tmp_path):
     ps = load_panoramas(out, channels="both", width=256, progress=False)
     assert len(ps) == 3 and ps.images.shape[1:] == (2, 128, 256) and ps.images.float().mean() > 1
     m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 2, seed=0)
-    res = evaluate_sets(m, ps, {"ouster": ps}, ns=[1], thresholds=[25, 10, 5, 2], out=tmp_path / "ev")
-    assert res["queries"]["ouster"]["recall"][:, 0].tolist() == [1.0] * 4  # each frame finds itself
+    # gallery and query disjoint (frames 0, 2 / frame 1): faiss's answer against a direct forward
+    # pass and numpy/scipy distances, and recall from the poses
+    from scipy.spatial.distance import cdist
+
+    gal, qry = ps.subset([0, 2]), ps.subset([1])
+    res = evaluate_sets(m, gal, {"ouster": qry}, ns=[1, 2], thresholds=[25, 10, 5, 2, 0.01], out=tmp_path / "ev")
+    with torch.no_grad():
+        G = torch.nn.functional.normalize(m.eval()(gal.batch([0, 1])), dim=1).numpy()
+        Q = torch.nn.functional.normalize(m(qry.batch([0])), dim=1).numpy()
+    np.testing.assert_allclose(np.load(tmp_path / "ev" / "gallery_embeddings.npy"), G, atol=1e-5)
+    np.testing.assert_allclose(np.load(tmp_path / "ev" / "ouster_embeddings.npy"), Q, atol=1e-5)
+    D = cdist(Q, G)[0]
+    e = res["queries"]["ouster"]
+    assert e["top1_index"].tolist() == [int(np.argmin(D))] and e["top1_distance"][0] == pytest.approx(D.min(), abs=1e-5)
+    geo = np.linalg.norm(gal.positions - qry.positions[0], axis=1)
+    want = [[float(geo[np.argmin(D)] <= t), float(geo.min() <= t)] for t in [25, 10, 5, 2, 0.01]]
+    np.testing.assert_allclose(e["recall"], want)
+    assert geo.min() > 0.01 and e["recall"][-1].tolist() == [0.0, 0.0]   # not the query frame itself
     assert (tmp_path / "ev" / "ouster_top5.png").is_file()

@@ -99,3 +99,4 @@ def cached_raycaster(scene: Scene, backend: str = "auto", device=None) -> Raycas
     with _cache_lock:
         _cache.setdefault(scene, {})[key] = rc
     return rc
+

@@ -23,7 +23,8 @@ Conventions (see :mod:`sim.sensors.spec` and :class:`sim.scan.ScanBatch`):
 * Noise (:class:`sim.sensors.spec.NoiseModel`), only when enabled: per ray one Gaussian draw
   ``g`` and one uniform ``u`` from Warp's PCG stream ``rand_init(randu(rand_init(seed, pose)), ray)``
   (pose = ``pose_offset`` + index in the batch, ray = ``row * W + col``).
-  The return is dropped when ``u < p_dropout(range, I)``; otherwise ``range += sigma * g`` and it
+  The return is dropped when ``u < p_dropout(range, I)``; otherwise ``range += sigma(range,
+  incidence) * g`` (noise-free range; see :class:`~sim.sensors.spec.NoiseModel`) and it
   is dropped if the noisy range leaves ``[max(min_range, n), max_range]``. Dropped rays read as no
   return (all outputs 0 / False).
 
@@ -120,6 +121,10 @@ class ScanParams:
     dropout_base: wp.float32
     dropout_range: wp.float32
     dropout_low_intensity: wp.float32
+    sigma_per_m: wp.float32
+    sigma_footprint: wp.float32
+    detection_range: wp.float32
+    detection_steepness: wp.float32
     seed: wp.int32
     pose_offset: wp.int32
 
@@ -202,9 +207,19 @@ def finish_hit(
         u = wp.randf(state)
         q = rng / prm.max_range
         lo = 1.0 - intensity
-        p_drop = wp.clamp(prm.dropout_base + prm.dropout_range * q * q + prm.dropout_low_intensity * lo * lo * lo * lo,
-                          0.0, 1.0)
-        rng = rng + prm.range_sigma * g
+        p_det = float(0.0)
+        if prm.detection_range > 0.0:
+            s = intensity * prm.detection_range * prm.detection_range / (rng * rng)
+            p_det = 1.0 / (1.0 + wp.pow(s, prm.detection_steepness))
+        p_drop = wp.clamp(prm.dropout_base + prm.dropout_range * q * q + prm.dropout_low_intensity * lo * lo * lo * lo
+                          + p_det, 0.0, 1.0)
+        sigma = float(prm.range_sigma)
+        if prm.sigma_per_m > 0.0 or prm.sigma_footprint > 0.0:
+            tan_inc = wp.min(wp.sqrt(wp.max(1.0 - cos_inc * cos_inc, 0.0)) / wp.max(cos_inc, 1.0e-6), 10.0)
+            a = prm.sigma_per_m * rng
+            b = prm.sigma_footprint * rng * tan_inc
+            sigma = wp.sqrt(prm.range_sigma * prm.range_sigma + a * a + b * b)
+        rng = rng + sigma * g
         if u < p_drop or rng < wp.max(prm.min_range, prm.beam_offset) or rng > prm.max_range:
             write_no_return(i, out)
             return
@@ -310,6 +325,10 @@ def scan_params(spec: LidarSpec, seed: int, pose_offset: int = 0) -> ScanParams:
     prm.dropout_base = float(nm.dropout_base)
     prm.dropout_range = float(nm.dropout_range)
     prm.dropout_low_intensity = float(nm.dropout_low_intensity)
+    prm.sigma_per_m = float(nm.range_sigma_per_m)
+    prm.sigma_footprint = float(nm.range_sigma_footprint_rad)
+    prm.detection_range = float(nm.detection_range_m)
+    prm.detection_steepness = float(nm.detection_steepness)
     prm.seed = _as_i32(seed)
     prm.pose_offset = int(pose_offset)
     return prm
@@ -333,8 +352,11 @@ _pattern_lock = threading.Lock()
 
 
 def pattern(spec: LidarSpec, device) -> Pattern:
-    """The flattened ``spec.ray_pattern()`` as float32 Warp arrays on ``device`` (cached)."""
-    key = (spec, str(device))
+    """The flattened ``spec.ray_pattern()`` as float32 Warp arrays on ``device`` (cached by the
+    fields the pattern depends on: a per-frame noise draw, a new spec each frame, reuses it)."""
+    key = (tuple(spec.elevation_deg), spec.columns, spec.azimuth_start_deg, spec.azimuth_step_deg,
+           spec.azimuth_offset_deg, spec.column_shift, spec.beam_origin_offset_m, tuple(spec.lidar_to_sensor),
+           str(device))
     with _pattern_lock:
         pat = _pattern_cache.get(key)
         if pat is None:

@@ -60,7 +60,7 @@ def cmd_generate(args) -> int:
                    progress=not args.quiet, kitti=args.kitti, batch=args.batch, appearance=_appearance(args),
                    workers=args.workers, ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
                    scenario=args.scenario, disable=_disable(args), poses=_poses(args),
-                   frame_format=args.format, outputs=_outputs(args))
+                   frame_format=args.format, outputs=_outputs(args), labelers=args.labelers)
     _print_done(out)
     return 0
 
@@ -108,7 +108,7 @@ def cmd_generate_placerec(args) -> int:
                             backend=args.backend, overwrite=args.overwrite, progress=not args.quiet,
                             kitti=args.kitti, batch=args.batch, workers=args.workers, ray_address=args.ray_address,
                             gpus_per_worker=args.gpus_per_worker, scenario=args.scenario, disable=_disable(args),
-                            frame_format=args.format, outputs=_outputs(args))
+                            frame_format=args.format, outputs=_outputs(args), labelers=args.labelers)
     _print_done(out)
     return 0
 
@@ -217,8 +217,9 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ..io.atomic import atomic_save_figure, read_png
+    from ..io.atomic import atomic_save_figure
     from ..io.dataset import open as open_dataset
+    from ..io.preview_vis import vis_image  # stored *_vis.png, or made from a compact frame's arrays
 
     ds = open_dataset(root)
     out = Path(out) if out is not None else ds.root / "preview"
@@ -232,12 +233,10 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
     panels += [(l, "depth_vis.png", f"{l} depth") for l in lids[:1]] + [(l, "label_vis.png", f"{l} layers") for l in lids[:1]]
     widths = []
     for s, fname, _ in panels:
-        f0 = ds[int(pick[0])]
-        p = f0[s].path(fname) if fname in f0[s] else None
-        if p is None:
+        img = vis_image(ds, ds[int(pick[0])], s, fname)
+        if img is None:
             widths.append(1.0)
             continue
-        img = read_png(p)
         widths.append(min(img.shape[1] / img.shape[0], 4.0))  # wide panoramas shown at 4:1
     if not panels:
         raise ConfigError(str(root), None, "nothing to preview (no camera or LiDAR images)")
@@ -249,8 +248,9 @@ def preview(root: str | Path, out: str | Path | None = None, *, max_frames: int 
             ax = axes[r][c]
             ax.set_xticks([])
             ax.set_yticks([])
-            if s in f.sensors and fname in f[s]:
-                ax.imshow(read_png(f[s].path(fname)), interpolation="nearest", aspect="auto")
+            img = vis_image(ds, f, s, fname)
+            if img is not None:
+                ax.imshow(img, interpolation="nearest", aspect="auto")
             if r == 0:
                 ax.set_title(title, fontsize=9)
             if c == 0:
@@ -329,11 +329,15 @@ def _common(p, mode_default: str | None) -> None:
     p.add_argument("--motion-distortion", action="store_true", help="cast each LiDAR column from its own timestamp")
     p.add_argument("--distortion-groups", type=int, default=64, help="column groups per sweep for motion distortion")
     p.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
-    p.add_argument("--format", choices=["v1", "compact"], default="v1",
-                   help="frame files: v1 (float .npy panoramas, points.bin, previews; default) or compact "
-                        "(quantised zstd containers, 1 mm range, points derived on read)")
+    p.add_argument("--format", choices=["compact", "v1"], default="compact",
+                   help="frame files: compact (default: quantised zstd containers, 1 mm range, points derived on "
+                        "read; sim/io/compact.py) or v1 (the old full layout: float .npy panoramas, points.bin, "
+                        "previews, float depth; what the library's generate() writes by default)")
     p.add_argument("--outputs", default=None, metavar="LIST",
                    help="compact format: extra products, comma-separated: points, float, images, vis, float-depth")
+    p.add_argument("--labelers", default=None, metavar="LIST|none",
+                   help="labelers to run, comma-separated: boxes2d, boxes3d, counts, calib (default all; none: "
+                        "no labels.json)")
     p.add_argument("--batch", type=int, default=8, help="frames cast/rendered together")
     p.add_argument("--workers", type=int, default=1,
                    help="Ray worker processes (more than 1: distributed generation; the 'distributed' extra)")

@@ -9,7 +9,8 @@ A rig YAML::
         type: lidar                  # lidar | camera (default: from the preset name)
         preset: os1-64               # a LiDAR or camera preset ...
         options: {columns: 1024}     # ... with its options (LiDAR presets)
-        noise: false                 # LiDAR: the preset's realistic noise model
+        noise: false                 # LiDAR: true = the preset's realistic noise model, or a
+                                     # mapping of sim.sensors.spec.NoiseModel fields
         # spec: {...}                # ... or a custom spec (LiDAR: sim.sensors.spec_from_dict
         # file: my_lidar.yaml        #     fields; camera: CameraSpec fields or {base: preset, ...})
         xyz: [0.0, 0.0, 1.8]         # metres, in the rig frame (vehicle: rear axle on the ground,
@@ -17,6 +18,8 @@ A rig YAML::
       - name: cam_front
         preset: rgb-640x480
         outputs: [rgb, semantic, depth]   # camera outputs to write (default: all)
+        labels: render               # camera labels/depth: render (MuJoCo pass) | raycast (per-pixel rays
+                                     #  on the LiDAR's ray caster, sim.backends.camera_raycast)
         xyz: [1.5, 0.0, 1.6]
 
 Every sensor's pose is ``world_from_sensor = world_from_rig @ rig_from_sensor`` in the sensor's
@@ -38,7 +41,7 @@ __all__ = ["RigSensor", "Rig", "load_rig", "rig_from_dict", "default_rig", "CAME
 
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _SENSOR_KEYS = {"name", "type", "preset", "options", "noise", "spec", "file", "xyz", "rpy_deg",
-                "matrix", "outputs", "motion_distortion"}
+                "matrix", "outputs", "motion_distortion", "labels"}
 
 
 def _lidar_presets():
@@ -112,11 +115,15 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
         raise ConfigError(src, f"{fld}.options", "expected a mapping of preset options")
     try:
         if kind == "lidar":
-            from ..sensors.spec import load_lidar_yaml, spec_from_dict
+            from ..sensors.spec import NoiseModel, load_lidar_yaml, spec_from_dict
             from ..sensors.presets import lidar_preset
 
             if preset is not None:
-                spec = lidar_preset(str(preset), noise=bool(d.get("noise", False)), **opts)
+                noise = d.get("noise", False)
+                if isinstance(noise, dict):  # an explicit model (fields of sensors.spec.NoiseModel)
+                    noise = NoiseModel(**noise)
+                spec = lidar_preset(str(preset), noise=noise if isinstance(noise, NoiseModel) else bool(noise),
+                                    **opts)
             elif d.get("spec") is not None:
                 spec = _inline(spec_from_dict, d["spec"], src, f"{fld}.spec")
             else:
@@ -140,6 +147,11 @@ def _sensor_from_dict(d: dict, k: int, src: str | None, base_dir: Path | None) -
         if e.source is None and src is not None:  # add the rig file and sensor to the message
             raise ConfigError(src, f"{fld}.{e.field}" if e.field else fld, e.problem) from None
         raise
+    if d.get("labels") is not None:  # camera: "render" | "raycast" (CameraSpec.labels)
+        if kind != "camera":
+            raise ConfigError(src, f"{fld}.labels", "labels is a camera field")
+        from dataclasses import replace
+        spec = replace(spec, labels=d["labels"]).validate(src)
     outputs = d.get("outputs")
     if kind == "camera":
         outputs = tuple(outputs) if outputs is not None else CAMERA_OUTPUTS

@@ -309,10 +309,10 @@ def rain_noise(rain: float, base: NoiseModel | None = None) -> NoiseModel:
     if not (isinstance(rain, (int, float)) and 0.0 <= rain <= 1.0):
         raise ConfigError(None, "rain", f"expected a number in [0, 1], got {rain!r}")
     b = base or NoiseModel()
-    return NoiseModel(range_sigma_m=b.range_sigma_m + 0.02 * rain,
-                      dropout_base=min(1.0, b.dropout_base + 0.2 * rain),
-                      dropout_range=min(1.0, b.dropout_range + 0.3 * rain),
-                      dropout_low_intensity=min(1.0, b.dropout_low_intensity + 0.4 * rain))
+    return replace(b, range_sigma_m=b.range_sigma_m + 0.02 * rain,
+                   dropout_base=min(1.0, b.dropout_base + 0.2 * rain),
+                   dropout_range=min(1.0, b.dropout_range + 0.3 * rain),
+                   dropout_low_intensity=min(1.0, b.dropout_low_intensity + 0.4 * rain))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,20 +4,18 @@ cast and rendered (no second renderer), stored once per frame in ``frames/NNNNNN
 
 A labeler is a function ``fn(scene, frame: FrameCapture) -> dict`` registered with
 :func:`register_labeler`; its dict's keys become top-level keys of ``labels.json``. Built-in
-labelers (one module each, imported on first use): ``boxes_2d`` (:mod:`.boxes2d`), ``boxes_3d``
+labelers (one module each, imported on first use): ``boxes2d`` (:mod:`.boxes2d`), ``boxes3d``
 (:mod:`.boxes3d`), ``counts`` (:mod:`.counts`), ``calib`` (:mod:`.calib`). Adding one: a module
-with a ``@register_labeler("name")`` function and its name in ``_BUILTIN``.
+with a ``@register_labeler("name")`` function and its name in ``_BUILTIN``. ``simgen generate
+--labelers LIST|none`` picks some (:func:`parse_labelers`; default all); ``dataset.json`` and
+each ``labels.json`` record which ran.
 
-``labels.json`` (compact deterministic JSON, vectors and matrices rounded to 6 decimals)::
+Boxes go to instances whose class layer is a *thing* (:mod:`sim.layers`: cars, people, poles,
+trees ...); *stuff* (ground, road, building, fence ...) gets pixel and point counts only.
 
-    {"format": "simgen-labels", "format_version": 1, "frame": 12,
-     "instances": {"7": {"name", "prefab", "layer", "layer_name"}},   # every instance in view
-     "boxes_2d": {CAMERA: [{"instance", "layer", "visible_box", "amodal_box", ...}]},
-     "boxes_3d": [{"instance", "layer", "world": {...}, "sensors": {...}, "kitti": {...}}],
-     "counts": {SENSOR: {"layers": {id: n}, "instances": {id: n}}},
-     "calib": {...}}
-
-Boxes and their frames: :mod:`.boxes2d`, :mod:`.boxes3d`; reading: :func:`read_labels`.
+``labels.json``: compact deterministic columnar JSON (:mod:`._format`, format version 2);
+:func:`read_labels` gives it back as one record per box. Boxes and their frames:
+:mod:`.boxes2d`, :mod:`.boxes3d`.
 """
 from __future__ import annotations
 
@@ -29,15 +27,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["FrameCapture", "SensorCapture", "register_labeler", "labelers", "label_frame", "label_files",
-           "read_labels", "labels_path", "LABELS_FILE", "CALIB_FILE"]
+from ..errors import ConfigError
+from ._format import FORMAT, FORMAT_VERSION, expand, ints
 
-FORMAT = "simgen-labels"
-FORMAT_VERSION = 1
+__all__ = ["FrameCapture", "SensorCapture", "register_labeler", "labelers", "label_frame", "label_files",
+           "read_labels", "labels_path", "parse_labelers", "LABELS_FILE", "CALIB_FILE", "LABELER_NAMES"]
+
 LABELS_FILE = "labels.json"
 CALIB_FILE = "calib.txt"
 
 _BUILTIN = ("boxes2d", "boxes3d", "counts", "calib")
+LABELER_NAMES = _BUILTIN  # the built-ins' registered names (= their modules)
 _LABELERS: dict[str, Callable] = {}
 
 
@@ -65,6 +65,18 @@ class FrameCapture:
     world_from_rig: np.ndarray
     sensors: list[SensorCapture]
 
+    def instance_counts(self, s: SensorCapture) -> np.ndarray:
+        """``np.bincount`` of sensor ``s``'s instance ids (a LiDAR: over its returns only),
+        computed once per frame and sensor for every labeler."""
+        cache = self.__dict__.setdefault("_instance_counts", {})
+        got = cache.get(s.name)
+        if got is None:
+            a = np.asarray(s.data.instance[0])
+            if s.kind == "lidar":
+                a = a[np.asarray(s.data.hit[0])]
+            got = cache[s.name] = np.bincount(a.ravel())
+        return got
+
     @property
     def lidars(self) -> list[SensorCapture]:
         return [s for s in self.sensors if s.kind == "lidar"]
@@ -89,6 +101,27 @@ def labelers() -> dict[str, Callable]:
     return dict(_LABELERS)
 
 
+def parse_labelers(value, *, field: str = "--labelers") -> list[str]:
+    """``--labelers`` / ``labelers=``: None or ``"all"`` -> every labeler; ``"none"`` or ``[]`` ->
+    none; else a comma-separated text or a list of registered names (``boxes_2d`` = ``boxes2d``).
+    Returned in registration order, each once."""
+    known = list(labelers())
+    if value is None or value == "all":
+        return known
+    if isinstance(value, str):
+        items = [] if value.strip() == "none" else [x.strip() for x in value.split(",") if x.strip()]
+        if not items and value.strip() != "none":
+            raise ConfigError(None, field, f"expected a comma-separated list of {', '.join(known)}, or none, got {value!r}")
+    else:
+        items = [str(x) for x in value]
+    bad = [x for x in items if x.replace("_", "") not in known]
+    if bad:
+        raise ConfigError(None, field, f"expected a comma-separated list of {', '.join(known)}, or none, "
+                          f"got unknown labeler {bad[0]!r}")
+    want = {x.replace("_", "") for x in items}
+    return [k for k in known if k in want]
+
+
 def instances_in_view(frame: FrameCapture) -> np.ndarray:
     """Sorted ids of the instances with at least one pixel or LiDAR return in the frame (cached
     on ``frame``)."""
@@ -97,28 +130,42 @@ def instances_in_view(frame: FrameCapture) -> np.ndarray:
         return got
     ids = [np.zeros(0, np.int64)]
     for s in frame.sensors:
-        a = s.data.instance
-        if a is not None:
-            ids.append(np.flatnonzero(np.bincount(np.asarray(a[0]).ravel())))
+        if s.data.instance is not None:
+            ids.append(np.flatnonzero(frame.instance_counts(s)))
     u = np.unique(np.concatenate(ids))
     frame._in_view = u[u > 0]
     return frame._in_view
 
 
-def label_frame(scene, frame: FrameCapture) -> dict:
-    """Every registered labeler's records for one frame (the ``labels.json`` content)."""
+def things_in_view(scene, frame: FrameCapture) -> np.ndarray:
+    """:func:`instances_in_view` whose class layer is a thing (these get boxes; cached)."""
+    got = getattr(frame, "_things", None)
+    if got is None:
+        from ._geometry import instance_geometry
+
+        g = instance_geometry(scene)
+        ids = instances_in_view(frame)
+        ids = ids[ids <= g.count]
+        got = frame._things = ids[g.thing[ids]]
+    return got
+
+
+def label_frame(scene, frame: FrameCapture, names: list[str] | None = None) -> dict:
+    """The labels of one frame (the ``labels.json`` content) from the labelers ``names``
+    (default all registered ones)."""
     from ._geometry import instance_geometry
 
     g = instance_geometry(scene)
     ids = instances_in_view(frame)
-    lt = scene.layers
+    ids = ids[ids <= g.count]
+    todo = labelers()
+    names = list(todo) if names is None else names
     out: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION, "frame": int(frame.frame),
-                           "instances": {str(int(i)): {"name": g.names[i], "prefab": g.prefabs[i],
-                                                       "layer": int(g.layer[i]),
-                                                       "layer_name": lt[int(g.layer[i])].name if int(g.layer[i]) in lt
-                                                       else str(int(g.layer[i]))} for i in ids}}
-    for fn in labelers().values():
-        out.update(fn(scene, frame))
+                           "labelers": list(names),
+                           "instances": {"id": ints(ids), "name": [g.names[i] for i in ids],
+                                         "prefab": [g.prefabs[i] for i in ids], "layer": ints(g.layer[ids])}}
+    for name in names:
+        out.update(todo[name](scene, frame))
     return out
 
 
@@ -131,18 +178,23 @@ def _np_default(o):
 
 
 def dumps(lab: dict) -> bytes:
-    """Compact deterministic JSON of a :func:`label_frame` result (arrays rounded to 6 decimals)."""
+    """Compact deterministic JSON of a :func:`label_frame` result (labelers round their numbers,
+    :mod:`._format`; a stray array is rounded to 6 decimals)."""
     text = json.dumps(lab, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_np_default)
     return (text + "\n").encode()
 
 
-def label_files(scene, rig, raw: dict[str, Any], world_from_rig: np.ndarray, frame: int) -> dict[str, bytes]:
-    """``labels.json`` (and ``calib.txt`` when the rig has a LiDAR or a camera) of one frame, as
-    bytes: what generation adds to the frame folder. ``raw``: sensor name -> its one-frame output."""
+def label_files(scene, rig, raw: dict[str, Any], world_from_rig: np.ndarray, frame: int,
+                names: list[str] | None = None) -> dict[str, bytes]:
+    """``labels.json`` (and ``calib.txt`` when the ``calib`` labeler ran and the rig has a LiDAR
+    or a camera) of one frame, as bytes: what generation adds to the frame folder. ``raw``:
+    sensor name -> its one-frame output; ``names``: the labelers (default all; ``[]``: no files)."""
+    if names is not None and not names:
+        return {}
     fc = FrameCapture(int(frame), np.asarray(world_from_rig, np.float64),
                       [SensorCapture(s.name, s.kind, s.spec, np.asarray(s.rig_from_sensor, float), raw[s.name])
                        for s in rig.sensors])
-    lab = label_frame(scene, fc)
+    lab = label_frame(scene, fc, names)
     files = {LABELS_FILE: dumps(lab)}
     kitti = (lab.get("calib") or {}).get("kitti")
     if kitti:
@@ -156,9 +208,27 @@ def labels_path(frame) -> Path:
     return Path(frame._ds.root) / "frames" / frame.id / LABELS_FILE
 
 
-def read_labels(frame) -> dict | None:
-    """A dataset frame's labels (``labels.json``), or None for a dataset written without them."""
+def read_labels(frame, *, raw: bool = False) -> dict | None:
+    """A dataset frame's labels (``labels.json``) as one record per box (:func:`._format.expand`;
+    ``raw``: the file's columnar form), or None for a dataset written without them."""
     p = labels_path(frame)
     if f"frames/{frame.id}/{LABELS_FILE}" not in frame.record.get("files", {}) or not p.is_file():
         return None
-    return json.loads(p.read_text(encoding="utf-8"))
+    lab = json.loads(p.read_text(encoding="utf-8"))
+    return lab if raw else expand(lab, frame._ds.layers)
+
+
+def dataset_labelers(ds) -> list[str]:
+    """The labelers a dataset was generated with: ``dataset.json["labelers"]``, else its first
+    frame's ``labels.json["labelers"]``, else (labels from before the flag) every built-in when
+    its frames have labels, else none."""
+    got = ds.info.get("labelers")
+    if got is not None:
+        return list(got)
+    first = next(iter(ds), None)
+    if first is None:
+        return []
+    lab = read_labels(first, raw=True)
+    if lab is None:
+        return []
+    return list(lab.get("labelers", _BUILTIN))

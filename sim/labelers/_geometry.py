@@ -11,7 +11,12 @@ axes: x = length (the object's forward), y = width, z = height (up for an uprigh
 ``yaw`` = ``atan2(R[1, 0], R[0, 0])`` (rad, about world z).
 
 The **class layer** of an instance: the instance's layer override, else its prefab's layer, else
-the layer most of its faces carry (ties: the lowest id).
+the layer most of its faces carry (ties: the lowest id). ``thing``: whether that layer is a thing
+(:mod:`sim.layers`; only things get boxes).
+
+The **hull** of an instance (cached on first sight): the convex hull of its world vertices and
+its edges. Its projection has the same extremes and the same convex outline as the mesh's; the
+2D labels cut it at a camera's near plane when an instance crosses that plane.
 """
 from __future__ import annotations
 
@@ -31,7 +36,7 @@ class InstanceGeometry:
 
     vertices/faces: the world mesh; ``vrange``/``frange`` (n+1, 2) [start, stop) per instance.
     center (n+1, 3) m, size (n+1, 3) m, rotation (n+1, 3, 3) world_from_box, layer (n+1,) class
-    layer id; names, prefabs: per instance (index 0 = "").
+    layer id, thing (n+1,) bool (the class layer is a thing); names, prefabs: per instance (index 0 = "").
     """
 
     vertices: np.ndarray
@@ -44,7 +49,9 @@ class InstanceGeometry:
     layer: np.ndarray
     names: list[str]
     prefabs: list[str]
+    thing: np.ndarray = None
     _hulls: dict = field(default_factory=dict, repr=False)
+    _prefab_hulls: dict = field(default_factory=dict, repr=False)
 
     @property
     def count(self) -> int:
@@ -58,25 +65,33 @@ class InstanceGeometry:
         """(vertices (K, 3), edges (E, 2) indices into them) of the convex hull of the instance's
         mesh (cached; a flat or degenerate mesh: its own vertices and triangle edges). The hull
         projects to the same silhouette hull and box extremes as the whole mesh, and clipped at a
-        plane it keeps the same vertices, so the 2D labels can use it instead of the mesh."""
+        plane it keeps the same vertices, so the 2D labels can use it instead of the mesh.
+
+        Computed once per prefab: an instance's mesh is its prefab's mesh under the affine map
+        ``pose @ scale`` (same vertices in the same order), and an affine map takes the hull's
+        vertices to the hull's vertices, so the indices found on the first instance of a prefab
+        (same vertex and face counts) serve every other one."""
         got = self._hulls.get(iid)
         if got is None:
-            from scipy.spatial import ConvexHull, QhullError
-
             a, b = self.vrange[iid]
-            v = self.vertices[a:b]
-            try:
-                h = ConvexHull(v)
-                keep = np.unique(h.simplices)
-                remap = np.full(len(v), -1, np.int64)
-                remap[keep] = np.arange(len(keep))
-                f = remap[h.simplices]
-                e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-                got = (v[keep], np.unique(np.sort(e, axis=1), axis=0))
-            except (QhullError, ValueError):
-                got = (v, self.instance_edges(iid) - a)
+            key = (self.prefabs[iid], int(b - a), int(self.frange[iid, 1] - self.frange[iid, 0]))
+            rel = self._prefab_hulls.get(key)
+            if rel is None:
+                rel = self._prefab_hulls[key] = _hull_indices(self.vertices[a:b])
+            if rel[0] is None:  # flat or degenerate: the mesh itself
+                got = (self.vertices[a:b], self.instance_edges(iid) - a)
+            else:
+                got = (self.vertices[a + rel[0]], rel[1])
             self._hulls[iid] = got
         return got
+
+    def outline_vertices(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices whose projection has each instance's projected extremes and convex outline
+        (its hull's, :meth:`hull`), stacked: (vertices (N, 3), start offsets (len(ids) + 1,))."""
+        vs = [self.hull(int(i))[0] for i in ids]
+        off = np.zeros(len(vs) + 1, np.int64)
+        off[1:] = np.cumsum([len(v) for v in vs])
+        return (np.concatenate(vs) if vs else np.zeros((0, 3))), off
 
     def instance_edges(self, iid: int) -> np.ndarray:
         """(E, 2) vertex index pairs (into :attr:`vertices`) of the instance's triangle edges."""
@@ -88,6 +103,23 @@ class InstanceGeometry:
         """(8, 3) world corners of the box of instance ``iid``."""
         s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
         return self.center[iid] + (s * self.size[iid] / 2) @ self.rotation[iid].T
+
+
+def _hull_indices(v: np.ndarray):
+    """(kept vertex indices (K,), edges (E, 2) into the kept ones) of the convex hull of points
+    ``v`` (N, 3), or (None, None) when they are flat or degenerate."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        h = ConvexHull(v)
+    except (QhullError, ValueError):
+        return None, None
+    keep = np.unique(h.simplices)
+    remap = np.full(len(v), -1, np.int64)
+    remap[keep] = np.arange(len(keep))
+    f = remap[h.simplices]
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return keep, np.unique(np.sort(e, axis=1), axis=0)
 
 
 def rigid_rotation(M: np.ndarray) -> np.ndarray:
@@ -145,7 +177,9 @@ def _build(scene, wm) -> InstanceGeometry:
             fa, fb = fr[iid]
             fl = wm.face_layer[fa:fb]
             layer[iid] = int(np.argmax(np.bincount(fl))) if len(fl) else 0
-    return InstanceGeometry(V, wm.faces, vr, fr, center, size, rot, layer, names, prefabs)
+    thing_ids = np.array(sorted(scene.layers.thing_ids()), np.int64)
+    return InstanceGeometry(V, wm.faces, vr, fr, center, size, rot, layer, names, prefabs,
+                            thing=np.isin(layer, thing_ids) & (np.arange(n + 1) > 0))
 
 
 def yaw_of(R: np.ndarray) -> float:

@@ -12,33 +12,37 @@ coordinate -- centres at integers -- is the edge coordinate minus 0.5.)
 - ``amodal_area``: the area (pixels) inside the image of the convex hull of that projection --
   what the instance would cover unoccluded (exact for convex meshes, an upper bound otherwise).
 - ``truncation``: the share of that hull outside the image (0..1).
-- ``visible_fraction`` = ``pixels / amodal_area`` (capped at 1); ``occlusion`` = 1 - it;
+- ``visible_fraction`` = ``pixels / amodal_area`` (capped at 1); ``occlusion`` = 1 - it (on reading);
   ``occlusion_level`` (KITTI): 0 fully visible (>= 0.8 visible), 1 partly (>= 0.4), 2 largely.
+
+Only instances whose class layer is a thing (:mod:`sim.layers`) get a box. Written as columns
+(:mod:`._format`); :func:`sim.labelers.read_labels` gives one record per box.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from . import register_labeler
+from ._format import AREA_DECIMALS, PX_DECIMALS, SHARE_DECIMALS, ints, q
 from ._geometry import instance_geometry
 
 
-def visible_boxes(mask: np.ndarray) -> dict[int, tuple[list[int], int]]:
-    """Instance id -> (``[u_min, v_min, u_max + 1, v_max + 1]``, pixel count) of an (H, W) id image."""
+def visible_boxes(mask: np.ndarray, counts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ids (n,), boxes (n, 4) ``[u_min, v_min, u_max + 1, v_max + 1]``, pixel counts (n,)) of
+    the instances of an (H, W) id image (id 0 left out), ids ascending (``counts``: its
+    ``np.bincount`` when known)."""
     from scipy import ndimage
 
     m = np.asarray(mask)
     top = int(m.max()) if m.size else 0
     if top == 0:
-        return {}
-    counts = np.bincount(m.ravel(), minlength=top + 1)
+        return np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
+    counts = np.bincount(m.ravel(), minlength=top + 1) if counts is None else counts
+    ids = np.flatnonzero(counts[1:]) + 1
     slices = ndimage.find_objects(m.astype(np.int32, copy=False), max_label=top)
-    out = {}
-    for i, sl in enumerate(slices, start=1):
-        if sl is None or counts[i] == 0:
-            continue
-        out[i] = ([int(sl[1].start), int(sl[0].start), int(sl[1].stop), int(sl[0].stop)], int(counts[i]))
-    return out
+    boxes = np.array([[slices[i - 1][1].start, slices[i - 1][0].start, slices[i - 1][1].stop, slices[i - 1][0].stop]
+                      for i in ids], np.int64).reshape(-1, 4)
+    return ids, boxes, counts[ids]
 
 
 def camera_points(g, iid: int, world_from_camera: np.ndarray, near: float) -> np.ndarray:
@@ -66,91 +70,90 @@ def project_edges(spec, p: np.ndarray) -> np.ndarray:
     return np.stack([cx + 0.5 - fx * p[:, 1] / p[:, 0], cy + 0.5 - fy * p[:, 2] / p[:, 0]], axis=1)
 
 
-def _hull(uv: np.ndarray) -> np.ndarray | None:
-    """Counter-clockwise convex hull polygon (K, 2) of 2D points, or None if degenerate."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    if len(uv) < 3:
-        return None
-    try:
-        h = ConvexHull(uv)
-    except (QhullError, ValueError):
-        return None
-    return uv[h.vertices]
-
-
-def polygon_area(poly: np.ndarray | None) -> float:
-    """Shoelace area of a simple polygon (K, 2)."""
-    if poly is None or len(poly) < 3:
-        return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return float(abs(np.dot(x[:-1], y[1:]) - np.dot(y[:-1], x[1:]) + x[-1] * y[0] - y[-1] * x[0]) / 2)
-
-
-def clip_polygon(poly: np.ndarray, W: float, H: float) -> np.ndarray:
-    """Sutherland-Hodgman: a convex polygon clipped to the rectangle [0, W] x [0, H]."""
-    out = [tuple(p) for p in poly]
-    for axis, bound, keep_lo in ((0, 0.0, True), (0, W, False), (1, 0.0, True), (1, H, False)):
-        src, out = out, []
-        if not src:
-            break
-        inside = (lambda p: p[axis] >= bound) if keep_lo else (lambda p: p[axis] <= bound)
-        for k in range(len(src)):
-            cur, prev = src[k], src[k - 1]
-            if inside(cur):
-                if not inside(prev):
-                    out.append(_cut(prev, cur, axis, bound))
-                out.append(cur)
-            elif inside(prev):
-                out.append(_cut(prev, cur, axis, bound))
-    return np.array(out, float).reshape(-1, 2)
-
-
-def _cut(a, b, axis: int, bound: float):
-    t = (bound - a[axis]) / (b[axis] - a[axis])
-    return (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
-
-
 def occlusion_level(visible_fraction: float) -> int:
     return 0 if visible_fraction >= 0.8 else (1 if visible_fraction >= 0.4 else 2)
 
 
-def camera_boxes(g, spec, world_from_camera: np.ndarray, mask: np.ndarray) -> list[dict]:
-    """The box records of one camera image (``mask``: (H, W) instance ids)."""
+def occlusion_levels(visible_fraction: np.ndarray) -> np.ndarray:
+    v = np.asarray(visible_fraction)
+    return np.where(v >= 0.8, 0, np.where(v >= 0.4, 1, 2))
+
+
+def camera_boxes(g, spec, world_from_camera: np.ndarray, mask: np.ndarray, *, things_only: bool = True,
+                 counts: np.ndarray | None = None) -> dict:
+    """The box columns (:mod:`._format`) of one camera image (``mask``: (H, W) instance ids), for
+    its thing instances (``things_only``) or all.
+
+    Vectorised over the instances: their vertices (:meth:`~._geometry.InstanceGeometry.outline_vertices`:
+    the cached hull's, else the mesh's) go to the camera frame and the image in one array; extremes per instance by ``np.minimum/maximum.reduceat``; the projected outlines
+    (convex hulls) and their areas inside the image by shapely's vectorised ``convex_hull`` /
+    ``intersection`` / ``area``. Only an instance that crosses the near plane takes the
+    per-instance path (:func:`camera_points`: its cached 3D hull cut at that plane)."""
+    import shapely
+
     W, H = spec.width, spec.height
-    recs = []
-    for iid, (vbox, npix) in sorted(visible_boxes(mask).items()):
-        if iid > g.count:
-            continue
-        p = camera_points(g, iid, world_from_camera, spec.near)
-        if len(p):
-            uv = project_edges(spec, p)
-            lo, hi = uv.min(0), uv.max(0)
-            full = [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
-            hull = _hull(uv)
-            a_full = polygon_area(hull)
-            inside = lo[0] >= 0 and lo[1] >= 0 and hi[0] <= W and hi[1] <= H
-            a_in = a_full if inside else (polygon_area(clip_polygon(hull, W, H)) if hull is not None else 0.0)
-        else:  # pragma: no cover  (a visible instance has a vertex or edge in front of the camera)
-            full, a_full, a_in = [float(v) for v in vbox], 0.0, 0.0
-        clipped = [min(max(full[0], 0.0), W), min(max(full[1], 0.0), H), min(max(full[2], 0.0), W),
-                   min(max(full[3], 0.0), H)]
-        vis = min(1.0, npix / a_in) if a_in > 0 else 1.0
-        trunc = 1.0 - a_in / a_full if a_full > 0 else 0.0
-        recs.append({"instance": int(iid), "layer": int(g.layer[iid]), "visible_box": vbox, "pixels": npix,
-                     "amodal_box": clipped, "amodal_box_unclipped": full, "amodal_area": a_in,
-                     "visible_fraction": vis, "occlusion": 1.0 - vis, "occlusion_level": occlusion_level(vis),
-                     "truncation": min(1.0, max(0.0, trunc))})
-    return recs
+    ids, vbox, npix = visible_boxes(mask, counts)
+    keep = ids <= g.count
+    keep[keep] &= g.thing[ids[keep]] if things_only else True
+    ids, vbox, npix = ids[keep], vbox[keep], npix[keep]
+    n = len(ids)
+    V, off = g.outline_vertices(ids)
+    Rt = np.asarray(world_from_camera, np.float64)[:3, :3]
+    p = (V - world_from_camera[:3, 3]) @ Rt
+    lens = np.diff(off)
+    seg = np.repeat(np.arange(n), lens)
+    xmin = np.full(n, -np.inf)
+    nz = lens > 0
+    if len(p):
+        xmin[nz] = np.minimum.reduceat(p[:, 0], off[:-1][nz])
+    cross = xmin < spec.near  # partly behind the near plane (or no vertices): cut per instance
+    fast = ~cross[seg]
+    parts, segs = [p[fast]], [seg[fast]]
+    for k in np.flatnonzero(cross):
+        cut = camera_points(g, int(ids[k]), world_from_camera, spec.near)
+        parts.append(cut)
+        segs.append(np.full(len(cut), k))
+    P, S = np.concatenate(parts), np.concatenate(segs)
+    order = np.argsort(S, kind="stable")
+    P, S = P[order], S[order]
+    uv = project_edges(spec, P) if len(P) else np.zeros((0, 2))
+    has = np.bincount(S, minlength=n) > 0
+    starts = np.searchsorted(S, np.arange(n))
+    lo = np.zeros((n, 2))
+    hi = np.zeros((n, 2))
+    if has.any():
+        lo[has] = np.minimum.reduceat(uv, starts[has], axis=0)
+        hi[has] = np.maximum.reduceat(uv, starts[has], axis=0)
+    full = np.where(has[:, None], np.c_[lo, hi], vbox.astype(float))
+    a_full = np.zeros(n)
+    a_in = np.zeros(n)
+    if has.any():  # pragma: no branch  (a visible instance has a vertex or edge in front of the camera)
+        hulls = shapely.convex_hull(shapely.multipoints(uv, indices=np.searchsorted(np.flatnonzero(has), S)))
+        a_full[has] = shapely.area(hulls)
+        inside = (lo[has] >= 0).all(1) & (hi[has, 0] <= W) & (hi[has, 1] <= H)
+        a_in[has] = a_full[has]
+        cut = np.flatnonzero(has)[~inside]
+        if len(cut):
+            a_in[cut] = shapely.area(shapely.intersection(hulls[~inside], shapely.box(0.0, 0.0, W, H)))
+    clipped = np.c_[np.clip(full[:, 0], 0, W), np.clip(full[:, 1], 0, H), np.clip(full[:, 2], 0, W),
+                    np.clip(full[:, 3], 0, H)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vis = np.where(a_in > 0, np.minimum(1.0, npix / a_in), 1.0)
+        trunc = np.clip(np.where(a_full > 0, 1.0 - a_in / a_full, 0.0), 0.0, 1.0)
+    return {"instance": ints(ids), "layer": ints(g.layer[ids]), "visible_box": ints(vbox), "pixels": ints(npix),
+            "amodal_box": q(clipped, PX_DECIMALS), "amodal_box_unclipped": q(full, PX_DECIMALS),
+            "amodal_area": q(a_in, AREA_DECIMALS), "visible_fraction": q(vis, SHARE_DECIMALS),
+            "occlusion_level": ints(occlusion_levels(vis)), "truncation": q(trunc, SHARE_DECIMALS)}
 
 
-@register_labeler("boxes_2d")
+@register_labeler("boxes2d")
 def boxes_2d(scene, frame) -> dict:
-    """``{"boxes_2d": {camera: [records]}}`` for every camera that rendered instance ids."""
+    """``{"boxes_2d": {camera: columns}}`` for every camera that rendered instance ids (things only)."""
     g = instance_geometry(scene)
     out = {}
     for c in frame.cameras:
         if c.data.instance is None:
             continue
-        out[c.name] = camera_boxes(g, c.spec, c.world_from_sensor, np.asarray(c.data.instance[0]))
+        out[c.name] = camera_boxes(g, c.spec, c.world_from_sensor, np.asarray(c.data.instance[0]),
+                                   counts=frame.instance_counts(c))
     return {"boxes_2d": out}

@@ -1,4 +1,5 @@
-"""Labeler ``boxes_3d``: the oriented 3D box of every instance in view, in several frames.
+"""Labeler ``boxes_3d``: the oriented 3D box of every thing instance in view, in several frames
+(stuff -- ground, road, building ... (:mod:`sim.layers`) -- gets counts only).
 
 The box (see :mod:`._geometry`): ``center`` (m), ``size`` = [length, width, height] along its
 own x, y, z axes (m), ``rotation`` (3x3, frame_from_box, full rotation) and ``yaw`` (rad, about
@@ -7,7 +8,8 @@ body convention x forward, y left, z up) and in the KITTI camera frame (``kitti`
 :mod:`.calib`, x right, y down, z forward): ``type`` (layer name), ``dimensions`` [h, w, l],
 ``location`` (the box's bottom centre), ``rotation_y`` (rad about the camera's y axis; 0 =
 the box's length along camera x) and ``alpha`` = ``rotation_y - atan2(x, z)`` (observation
-angle), both wrapped to (-pi, pi]. The KITTI form is exact for upright boxes seen by a level
+angle), both wrapped to (-pi, pi] (the box's centre and rotation in that frame follow from the
+camera's sensor record: :func:`sim.labelers._format.expand` adds them on reading). The KITTI form is exact for upright boxes seen by a level
 camera (KITTI boxes have no roll or pitch); ``rotation`` holds the full orientation.
 
 Per LiDAR scan (``sensors[LIDAR]``): ``points_in_box`` = returns geometrically inside the box
@@ -22,7 +24,8 @@ import threading
 
 import numpy as np
 
-from . import instances_in_view, register_labeler
+from . import register_labeler, things_in_view
+from ._format import M_DECIMALS, ROT_DECIMALS, SHARE_DECIMALS, ints, q
 from ._geometry import instance_geometry
 
 BOX_TOLERANCE_M = 1e-3  # points within 1 mm of a face count as inside (float32 points lie on the faces)
@@ -32,11 +35,6 @@ _RAYS_LOCK = threading.Lock()
 
 def _wrap_arr(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def _wrap(a: float) -> float:
-    a = float((a + np.pi) % (2 * np.pi) - np.pi)
-    return np.pi if a == -np.pi else a
 
 
 class _Pattern:
@@ -86,14 +84,6 @@ class _Pattern:
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 
 
-def _index(mask: np.ndarray):
-    """A slice when the True entries of ``mask`` are contiguous, else their indices."""
-    idx = np.flatnonzero(mask)
-    if len(idx) and idx[-1] - idx[0] + 1 == len(idx):
-        return slice(int(idx[0]), int(idx[-1]) + 1)
-    return idx
-
-
 def _ray_pattern(spec) -> _Pattern:
     """The spec's :class:`_Pattern` (cached)."""
     with _RAYS_LOCK:
@@ -125,7 +115,13 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
     half = (np.asarray(size, np.float64) / 2).astype(dt)
     Rm = np.asarray(R, dt)
     ol = (o - np.asarray(center, dt)) @ Rm
-    dl = d @ Rm
+    return int(np.count_nonzero(_slab_meets(ol, d @ Rm, half, max_range)))
+
+
+def _slab_meets(ol: np.ndarray, dl: np.ndarray, half: np.ndarray, max_range: float) -> np.ndarray:
+    """Per ray (origins ``ol`` and directions ``dl`` in the box frame, (N, 3); ``half`` the box's
+    half sizes, (3,) or (N, 3)): does it meet the box at a distance in [0, max_range]? ``dl`` is
+    changed in place (near-zero components clamped)."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         dl[np.abs(dl) < 1e-12] = 1e-12
         inv = 1.0 / dl
@@ -133,29 +129,49 @@ def rays_on_box(o: np.ndarray, d: np.ndarray, center: np.ndarray, size: np.ndarr
         t2 = (half - ol) * inv
     tmin = np.minimum(t1, t2).max(1)
     tmax = np.maximum(t1, t2).min(1)
-    return int(np.count_nonzero((tmax >= np.maximum(tmin, 0.0)) & (tmin <= max_range)))
+    return (tmax >= np.maximum(tmin, 0.0)) & (tmin <= max_range)
+
+
+def _rowmul(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Row-wise ``v[k] @ R[k]`` ((n, 3) by (n, 3, 3)): three multiply-adds (einsum is slower here)."""
+    return v[:, 0, None] * R[:, 0, :] + v[:, 1, None] * R[:, 1, :] + v[:, 2, None] * R[:, 2, :]
 
 
 def _scan_boxes(pat: _Pattern, pts: np.ndarray, hit: np.ndarray, centers: np.ndarray, sizes: np.ndarray,
-                     Rs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+                Rs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
     """Per box (sensor frame): (returns inside it, rays meeting it) of one scan. Only the rays
     of each box's window (:meth:`_Pattern.windows`, a rectangle of the panorama) are tested: a
-    return inside a box lies on a ray that meets it. (Gathering the small windows of all boxes
-    into one array and testing them together measured slower than this loop.)"""
+    return inside a box lies on a ray that meets it. The windows of all boxes are gathered into
+    one array (ray index, box index) and tested together -- the same arithmetic as
+    :func:`rays_on_box` and :func:`points_in_box` (float32 slab test, float64 points), counted
+    per box with ``np.bincount``. (With stuff boxes -- the ground's window is the whole panorama
+    -- a per-box loop measured faster; things' windows are small.)"""
     n = len(centers)
-    n_in = np.zeros(n, np.int64)
-    n_rays = np.zeros(n, np.int64)
     if n == 0:
-        return n_in, n_rays
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rows, cols = pat.windows(centers, sizes, Rs)
+    W = cols.shape[1]
+    flat = []
     for k in range(n):
-        if not rows[k].any() or not cols[k].any():
-            continue
-        r, c = _index(rows[k]), _index(cols[k])
-        h = hit[r][:, c]
-        n_in[k] = points_in_box(pts[r][:, c][h].astype(np.float64), centers[k], sizes[k], Rs[k])
-        n_rays[k] = rays_on_box(pat.o32[r][:, c].reshape(-1, 3), pat.d32[r][:, c].reshape(-1, 3), centers[k],
-                                sizes[k], Rs[k], max_range)
+        ri, ci = np.flatnonzero(rows[k]), np.flatnonzero(cols[k])
+        flat.append((ri[:, None] * W + ci[None, :]).ravel())
+    lens = np.array([len(f) for f in flat])
+    idx = np.concatenate(flat)
+    box = np.repeat(np.arange(n), lens)
+    # rays meeting each box (slab test in the box frame, float32 like rays_on_box)
+    R32 = Rs.astype(np.float32)[box]
+    ol = _rowmul(pat.o32.reshape(-1, 3)[idx] - centers.astype(np.float32)[box], R32)
+    dl = _rowmul(pat.d32.reshape(-1, 3)[idx], R32)
+    half = (np.asarray(sizes, np.float64) / 2).astype(np.float32)[box]
+    meets = _slab_meets(ol, dl, half, max_range)
+    n_rays = np.bincount(box[meets], minlength=n)
+    # returns inside each box (grown by BOX_TOLERANCE_M), float64 like points_in_box
+    h = np.asarray(hit).reshape(-1)[idx]
+    pb = box[h]
+    P = np.asarray(pts).reshape(-1, 3)[idx[h]].astype(np.float64)
+    loc = np.abs(_rowmul(P - centers[pb], Rs[pb]))
+    inside = (loc <= np.asarray(sizes, float)[pb] / 2 + BOX_TOLERANCE_M).all(1)
+    n_in = np.bincount(pb[inside], minlength=n)
     return n_in, n_rays
 
 
@@ -166,61 +182,70 @@ def _in_frame(T_world_from_frame: np.ndarray, c: np.ndarray, R: np.ndarray) -> t
 
 def kitti_box(world_from_cam: np.ndarray, c: np.ndarray, size: np.ndarray, R: np.ndarray) -> dict:
     """The KITTI form of a world box in the optical camera ``world_from_cam`` (x right, y down, z fwd)."""
-    cc, Rc = _in_frame(world_from_cam, c, R)
-    bottom = cc - Rc[:, 2] * size[2] / 2
-    ry = _wrap(np.arctan2(-Rc[2, 0], Rc[0, 0]))
-    return {"dimensions": [float(size[2]), float(size[1]), float(size[0])], "location": bottom,
-            "rotation_y": ry, "alpha": _wrap(ry - np.arctan2(bottom[0], bottom[2])), "center": cc,
+    k = kitti_boxes(world_from_cam, np.asarray(c, float)[None], np.asarray(size, float)[None],
+                    np.asarray(R, float)[None])
+    return {key: (v[0] if np.ndim(v[0]) else float(v[0])) for key, v in k.items()}
+
+
+def kitti_boxes(world_from_cam: np.ndarray, C: np.ndarray, S: np.ndarray, Rw: np.ndarray) -> dict:
+    """:func:`kitti_box` of n boxes at once: ``dimensions`` (n, 3) [h, w, l], ``location`` (n, 3)
+    (bottom centre), ``rotation_y`` and ``alpha`` (n,), ``center`` (n, 3), ``rotation`` (n, 3, 3)."""
+    Rf = world_from_cam[:3, :3]
+    cc = (C - world_from_cam[:3, 3]) @ Rf
+    Rc = np.einsum("ji,njk->nik", Rf, Rw)
+    bottom = cc - Rc[:, :, 2] * S[:, 2:3] / 2
+    ry = _wrap_pi(np.arctan2(-Rc[:, 2, 0], Rc[:, 0, 0]))
+    alpha = _wrap_pi(ry - np.arctan2(bottom[:, 0], bottom[:, 2]))
+    return {"dimensions": S[:, [2, 1, 0]], "location": bottom, "rotation_y": ry, "alpha": alpha, "center": cc,
             "rotation": Rc}
 
 
-@register_labeler("boxes_3d")
+def _wrap_pi(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    w = _wrap_arr(np.asarray(a, float))
+    return np.where(w == -np.pi, np.pi, w)
+
+
+@register_labeler("boxes3d")
 def boxes_3d(scene, frame) -> dict:
-    """``{"boxes_3d": [records]}``, one per instance with a pixel or a return in the frame."""
+    """``{"boxes_3d": columns}``: one box per thing instance with a pixel or a return in the frame."""
     from .calib import kitti_camera
 
     g = instance_geometry(scene)
-    ids = instances_in_view(frame)
-    lt = scene.layers
+    ids = things_in_view(scene, frame)
     scans = []
     for s in frame.lidars:
         sb = s.data
         hit = np.asarray(sb.hit[0])
-        counts = np.bincount(np.asarray(sb.instance[0])[hit], minlength=g.count + 1)
+        c = frame.instance_counts(s)[: g.count + 1]
+        counts = np.pad(c, (0, g.count + 1 - len(c)))
         scans.append((s, np.asarray(sb.points[0]), hit, counts, _ray_pattern(s.spec)))
     kit = kitti_camera(frame)
-    world_from_cam0 = frame.world_from_rig @ kit[1] if kit is not None else None
     C, S, Rw = g.center[ids], g.size[ids], g.rotation[ids]
-    frames = []  # per sensor: box centres (n, 3), rotations (n, 3, 3), yaws (n,) in its frame
+    sensors = {}
     for s in frame.cameras + [sc[0] for sc in scans]:
         W = s.world_from_sensor
         Rs = np.einsum("ji,njk->nik", W[:3, :3], Rw)
-        frames.append(((C - W[:3, 3]) @ W[:3, :3], Rs, np.arctan2(Rs[:, 1, 0], Rs[:, 0, 0])))
-    cam_frames, lid_frames = frames[:len(frame.cameras)], frames[len(frame.cameras):]
-    scan_counts = [_scan_boxes(pat, pts, hit, f[0], S, f[1], float(s.spec.max_range))
-                   for (s, pts, hit, _c, pat), f in zip(scans, lid_frames)]
-    yaw_w = np.arctan2(Rw[:, 1, 0], Rw[:, 0, 0])
-    recs = []
-    for k, iid in enumerate(ids):
-        c, size, R = C[k], S[k], Rw[k]
-        lay = int(g.layer[iid])
-        rec = {"instance": int(iid), "layer": lay,
-               "world": {"center": c, "size": size, "rotation": R, "yaw": float(yaw_w[k])}, "sensors": {}}
-        for s, (cs, Rs, yw) in zip(frame.cameras, cam_frames):
-            rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k])}
-        for (s, pts, hit, counts, pat), (cs, Rs, yw), (ins, rays) in zip(scans, lid_frames, scan_counts):
-            n_inst = int(counts[iid]) if iid < len(counts) else 0
-            n_in, n_rays = int(ins[k]), int(rays[k])
-            rec["sensors"][s.name] = {"center": cs[k], "rotation": Rs[k], "yaw": float(yw[k]), "points_in_box": n_in,
-                                      "instance_points": n_inst, "rays_on_box": n_rays,
-                                      "visible_share": min(1.0, n_inst / n_rays) if n_rays else 0.0}
-        if world_from_cam0 is not None:
-            kb = kitti_box(world_from_cam0, c, size, R)
-            kb["type"] = lt[lay].name if lay in lt else str(lay)
-            kb["camera"] = kit[0]
-            rec["kitti"] = kb
-        recs.append(rec)
-    return {"boxes_3d": recs}
+        cs = (C - W[:3, 3]) @ W[:3, :3]
+        sensors[s.name] = {"center": q(cs, M_DECIMALS), "rotation": q(Rs, ROT_DECIMALS),
+                           "yaw": q(np.arctan2(Rs[:, 1, 0], Rs[:, 0, 0]), ROT_DECIMALS)}
+        if s.kind == "lidar":
+            _s, pts, hit, counts, pat = next(sc for sc in scans if sc[0] is s)
+            n_in, n_rays = _scan_boxes(pat, pts, hit, cs, S, Rs, float(s.spec.max_range))
+            n_inst = counts[ids]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                share = np.where(n_rays > 0, np.minimum(1.0, n_inst / np.maximum(n_rays, 1)), 0.0)
+            sensors[s.name].update({"points_in_box": ints(n_in), "instance_points": ints(n_inst),
+                                    "rays_on_box": ints(n_rays), "visible_share": q(share, SHARE_DECIMALS)})
+    out = {"instance": ints(ids), "layer": ints(g.layer[ids]),
+           "world": {"center": q(C, M_DECIMALS), "size": q(S, M_DECIMALS), "rotation": q(Rw, ROT_DECIMALS),
+                     "yaw": q(np.arctan2(Rw[:, 1, 0], Rw[:, 0, 0]), ROT_DECIMALS)},
+           "sensors": sensors}
+    if kit is not None:
+        k = kitti_boxes(frame.world_from_rig @ kit[1], C, S, Rw)
+        out["kitti"] = {"dimensions": q(k["dimensions"], M_DECIMALS), "location": q(k["location"], M_DECIMALS),
+                        "rotation_y": q(k["rotation_y"], ROT_DECIMALS), "alpha": q(k["alpha"], ROT_DECIMALS)}
+    return {"boxes_3d": out}
 
 
 __all__ = ["boxes_3d", "points_in_box", "rays_on_box", "kitti_box", "BOX_TOLERANCE_M"]

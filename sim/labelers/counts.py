@@ -11,28 +11,32 @@ import numpy as np
 from . import register_labeler
 
 
-def _nonzero(a: np.ndarray, skip_zero: bool) -> dict[str, int]:
-    c = np.bincount(np.asarray(a).ravel())
+def _nonzero(c: np.ndarray, skip_zero: bool) -> dict[str, int]:
+    """The non-zero entries of a bincount ``c`` as ``{id: n}``."""
     idx = np.flatnonzero(c)
-    return {str(int(i)): int(c[i]) for i in idx if not (skip_zero and i == 0)}
+    if skip_zero:
+        idx = idx[idx != 0]
+    return dict(zip(map(str, idx.tolist()), c[idx].tolist()))
 
 
 @register_labeler("counts")
 def counts(scene, frame) -> dict:
+    """``{"counts": {sensor: ...}}`` (see the module docstring); instance counts shared with the
+    box labelers (:meth:`~sim.labelers.FrameCapture.instance_counts`)."""
     out = {}
     for s in frame.sensors:
         d = s.data
         if s.kind == "lidar":
             hit = np.asarray(d.hit[0])
             lab = np.where(hit, d.label[0], 0)
-            inst = np.asarray(d.instance[0])[hit]
             out[s.name] = {"kind": "lidar", "total": int(hit.size), "returns": int(hit.sum()),
-                           "layers": _nonzero(lab, False), "instances": _nonzero(inst, True)}
+                           "layers": _nonzero(np.bincount(lab.ravel()), False),
+                           "instances": _nonzero(frame.instance_counts(s), True)}
         else:
             rec = {"kind": "camera", "total": int(s.spec.width * s.spec.height)}
             if d.semantic is not None:
-                rec["layers"] = _nonzero(d.semantic[0], False)
+                rec["layers"] = _nonzero(np.bincount(np.asarray(d.semantic[0]).ravel()), False)
             if d.instance is not None:
-                rec["instances"] = _nonzero(d.instance[0], True)
+                rec["instances"] = _nonzero(frame.instance_counts(s), True)
             out[s.name] = rec
     return {"counts": out}

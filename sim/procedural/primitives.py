@@ -1,22 +1,27 @@
-"""Primitive generators: box, cylinder, cone, sphere, plane. Prefab frame: z-up, base at z = 0."""
+"""Primitive generators: box, cylinder, cone, sphere, plane. Prefab frame: z-up, base at z = 0.
+
+The unit meshes come from :mod:`sim.procedural.templates` (trimesh's own output, stored), so
+making primitives does not import trimesh; each generator equals its ``trimesh.creation``
+counterpart byte for byte (tests/test_procedural_templates.py).
+"""
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 from ..assets import generator
 from ..scene import MeshData
+from . import templates as _tpl
 
 
-def _md(m: trimesh.Trimesh) -> MeshData:
+def _md(m) -> MeshData:
+    """A trimesh.Trimesh as MeshData."""
     return MeshData(m.vertices, m.faces)
 
 
 def box_mesh(size, center=(0.0, 0.0, 0.0)) -> MeshData:
     """Axis-aligned box of ``size`` (x, y, z) metres centred at ``center``."""
-    m = trimesh.creation.box(extents=np.asarray(size, float))
-    m.apply_translation(np.asarray(center, float))
-    return _md(m)
+    V, F = _box_template()
+    return MeshData(V * np.asarray(size, float) + np.asarray(center, float), F)
 
 
 @generator("box")
@@ -27,21 +32,20 @@ def box(rng: np.random.Generator, size=(1.0, 1.0, 1.0), on_ground: bool = True) 
 
 @generator("cylinder")
 def cylinder(rng: np.random.Generator, radius: float = 0.5, height: float = 1.0, sections: int = 16) -> dict[str, MeshData]:
-    m = trimesh.creation.cylinder(radius=radius, height=height, sections=sections)
-    m.apply_translation([0, 0, height / 2])
-    return {"main": _md(m)}
+    V, F = _cylinder_template(int(sections))  # z in [0, 1]
+    return {"main": MeshData(V * np.array([radius, radius, height], float), F)}
 
 
 @generator("cone")
 def cone(rng: np.random.Generator, radius: float = 0.5, height: float = 1.0, sections: int = 16) -> dict[str, MeshData]:
-    return {"main": _md(trimesh.creation.cone(radius=radius, height=height, sections=sections))}
+    V, F = _cone_template(int(sections))
+    return {"main": MeshData(V * np.array([radius, radius, height], float), F)}
 
 
 @generator("sphere")
 def sphere(rng: np.random.Generator, radius: float = 0.5, subdivisions: int = 2) -> dict[str, MeshData]:
-    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    m.apply_translation([0, 0, radius])
-    return {"main": _md(m)}
+    v, f = _tpl.icosphere(int(subdivisions), float(radius))
+    return {"main": MeshData(v + np.array([0.0, 0.0, float(radius)]), f)}
 
 
 @generator("plane")
@@ -52,7 +56,7 @@ def plane(rng: np.random.Generator, size=(10.0, 10.0), z: float = 0.0) -> dict[s
 
 
 # -- shared geometry helpers for the procedural generators ------------------------------------
-# Templates come from trimesh.creation once; the helpers below broadcast them over many
+# Templates are trimesh.creation's unit meshes (sim.procedural.templates); the helpers below broadcast them over many
 # instances with numpy, so a building's hundred windows cost one array op, not a hundred
 # Trimesh objects.
 import functools  # noqa: E402
@@ -60,28 +64,25 @@ import functools  # noqa: E402
 
 @functools.lru_cache(maxsize=None)
 def _box_template() -> tuple[np.ndarray, np.ndarray]:
-    m = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
-    return np.array(m.vertices), np.array(m.faces)
+    return _tpl.arrays("box")
 
 
 @functools.lru_cache(maxsize=None)
 def _cylinder_template(sections: int) -> tuple[np.ndarray, np.ndarray]:
-    m = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=int(sections))
-    v = np.array(m.vertices)
+    v, f = _tpl.arrays(f"cylinder/{int(sections)}")
+    v = np.array(v)
     v[:, 2] += 0.5  # z in [0, 1]
-    return v, np.array(m.faces)
+    return v, f
 
 
 @functools.lru_cache(maxsize=None)
 def _cone_template(sections: int) -> tuple[np.ndarray, np.ndarray]:
-    m = trimesh.creation.cone(radius=1.0, height=1.0, sections=int(sections))
-    return np.array(m.vertices), np.array(m.faces)
+    return _tpl.arrays(f"cone/{int(sections)}")
 
 
 @functools.lru_cache(maxsize=None)
 def _sphere_template(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
-    m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=1.0)
-    return np.array(m.vertices), np.array(m.faces)
+    return _tpl.arrays(f"icosphere/{int(subdivisions)}")
 
 
 EMPTY = MeshData(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
@@ -216,6 +217,8 @@ def spheres(centers, radii, subdivisions: int = 1, rng: np.random.Generator | No
 
 def extrude(polygon, height: float, z0: float = 0.0) -> MeshData:
     """Extrude a shapely polygon (or MultiPolygon) in the xy plane from z0 to z0 + height."""
+    import trimesh
+
     geoms = getattr(polygon, "geoms", [polygon])
     out = []
     for g in geoms:
@@ -230,6 +233,7 @@ def extrude(polygon, height: float, z0: float = 0.0) -> MeshData:
 def extrude_xz(points_xz, width: float, y0: float | None = None) -> MeshData:
     """Extrude a side profile polygon given in (x, z) along y over ``width`` (centred on y = 0,
     or spanning [y0, y0 + width])."""
+    import trimesh
     from shapely.geometry import Polygon
 
     m = trimesh.creation.extrude_polygon(Polygon(points_xz), float(width))
@@ -240,6 +244,7 @@ def extrude_xz(points_xz, width: float, y0: float | None = None) -> MeshData:
 
 def extrude_yz(points_yz, length: float, x0: float | None = None) -> MeshData:
     """Extrude a profile polygon given in (y, z) along x over ``length`` (centred on x = 0)."""
+    import trimesh
     from shapely.geometry import Polygon
 
     m = trimesh.creation.extrude_polygon(Polygon(points_yz), float(length))
@@ -251,6 +256,8 @@ def extrude_yz(points_yz, length: float, x0: float | None = None) -> MeshData:
 def polygon_surface(polygon, z=0.0) -> MeshData:
     """Flat up-facing triangulation of a shapely (Multi)Polygon at height z (a float or a
     function (x, y) -> z applied per vertex)."""
+    import trimesh
+
     geoms = getattr(polygon, "geoms", [polygon])
     out = []
     for g in geoms:

@@ -76,6 +76,7 @@ def with_layers(scenario, scene):
     out = copy_scene(scene, layers=True)
     for n in need:
         out.layers.add(n)
+    out._world = scene._world  # same instances, materials and layer ids: the same world mesh (read-only)
     return out
 
 

@@ -55,6 +55,10 @@ PIXEL_CONVENTION = (
     "u = cx + fx * (-y / x), v = cy + fy * (-z / x) for a camera-frame point (x forward, y left, z up)."
 )
 MAX_IMAGE_SIZE = 8192
+# "render": MuJoCo's flat-colour pass gives labels and depth (a second OpenGL pass per frame);
+# "raycast": one ray per pixel centre on the LiDAR's ray caster (sim.backends.camera_raycast),
+# MuJoCo renders RGB only
+LABEL_MODES = ("render", "raycast")
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,7 @@ class CameraSpec:
     near: float = 0.05
     far: float = 1000.0
     source: str = ""
+    labels: str = "render"  # how segmentation/instance/depth are made: "render" | "raycast" (LABEL_MODES)
 
     # -- derived ------------------------------------------------------------------------------
     @property
@@ -127,8 +132,12 @@ class CameraSpec:
         return spec.validate()
 
     def to_json(self) -> dict:
-        """The spec's fields as given (``CameraSpec(**d)`` rebuilds it); derived values: :attr:`intrinsics`."""
-        return asdict(self)
+        """The spec's fields as given (``CameraSpec(**d)`` rebuilds it); derived values: :attr:`intrinsics`.
+        ``labels`` is listed only when it is not the default ``"render"``."""
+        d = asdict(self)
+        if d.get("labels") == "render":
+            del d["labels"]
+        return d
 
     # -- validation ---------------------------------------------------------------------------
     def validate(self, source: str | None = None) -> "CameraSpec":
@@ -164,6 +173,8 @@ class CameraSpec:
             raise ConfigError(src, "near", f"expected a near clip distance > 0 m, got {self.near}")
         if self.far <= self.near:
             raise ConfigError(src, "far", f"far ({self.far}) must be larger than near ({self.near})")
+        if self.labels not in LABEL_MODES:
+            raise ConfigError(src, "labels", f"expected one of {', '.join(LABEL_MODES)}, got {self.labels!r}")
         if self.far / self.near > 1e7:
             raise ConfigError(src, "near", f"far/near ratio {self.far / self.near:.3g} is too large for a depth "
                               "buffer (max 1e7): raise near or lower far")

@@ -17,6 +17,13 @@ Sources (files under the project's ``shared/sensors`` folder, copied from public
   512/1024/2048 columns; LMS1xx 50 m).
 - [ASSUMED] no datasheet at hand; a stated, documented assumption (noise magnitudes, minimum
   ranges of the SICK scanners).
+- [REAL128] the noise model fitted to the three real OS1-128 frames of ``shared/realdata/ouster``
+  (ouster-sdk 1.0.1 test data ``OS-1-128_v2.3.0_1024x10_lb_n3.pcap``, a street crossing) by
+  ``tests/benchmarks/noise_calibration.py --fit``: range sigma from local plane-fit residuals
+  (walls by range, the ground <= 12 m for the footprint term), the dropout's detection term from
+  the near-ground return rate per beam and the lowest reflectivity returned per range; the
+  comparison is in ``tests/benchmarks/RESULTS.md`` ("LiDAR noise calibration"). The OS1-64
+  (same OS1 family, no real OS1-64 frames at hand) takes the same numbers.
 """
 from __future__ import annotations
 
@@ -102,6 +109,13 @@ def _cold(columns: int = 361) -> LidarSpec:
     )
 
 
+# [REAL128]: sigma = sqrt(2.3 mm^2 + (1.15 mm/m * r)^2 + (0.83 mrad * r * tan(incidence))^2) (2.3 mm:
+# the recording's 8 mm range step); dropout = 0.38 % + a detection threshold, 50 % at r = 254 m *
+# sqrt(I), steepness 2.3. The [ASSUMED] model before (sigma 3 cm, 0.4 * (1 - I)**4, ...) dropped
+# 32 % of the near-ground returns, where the real sensor drops 0.6 %.
+OS1_NOISE = NoiseModel(range_sigma_m=0.0023, range_sigma_per_m=0.00115, range_sigma_footprint_rad=0.00083,
+                       dropout_base=0.0038, detection_range_m=254.0, detection_steepness=2.3)
+
 LIDAR_PRESETS: dict[str, Preset] = {p.name: p for p in [
     Preset("hdl-32e", "Velodyne HDL-32E, 32 beams, -30.67..+10.67 deg", _hdl32e,
            {"columns": (1800, 2048, 1024, 2170)},
@@ -111,14 +125,12 @@ LIDAR_PRESETS: dict[str, Preset] = {p.name: p for p in [
            _ouster("os1-64", T.OS1_64_ALTITUDE_DEG, T.OS1_64_AZIMUTH_DEG, T.OS1_64_PIXEL_SHIFT_1024, T.OS1_64_BEAM_ORIGIN_MM,
                    T.OS1_64_LIDAR_TO_SENSOR, "[OUSTER64]"),
            {"columns": (1024, 512, 2048)},
-           NoiseModel(range_sigma_m=0.03, dropout_base=0.002, dropout_range=0.08, dropout_low_intensity=0.4),
-           "[OUSTER64] [ISSUE2]; noise [ASSUMED] (3 cm accuracy class)"),
+           OS1_NOISE, "[OUSTER64] [ISSUE2]; noise [REAL128] (the OS1-128 calibration, same family)"),
     Preset("os1-128", "Ouster OS1-128 (fw 2.3.0 calibration)",
            _ouster("os1-128", T.OS1_128_ALTITUDE_DEG, T.OS1_128_AZIMUTH_DEG, T.OS1_128_PIXEL_SHIFT_1024, T.OS1_128_BEAM_ORIGIN_MM,
                    T.OS1_128_LIDAR_TO_SENSOR, "[OUSTER128]"),
            {"columns": (1024, 512, 2048)},
-           NoiseModel(range_sigma_m=0.03, dropout_base=0.002, dropout_range=0.08, dropout_low_intensity=0.4),
-           "[OUSTER128] [ISSUE2]; noise [ASSUMED] (3 cm accuracy class)"),
+           OS1_NOISE, "[OUSTER128] [ISSUE2]; noise [REAL128]"),
     Preset("sick-lms1xx", "SICK LMS1xx 2D, 270 deg, 50 m",
            _sick("sick-lms1xx", 270.0, 50.0, 0.5, 50.0,
                  "[SICKXD] 270 deg, 0.25/0.5 deg, 50 Hz; [ISSUE2] 50 m; [ASSUMED] min range 0.5 m"),

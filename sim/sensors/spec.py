@@ -36,30 +36,58 @@ from ..errors import ConfigError
 class NoiseModel:
     """Seeded per-ray noise. All zero = a perfect sensor.
 
-    Range noise: ``range += N(0, range_sigma_m)``.
+    Range noise: ``range += N(0, sigma)`` with
+    ``sigma = sqrt(range_sigma_m**2 + (range_sigma_per_m * r)**2
+    + (range_sigma_footprint_rad * r * min(tan(incidence), 10))**2)`` (m): a constant part, one
+    growing with range r (m) and the beam footprint's spread along the beam on a surface seen at
+    ``incidence`` (the angle between the beam and the face normal); with only ``range_sigma_m``
+    set it is exactly ``range_sigma_m``.
     Dropout probability of a return with range r and intensity I in [0, 1]:
-    ``p = dropout_base + dropout_range * (r / max_range)**2 + dropout_low_intensity * (1 - I)**4``,
-    clipped to [0, 1]; dropped rays report no return (range 0, label 0).
+    ``p = dropout_base + dropout_range * (r / max_range)**2 + dropout_low_intensity * (1 - I)**4
+    + p_detect``, clipped to [0, 1]; dropped rays report no return (range 0, label 0).
+    ``p_detect = 1 / (1 + (I * detection_range_m**2 / r**2)**detection_steepness)`` models the
+    receiver's detection threshold (a return's signal ~ I / r**2): 50 % at ``r = detection_range_m
+    * sqrt(I)``, steeper for a larger steepness; ``detection_range_m = 0`` turns it off.
     """
 
     range_sigma_m: float = 0.0
     dropout_base: float = 0.0
     dropout_range: float = 0.0
     dropout_low_intensity: float = 0.0
+    range_sigma_per_m: float = 0.0
+    range_sigma_footprint_rad: float = 0.0
+    detection_range_m: float = 0.0
+    detection_steepness: float = 4.0
+
+    _NONNEG = ("range_sigma_m", "dropout_base", "dropout_range", "dropout_low_intensity", "range_sigma_per_m",
+               "range_sigma_footprint_rad", "detection_range_m", "detection_steepness")
+
+    def to_json(self) -> dict:
+        """The four original fields always, the later ones only where not at their default (so
+        the metadata bytes of a spec without them stay what they were)."""
+        d = {k: getattr(self, k) for k in ("range_sigma_m", "dropout_base", "dropout_range", "dropout_low_intensity")}
+        for k, f in NoiseModel.__dataclass_fields__.items():
+            if k not in d and getattr(self, k) != f.default:
+                d[k] = getattr(self, k)
+        return d
 
     @property
     def enabled(self) -> bool:
         return any(v > 0 for v in (self.range_sigma_m, self.dropout_base, self.dropout_range,
-                                   self.dropout_low_intensity))
+                                   self.dropout_low_intensity, self.range_sigma_per_m,
+                                   self.range_sigma_footprint_rad, self.detection_range_m))
 
     def validate(self, source: str | None = None) -> None:
-        for name in ("range_sigma_m", "dropout_base", "dropout_range", "dropout_low_intensity"):
+        for name in self._NONNEG:
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise ConfigError(source, f"noise.{name}", f"expected a finite number >= 0, got {v!r}")
         for name in ("dropout_base", "dropout_range", "dropout_low_intensity"):
             if getattr(self, name) > 1:
                 raise ConfigError(source, f"noise.{name}", f"expected a probability in [0, 1], got {getattr(self, name)}")
+        if self.detection_range_m > 0 and not 0.1 <= self.detection_steepness <= 50:
+            raise ConfigError(source, "noise.detection_steepness",
+                              f"expected a number in [0.1, 50] (with detection_range_m > 0), got {self.detection_steepness}")
 
 
 @dataclass(frozen=True)
@@ -225,7 +253,7 @@ class LidarSpec:
             "beam_origin_offset_m": self.beam_origin_offset_m,
             "lidar_to_sensor": list(map(float, self.lidar_to_sensor)),
             "attenuation_per_m": self.attenuation_per_m,
-            "noise": {k: getattr(self.noise, k) for k in NoiseModel.__dataclass_fields__},
+            "noise": self.noise.to_json(),
             "source": self.source,
         }
 

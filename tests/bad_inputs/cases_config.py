@@ -128,7 +128,9 @@ CASES = [
     rig("outputs-bad", LIDAR_RIG + "  - {name: cam, preset: rgb-320x240, outputs: [rgb, heat]}\n",
         "r.yaml: sensors.cam.outputs: expected a non-empty subset"),
     rig("noise-string", "sensors:\n  - {name: lidar, preset: os1-64, noise: 'yes'}\n",
-        "r.yaml: sensors.lidar.noise: expected true or false, got 'yes'"),
+        "r.yaml: sensors.lidar.noise: expected true/false (the preset's noise model) or a noise mapping, got 'yes'"),
+    rig("noise-mapping-sigma", "sensors:\n  - {name: lidar, preset: os1-64, noise: {range_sigma_m: -1}}\n",
+        "r.yaml: sensors.lidar.noise.range_sigma_m: expected a finite number in [0"),
     rig("vehicle-list", LIDAR_RIG + "vehicle: [1, 2]\n", "r.yaml: vehicle: expected a mapping"),
     # -- capture rules -----------------------------------------------------------------------
     rules("height-min-string", RULES + "height_min: low\n", "q.yaml: rules.height_min: expected a finite number"),

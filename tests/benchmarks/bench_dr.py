@@ -3,7 +3,8 @@
 ``python tests/benchmarks/bench_dr.py [--frames 48] [--size 96] [--frames-per-iteration K]``: the
 segmentation demo's capture (town, random poses under the demo's rules, a SIZE x SIZE RGB +
 semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"``,
-alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x).
+alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x), of wall time and of the process's CPU
+time (user + system, all threads: the load-independent figure on a shared box).
 The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
 The heavy imports (MuJoCo, Warp, the backends) are done before any timing, and the in-memory
 compiled-model cache is emptied before each run, so every run pays what a fresh process pays
@@ -39,27 +40,34 @@ def main() -> None:
     from sim.backends import get_raycaster, resolve_backend
     from sim.backends.mujoco_render import MujocoRenderer  # noqa: F401  (imports outside the timing)
 
+    from sim.backends.mujoco_render._mj import _mujoco
+
+    _mujoco()  # shared by both runs (the neutral one would otherwise pay the import)
     resolve_backend("auto")
     get_raycaster(town, "auto")
     tmp = Path(tempfile.mkdtemp(prefix="bench_dr_"))
     times: dict[str, list[float]] = {"neutral": [], a.scenario: []}
+    cpu: dict[str, list[float]] = {"neutral": [], a.scenario: []}
     try:
         for r in range(a.rounds):
             for name, sc in (("neutral", None), (a.scenario, scenario)):
                 out = tmp / f"{name}_{r}"
                 mjcf._CACHE.clear()  # as in a fresh process
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
                 times[name].append(time.perf_counter() - t)
+                cpu[name].append(time.process_time() - c)
                 shutil.rmtree(out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"load average {os.getloadavg()[0]:.2f}; {a.frames} frames, {a.size}x{a.size} camera, "
           f"frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}")
     best = {k: min(v) for k, v in times.items()}
+    best_cpu = {k: min(v) for k, v in cpu.items()}
     for k, v in best.items():
-        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s")
-    print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x (target >= 0.8x)")
+        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s)")
+    print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x wall, "
+          f"{best_cpu['neutral'] / best_cpu[a.scenario]:.2f}x CPU (target >= 0.8x)")
 
 
 if __name__ == "__main__":

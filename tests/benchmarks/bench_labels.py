@@ -2,6 +2,7 @@
 
     python tests/benchmarks/bench_labels.py                      # CPU: town drive, 12 frames, 2 repeats
     python tests/benchmarks/bench_labels.py --frames 40 --repeats 3 --backend warp
+    python tests/benchmarks/bench_labels.py --format compact      # the frames `simgen generate` writes by default
 
 Everything on: an OS1-64 (1024 columns) and a 640x480 camera with rgb, semantic, depth and
 instance outputs, every file written (dataset folder, hashes, index, labels.json, calib.txt).
@@ -35,7 +36,8 @@ def _rig():
     ]})
 
 
-def run(scene, frames: int, backend: str, out: Path, labels: bool, label_times: list) -> tuple[float, float]:
+def run(scene, frames: int, backend: str, out: Path, labels: bool, label_times: list,
+        frame_format: str = "v1") -> tuple[float, float]:
     """(wall s, process CPU s) of one generation."""
     import sim.labelers as L
     from sim.generate import generate
@@ -53,7 +55,7 @@ def run(scene, frames: int, backend: str, out: Path, labels: bool, label_times: 
     try:
         t0, c0 = time.perf_counter(), time.process_time()
         generate(scene, "drive", _rig(), frames=frames, out=out, seed=0, backend=backend, progress=False,
-                 capture={"mode": "time", "interval": 1.0})
+                 capture={"mode": "time", "interval": 1.0}, frame_format=frame_format)
         return time.perf_counter() - t0, time.process_time() - c0
     finally:
         L.label_files = real
@@ -65,6 +67,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--backend", default="auto")
+    ap.add_argument("--format", default="v1", choices=["v1", "compact"],
+                    help="frame files: v1 (the library's default) or compact (the CLI's default; cheaper to encode)")
     a = ap.parse_args()
 
     from sim.registry import load_scene
@@ -73,14 +77,14 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_labels_"))
     with_t, without_t, per_call, with_c, without_c = [], [], [], [], []
     try:
-        run(scene, 2, a.backend, tmp / "warm", True, [])  # warm-up: BVH, GL context, imports, geometry cache
+        run(scene, 2, a.backend, tmp / "warm", True, [], a.format)  # warm-up: BVH, GL context, imports, geometry cache
         for _ in range(a.repeats):
             calls: list[float] = []
-            w, c = run(scene, a.frames, a.backend, tmp / "with", True, calls)
+            w, c = run(scene, a.frames, a.backend, tmp / "with", True, calls, a.format)
             with_t.append(w)
             with_c.append(c)
             per_call.append(float(np.sum(calls)))
-            w, c = run(scene, a.frames, a.backend, tmp / "without", False, [])
+            w, c = run(scene, a.frames, a.backend, tmp / "without", False, [], a.format)
             without_t.append(w)
             without_c.append(c)
         lab = json_size(tmp / "with")
@@ -91,7 +95,7 @@ def main() -> None:
     tri = int(scene.world_mesh().n_faces)
     print(f"machine: {platform.node()} {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"scene {a.scene} ({len(scene.instances)} instances, {tri} triangles); {a.frames} frames; "
-          f"backend {a.backend}; median of {a.repeats}")
+          f"backend {a.backend}; {a.format} frames; median of {a.repeats}")
     print("| run | wall s | wall s / frame | CPU s | CPU s / frame |")
     print("|---|---:|---:|---:|---:|")
     print(f"| generation without labelers | {wo:.2f} | {wo / a.frames:.3f} | {woc:.2f} | {woc / a.frames:.3f} |")

@@ -121,7 +121,7 @@ def sweep_plan(args):
     plan = [("real-only", "sweep/real", None, [(args.real, 0)])]
     for kind, ds in (("neutral", "sim_town"), ("randomized", dr)):
         folder = f"sweep/{kind}" if ds in ("sim_town", "sim_dr-town") else f"sweep/{kind}-{ds[4:]}"
-        plan.append((kind, folder, ds, mix + [(0, args.sim_only)]))
+        plan.append((kind, folder, ds, mix + ([] if args.no_sim_only else [(0, args.sim_only)])))
     return plan
 
 
@@ -140,7 +140,7 @@ def _complete(args, ds: str) -> bool:
 def sweep(args, on_seed=None) -> list[dict]:
     """Every cell of :func:`sweep_plan` for seed 0, then seed 1, ... (``on_seed(rows)`` after each)."""
     rows = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.seeds):
         for kind, folder, ds, cells in sweep_plan(args):
             if ds and not _complete(args, ds):
                 print(f"skipping {kind}: no dataset {ds} yet", flush=True)
@@ -248,6 +248,9 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--device", default="cpu", help="training device: cpu | cuda (the GPU script)")
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--no-sim-only", action="store_true", help="sweep: leave out the sim-only cells")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="sweep: train seeds first-seed..seeds-1 only (parallel processes, one seed each)")
     p.add_argument("--scenario", default="dr-town", help="the randomized sim's scenario (file or built-in name)")
     p.add_argument("--converge-steps", type=lambda t: [int(x) for x in t.split(",")], default=[100, 200, 400, 800])
     p.add_argument("--converge-seeds", type=int, default=2)

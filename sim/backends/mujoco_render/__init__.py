@@ -31,6 +31,8 @@ otherwise the colour is the geom index + 1 and numpy looks the labels up. Multis
 (``offsamples = 0``), so no pixel blends two ids. Depth is read from the float depth buffer
 (MuJoCo's reversed-Z projection) and converted to metres along the optical axis; 0 where nothing
 lies within ``far``. Back faces are not culled (the LiDAR ray caster hits both sides too).
+A camera spec with ``labels="raycast"`` skips the label pass: :mod:`sim.backends.camera_raycast`
+casts labels and depth on the LiDAR's ray caster and asks this renderer for RGB only.
 
 Sky. In the RGB pass MuJoCo draws its skybox as a cylinder of radius ``0.7 x frustum far``
 around the camera; the RGB pass therefore uses ``far / 0.7`` so that geometry up to ``far``

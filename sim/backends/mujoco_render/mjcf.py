@@ -14,7 +14,7 @@ from ...errors import ConfigError, SimgenError
 from ...scene import MeshData, Scene
 from ._mj import _MODEL_LOCK, _mujoco
 from .tables import CompiledScene
-from .textures import N_TEXTURE_VARIANTS, _image_texture, _resolve_image, procedural_texture
+from .textures import N_TEXTURE_VARIANTS, _image_texture, _resolve_image, flush_texture_cache, procedural_texture
 
 _CACHE: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
 
@@ -48,10 +48,22 @@ def scene_fingerprint(scene: Scene) -> str:
     return h.hexdigest()
 
 
-def _box_uv(v: np.ndarray, f: np.ndarray, scale: float) -> np.ndarray:
-    """(F*3, 2) per-corner texture coordinates: each face projected on the plane most facing it."""
-    tri = v[f]  # (F, 3, 3)
-    n = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) ``np.cross(a, b)`` of (N, 3) float arrays, by the same products and differences
+    (identical values) without its per-call overhead (called once per mesh)."""
+    c = np.empty(a.shape, np.result_type(a, b))
+    c[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    c[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    c[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return c
+
+
+def _box_uv(v: np.ndarray, f: np.ndarray, scale: float, *, tri: np.ndarray | None = None,
+            cross: np.ndarray | None = None) -> np.ndarray:
+    """(F*3, 2) per-corner texture coordinates: each face projected on the plane most facing it.
+    ``tri`` = ``v[f]`` and ``cross`` = its edge cross products, if already computed."""
+    tri = v[f] if tri is None else tri  # (F, 3, 3)
+    n = np.abs(_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) if cross is None else cross)
     axis = np.argmax(n, axis=1)
     u_idx = np.where(axis == 0, 1, 0)
     v_idx = np.where(axis == 2, 1, 2)
@@ -90,7 +102,8 @@ def _prepare_mesh(md: MeshData, uv_scale: float | None) -> tuple:
     """(float32 vertices, int32 faces, texcoords, face texcoords, n_faces) as MuJoCo takes them
     (vertices None for a mesh without area)."""
     tri = md.vertices[md.faces]
-    if 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum() < 1e-10:
+    cr = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    if 0.5 * np.linalg.norm(cr, axis=1).sum() < 1e-10:
         return None, None, None, None, md.n_faces
     v = md.vertices
     if len(v) < 4:  # MuJoCo wants >= 4 vertices: pad with unreferenced ones next to the first
@@ -101,7 +114,7 @@ def _prepare_mesh(md: MeshData, uv_scale: float | None) -> tuple:
             tc = md.uv.astype(np.float32).ravel()
             ftc = md.faces.astype(np.int32).ravel()
         else:
-            tc = _box_uv(md.vertices, md.faces, uv_scale).ravel()
+            tc = _box_uv(md.vertices, md.faces, uv_scale, tri=tri, cross=cr).ravel()
             ftc = np.arange(3 * md.n_faces, dtype=np.int32)
     return v.astype(np.float32).ravel(), md.faces.astype(np.int32).ravel(), tc, ftc, md.n_faces
 
@@ -260,6 +273,8 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
                 colors.append(c)
         variants[name] = ids
 
+    flush_texture_cache()  # the next process's compiles read the textures made here
+
     # meshes and geoms
     mesh_names: dict[tuple, str] = {}
     g_layer, g_inst, g_mat, g_pos, g_R, g_mesh = [], [], [], [], [], []
@@ -274,16 +289,18 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
             return None, prep[4]  # no area (MuJoCo refuses it; no camera or LiDAR ray can hit it either)
         me = spec.add_mesh()
         me.name = f"mesh{len(mesh_names)}"
-        me.uservert = prep[0]
-        me.userface = prep[1]
+        # (lists: the bindings convert Python numbers about twice as fast as numpy scalars; same values)
+        me.uservert = prep[0].tolist()
+        me.userface = prep[1].tolist()
         me.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
         if uv_scale is not None:
-            me.usertexcoord = prep[2]
-            me.userfacetexcoord = prep[3]
+            me.usertexcoord = prep[2].tolist()
+            me.userfacetexcoord = prep[3].tolist()
         return me.name, prep[4]
 
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
+    sphere_of: dict = {}  # (id(mesh), scale bytes) -> (centre, radius); the meshes live through this call
     rigid_all = _rigid_batch([inst.pose for inst in scene.instances], tol=1e-6)
     for iid, inst in enumerate(scene.instances, start=1):
         prefab = scene.prefabs[inst.prefab]
@@ -317,10 +334,14 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
             g_layer.append(layer_id[lname])
             g_inst.append(iid)
             g_mat.append(mat_index[mname])
-            wb = part.mesh.bounds() if rigid else None
-            if wb is not None:
-                c = (wb[0] + wb[1]) / 2 * inst.scale
-                r = np.linalg.norm((wb[1] - wb[0]) / 2 * inst.scale)
+            if rigid:  # bounding sphere per (mesh, scale): instances share prefab meshes
+                bk = (id(part.mesh), inst.scale.tobytes())
+                cr = sphere_of.get(bk)
+                if cr is None:
+                    wb = part.mesh.bounds()
+                    cr = sphere_of[bk] = ((wb[0] + wb[1]) / 2 * inst.scale,
+                                          np.linalg.norm((wb[1] - wb[0]) / 2 * inst.scale))
+                c, r = cr
                 wc = inst.pose[:3, :3] @ c + inst.pose[:3, 3]
                 lo = np.minimum(lo, wc - r)
                 hi = np.maximum(hi, wc + r)
@@ -328,12 +349,13 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
         quats = _mat2quat_batch(np.asarray(g_R))
         geom_type = mujoco.mjtGeom.mjGEOM_MESH
         wb = spec.worldbody
+        pos_l, quat_l = np.asarray(g_pos, np.float64).tolist(), quats.tolist()
         for j in range(len(g_pos)):
             g = wb.add_geom()
             g.type = geom_type
             g.meshname = g_mesh[j]
-            g.pos = g_pos[j]
-            g.quat = quats[j]
+            g.pos = pos_l[j]
+            g.quat = quat_l[j]
             g.contype = 0
             g.conaffinity = 0
             g.material = model_mats[variants[mat_names[g_mat[j]]][0]]

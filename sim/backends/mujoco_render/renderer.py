@@ -18,6 +18,7 @@ from .mjcf import _sky_data, compile_scene
 from .tables import _geom_buffer_view
 
 _SKY_FAR_FACTOR = 0.7  # MuJoCo draws the skybox at 0.7 x frustum far
+_MATID, _RGBA = 20, 100  # byte offsets of mjvGeom.matid and .rgba (checked by _geom_buffer_view)
 _LIVE: "weakref.WeakSet[MujocoRenderer]" = weakref.WeakSet()
 _POOLS: "weakref.WeakSet[RendererPool]" = weakref.WeakSet()
 _ATEXIT_DONE = False
@@ -188,10 +189,16 @@ class MujocoRenderer:
             rgba[:, :3] = np.clip(base[:, :3] * mat_factor[gm] * inst_factor[cs.geom_instance][:, None], 0, 1)
             rgba = rgba.astype(np.float32)
             matid = variant_id[gm]
-            for k, g in enumerate(self._geoms):
-                gid = self._scn_geom[k]
-                g.rgba[:] = rgba[gid]
-                g.matid = int(matid[gid])
+            if self._raw is not None:  # straight into the scene's geom buffer (same bytes as the loop)
+                n = self._ngeom_all
+                gid = self._scn_geom[:n]
+                self._raw[:n, _RGBA:_RGBA + 16] = np.ascontiguousarray(rgba[gid]).view(np.uint8).reshape(n, 16)
+                self._raw[:n, _MATID:_MATID + 4] = matid[gid].astype(np.int32).view(np.uint8).reshape(n, 4)
+            else:
+                for k, g in enumerate(self._geoms):
+                    gid = self._scn_geom[k]
+                    g.rgba[:] = rgba[gid]
+                    g.matid = int(matid[gid])
         # lights: [headlight (ambient only), sun, fill]
         scn = self._scn
         sun = np.asarray(app.sun_dir, float)

@@ -76,6 +76,7 @@ def _geom_buffer_view(scn) -> np.ndarray | None:
         n = scn.ngeom
         ints = raw[:n, :40].copy().view(np.int32).reshape(n, 10)
         if not (np.array_equal(ints[:, 3], [x.objid for x in g[:n]]) and
+                np.array_equal(ints[:, 5], [x.matid for x in g[:n]]) and
                 np.array_equal(ints[:, 9], [x.segid for x in g[:n]]) and
                 np.array_equal(raw[:n, 52:64].copy().view(np.float32).reshape(n, 3), np.array([x.pos for x in g[:n]]))):
             return None

@@ -43,9 +43,44 @@ def _fbm(rng: np.random.Generator, size: int, base: int, octaves: int = 4) -> np
     return out / tot
 
 
+# Procedural textures made in this process, per size, mirrored in one entry of the set-up cache
+# (sim.cache, kind "textures"): a compile that loads its model from the cache makes no texture,
+# so a randomized scene compiled next would make them all again (~20 ms each; town uses ~90).
+_DISK: dict[int, dict] = {}
+_DIRTY: set[int] = set()
+
+
+def _disk(size: int) -> dict:
+    if size not in _DISK:
+        from ... import cache
+
+        hit = cache.load("textures", "procedural", {"size": int(size)})
+        _DISK[size] = dict(hit) if isinstance(hit, dict) else {}
+    return _DISK[size]
+
+
+def flush_texture_cache() -> None:
+    """Store the procedural textures made since the last flush (one cache entry per size)."""
+    from ... import cache
+
+    for size in sorted(_DIRTY):
+        cache.store("textures", "procedural", {"size": int(size)}, _DISK[size], [Path(__file__)])
+    _DIRTY.clear()
+
+
 @functools.lru_cache(maxsize=256)  # town alone uses ~90 (texture, variant) pairs; 196 KB each at 256 px
 def procedural_texture(name: str, variant: int = 0, size: int = 256) -> np.ndarray:
     """(size, size, 3) uint8 tileable texture (near white; multiplied by the material colour)."""
+    d = _disk(int(size))
+    img = d.get((name, int(variant)))
+    if not (isinstance(img, np.ndarray) and img.shape == (size, size, 3) and img.dtype == np.uint8):
+        img = _make_texture(name, variant, size)
+        d[(name, int(variant))] = img
+        _DIRTY.add(int(size))
+    return img
+
+
+def _make_texture(name: str, variant: int, size: int) -> np.ndarray:
     key = name if name in TEXTURE_NAMES else "noise"
     seed = zlib.crc32(f"{name}/{variant}".encode())
     rng = np.random.default_rng(seed)

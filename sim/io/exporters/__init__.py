@@ -1,6 +1,7 @@
 """Dataset exporters to the field's formats: one module each, registered by name.
 
-Built-ins (``simgen dataset export-NAME DIR --out OUT``): ``coco`` (:mod:`.coco`), ``kitti``
+Built-ins (``simgen dataset export-NAME DIR --out OUT``): ``coco`` (:mod:`.coco`; ``--panoptic``:
+:mod:`.coco_panoptic`), ``kitti``
 (odometry layout, :mod:`.kitti`), ``kitti_objects`` (``export-kitti --objects``,
 :mod:`.kitti_objects`), ``rosbag`` (:mod:`.rosbag`), ``pcd`` (:mod:`.pcd`), ``las``
 (:mod:`.las`), ``rerun`` (:mod:`.rerun`). An exporter module defines ``NAME``, ``FORMAT`` (the
@@ -100,8 +101,16 @@ def export(name: str, root: str | os.PathLike, out: str | os.PathLike, *, overwr
     return out, summary
 
 
-def need_labels(ds, what: str) -> None:
-    """One-line error unless every frame of ``ds`` has a ``labels.json`` (with ``what`` in it)."""
+def need_labels(ds, what: str, labeler: str | tuple[str, ...] | None = None) -> None:
+    """One-line error unless every frame of ``ds`` has a ``labels.json`` made by ``labeler``
+    (``what``: what it gives, for the message)."""
+    from ...labelers import dataset_labelers
+
+    ran = dataset_labelers(ds)
+    missing = [x for x in ((labeler,) if isinstance(labeler, str) else (labeler or ())) if x not in ran]
+    if missing and (ran or ds.info.get("labelers") is not None):
+        raise ConfigError(str(ds.root), "labelers", f"the dataset has no {what} (generated with --labelers "
+                          f"{','.join(ran) or 'none'}); regenerate it with --labelers including {','.join(missing)}")
     for f in ds:
         if f"frames/{f.id}/labels.json" not in f.record.get("files", {}):
             raise ConfigError(str(ds.root), "labels", f"frame {f.id} has no labels.json, so no {what} "

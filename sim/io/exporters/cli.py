@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 HELP = {
-    "coco": "COCO instances: boxes, RLE masks, categories from the layer table (pycocotools)",
+    "coco": "COCO instances (boxes, RLE masks, categories from the layer table; pycocotools), --panoptic too",
     "rosbag": "ROS 2 bag per sequence: PointCloud2, Image, CameraInfo, tf, Odometry (rosbags)",
     "pcd": "PCD clouds (binary) with intensity, ring, time, label, instance fields (pypcd4)",
     "las": "LAS 1.4 clouds, point format 6: classification = layer id, instance extra dimension (laspy)",
@@ -19,6 +19,8 @@ def cmd_export(args) -> int:
         opts["classes"] = args.classes
     if getattr(args, "camera", None):
         opts["camera"] = args.camera
+    if getattr(args, "panoptic", False):
+        opts["panoptic"] = True
     out, summary = export(args.exporter, args.dir, args.out, overwrite=args.overwrite, **opts)
     print(f"wrote {out}: {summary}")
     return 0
@@ -56,6 +58,8 @@ def register(ds) -> None:
         if name == "coco":
             q.add_argument("--classes", default=None, help="comma-separated layer names to keep (default all)")
             q.add_argument("--camera", default=None, help="one camera (default every camera)")
+            q.add_argument("--panoptic", action="store_true",
+                           help="also COCO panoptic: annotations/panoptic_CAMERA.json + PNGs (things and stuff)")
         q.set_defaults(fn=cmd_export, exporter=name)
     q = ds.add_parser("stats", help="class histograms, box sizes, distances and visibility from the labels")
     q.add_argument("dir")

@@ -12,7 +12,11 @@ visible box (pixel edges, = the mask's extremes), ``iscrowd`` 0, ``category_id``
 instance's class layer id; ``categories`` = the dataset's layer table (``supercategory`` =
 the layer's group, else its name; id 0 "none" left out). Extra per-annotation fields (ignored by
 COCO tools): ``instance_id``, ``amodal_bbox``, ``visible_fraction``, ``truncation``.
-``classes``: only these layer names (default all).
+``classes``: only these layer names (default all). Only *thing* instances have boxes and
+annotations (stuff -- ground, road, building ... -- has none; :mod:`sim.layers`).
+
+``panoptic``: also the COCO panoptic files (:mod:`.coco_panoptic`): per camera
+``annotations/panoptic_CAMERA.json`` and its PNGs, things and stuff segments.
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ FORMAT = "simgen-export-coco"
 REQUIRES = ("pycocotools",)
 
 
-def check(ds, classes=None, camera=None) -> None:
+def check(ds, classes=None, camera=None, panoptic=False) -> None:
     cams = sensors_of(ds, "camera")
     if not cams:
         raise ConfigError(str(ds.root), "rig", "COCO needs a camera, and the dataset has none")
@@ -39,7 +43,10 @@ def check(ds, classes=None, camera=None) -> None:
         if "instance" not in outs:
             raise ConfigError(str(ds.root), f"rig.{c}.outputs", "COCO masks need the camera's instance output, "
                               "and the dataset was generated without it")
-    need_labels(ds, "2D boxes")
+    need_labels(ds, "2D boxes", labeler="boxes2d")
+    if panoptic:
+        from .coco_panoptic import check as check_panoptic
+        check_panoptic(ds, [camera] if camera else cams)
     _class_ids(ds, classes)
 
 
@@ -97,13 +104,16 @@ def build(ds, camera: str, classes=None) -> tuple[dict, dict[str, Path]]:
             "categories": categories(ds)}, copy
 
 
-def write(ds, tmp: Path, classes=None, camera=None) -> str:
+def write(ds, tmp: Path, classes=None, camera=None, panoptic=False) -> str:
     import json
     import shutil
 
-    n_img = n_ann = 0
+    n_img = n_ann = n_seg = 0
     for c in ([camera] if camera else sensors_of(ds, "camera")):
         coco, copy = build(ds, c, classes)
+        if panoptic:
+            from .coco_panoptic import write as write_panoptic
+            n_seg += write_panoptic(ds, tmp, c, _class_ids(ds, classes), coco["images"])
         p = tmp / "annotations" / f"instances_{c}.json"
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes((json.dumps(coco, sort_keys=True, separators=(",", ":")) + "\n").encode())
@@ -113,4 +123,4 @@ def write(ds, tmp: Path, classes=None, camera=None) -> str:
             shutil.copyfile(src, q)
         n_img += len(coco["images"])
         n_ann += len(coco["annotations"])
-    return f"{n_img} images, {n_ann} instance annotations"
+    return f"{n_img} images, {n_ann} instance annotations" + (f", {n_seg} panoptic segments" if panoptic else "")

@@ -39,7 +39,7 @@ def check(ds, classes=None, **_opts) -> None:
     if not sensors_of(ds, "lidar"):
         raise ConfigError(str(ds.root), "rig", "the KITTI object layout needs a LiDAR (velodyne), and the "
                           "dataset has none")
-    need_labels(ds, "3D boxes")
+    need_labels(ds, "3D boxes", labeler=("boxes2d", "boxes3d", "calib"))
     from .coco import _class_ids
     _class_ids(ds, classes)
 
@@ -56,7 +56,7 @@ def label_lines(lab: dict, camera: str, keep: set[int] | None = None) -> list[st
     for b in lab.get("boxes_3d") or []:
         k = b.get("kitti")
         r = b2.get(b["instance"])
-        if k is None or r is None or k.get("camera") != camera or k["center"][2] <= 0:
+        if k is None or r is None or k.get("camera") != camera or k["center"][2] <= 0:  # things only
             continue
         if keep is not None and b["layer"] not in keep:
             continue

@@ -12,8 +12,12 @@ duration). Entities, world frame z-up (``world`` is ``RIGHT_HAND_Z_UP``):
 - ``world/SEQUENCE/boxes``: the frame's 3D boxes (world centres, half sizes, rotations, class ids)
 
 The wall-clock ``log_time``/``log_tick`` timelines are off and the recording id is the dataset's
-fingerprint, so the same dataset gives the same recording *contents*; the file's bytes still
-differ between runs (Rerun's chunk ids are time-based).
+fingerprint, so the same dataset gives the same recording *contents* (the tests compare two
+exports through rerun's dataframe API). The file's bytes still differ between runs, and
+rerun-sdk 0.46 offers no way around it: every row id, chunk id and the store-info message's id
+is a TUID taken from the clock, and the footer's chunk manifest lists its columns in hash-map
+order (random per process). Row and chunk ids can be rewritten through ``rerun.chunk`` but
+the store-info id and the manifest's order cannot, short of patching the file's bytes.
 """
 from __future__ import annotations
 

@@ -31,7 +31,8 @@ def _copy_instance(i: Instance) -> Instance:
     """``dataclasses.replace(i, pose=copy, scale=copy, part dicts copied)`` without re-running
     ``__post_init__`` (the fields are already normalized): a scene copy per randomizer per
     iteration copies every instance."""
-    c = copy.copy(i)
+    c = object.__new__(type(i))  # what copy.copy does, without its reduce protocol
+    c.__dict__.update(i.__dict__)
     c.pose, c.scale = i.pose.copy(), i.scale.copy()
     c.part_layers, c.part_materials = dict(i.part_layers), dict(i.part_materials)
     return c
@@ -51,11 +52,14 @@ def prefab_radius(scene: Scene, prefab: str, scale=1.0) -> float:
 
 class Surface:
     """The scene's instances as xy boxes: ground pieces (whose top face gives the height) and
-    obstacles (everything else). Built once per scene."""
+    obstacles (everything else). Built once per scene; a scene that :func:`_place`-style code
+    made by appending instances to a copy of another (see :func:`note_extension`) gets its
+    parent's surface plus boxes for the new instances, without flattening the whole scene."""
 
     def __init__(self, scene: Scene, ground_layers=GROUND_LAYERS, surface_layers=("road",)):
         wm = scene.world_mesh()
         self.wm = wm
+        self.world = wm  # the world mesh it was built from (stale once the scene's changes)
         gids = {scene.layers.id_of(n) for n in ground_layers if n in scene.layers}
         sids = gids | {scene.layers.id_of(n) for n in surface_layers if n in scene.layers}
         n = len(scene.instances)
@@ -75,6 +79,72 @@ class Surface:
         self.obst = np.flatnonzero(self.kind == 0)
         self.surf = np.flatnonzero(self.kind >= 1)
         self.gids = gids
+        self.sids = sids
+        self.n = n
+        self._tri: dict = {}  # surface instance k -> its triangles' barycentric set-up (height)
+
+    def extended(self, scene: Scene, n0: int, ground_layers, surface_layers=("road",)) -> "Surface | None":
+        """This surface (of a scene whose first ``n0`` instances ``scene`` copies) plus boxes for
+        ``scene``'s instances from ``n0`` on, computed as :meth:`Scene.world_mesh` would place
+        them (float32 world vertices). None when a new instance is ground or road (its faces
+        would be needed) or the layer ids differ."""
+        from ...scene import _transformed_shared
+
+        gids = {scene.layers.id_of(n) for n in ground_layers if n in scene.layers}
+        sids = gids | {scene.layers.id_of(n) for n in surface_layers if n in scene.layers}
+        if gids != self.gids or sids != self.sids or n0 != self.n or len(scene.instances) < n0:
+            return None
+        new = scene.instances[n0:]
+        lo, hi, kind = np.zeros((len(new), 3)), np.zeros((len(new), 3)), np.zeros(len(new), np.int8)
+        reuse = bool(scene.meta.get("one_off"))
+        for j, inst in enumerate(new):
+            vs, lay = [], set()
+            for part in scene.prefabs[inst.prefab].parts:
+                T = inst.world_from_part(part)
+                m = _transformed_shared(part.mesh, T) if reuse else part.mesh.transformed(T)
+                vs.append(m.vertices)
+                if m.n_faces:
+                    lay.add(scene.layers.id_of(scene.part_layer(inst, part)))
+            v = np.concatenate(vs).astype(np.float32) if vs else np.zeros((0, 3), np.float32)
+            if len(v) == 0:
+                kind[j] = -1
+                continue
+            lo[j], hi[j] = v.min(0), v.max(0)
+            kind[j] = 1 if lay <= gids else (2 if lay <= sids else 0)
+            if kind[j] != 0:
+                return None
+        out = Surface.__new__(Surface)
+        out.wm = self.wm  # height() reads only surface instances, all of them the parent's
+        out.world = None
+        out.lo, out.hi = np.vstack([self.lo, lo]), np.vstack([self.hi, hi])
+        out.kind = np.concatenate([self.kind, kind])
+        out.obst = np.flatnonzero(out.kind == 0)
+        out.surf = np.flatnonzero(out.kind >= 1)
+        out.gids, out.sids, out.n = gids, sids, len(scene.instances)
+        out._tri = self._tri
+        return out
+
+    def region(self, margin: float = 2.0) -> tuple[float, float, float, float]:
+        """:func:`scene_region` of the scene (its world mesh's xy bounds shrunk by ``margin``)."""
+        ok = self.kind >= 0
+        if not ok.any():
+            raise ValueError("an empty scene has no region")
+        lo = self.lo[ok].min(0).astype(np.float32)  # the world mesh's float32 bounds, exactly
+        hi = self.hi[ok].max(0).astype(np.float32)
+        return (float(lo[0] + margin), float(lo[1] + margin), float(hi[0] - margin), float(hi[1] - margin))
+
+    def _triangles(self, k: int):
+        t = self._tri.get(k)
+        if t is None:
+            wm = self.wm
+            f0, f1 = wm.instance_faces[k]
+            tri = wm.vertices[wm.faces[f0:f1]].astype(np.float64)  # (F, 3, 3)
+            a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+            d = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+            t = (a, b, c, d, np.abs(d) > 1e-12, b[:, 1] - c[:, 1], c[:, 0] - b[:, 0], c[:, 1] - a[:, 1],
+                 a[:, 0] - c[:, 0], int(f0))
+            self._tri[k] = t
+        return t
 
     def height(self, xy: np.ndarray) -> float | None:
         """Height (m) of the topmost surface face above point ``xy`` if it is allowed ground, else None."""
@@ -84,14 +154,10 @@ class Surface:
         best_z, best_ok = -np.inf, False
         wm = self.wm
         for k in cand:
-            f0, f1 = wm.instance_faces[k]
-            tri = wm.vertices[wm.faces[f0:f1]].astype(np.float64)  # (F, 3, 3)
-            a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-            d = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
-            ok = np.abs(d) > 1e-12
+            a, b, c, d, ok, bc1, cb0, ca1, ac0, f0 = self._triangles(int(k))
             with np.errstate(divide="ignore", invalid="ignore"):
-                l1 = ((b[:, 1] - c[:, 1]) * (x - c[:, 0]) + (c[:, 0] - b[:, 0]) * (y - c[:, 1])) / d
-                l2 = ((c[:, 1] - a[:, 1]) * (x - c[:, 0]) + (a[:, 0] - c[:, 0]) * (y - c[:, 1])) / d
+                l1 = (bc1 * (x - c[:, 0]) + cb0 * (y - c[:, 1])) / d
+                l2 = (ca1 * (x - c[:, 0]) + ac0 * (y - c[:, 1])) / d
             l3 = 1 - l1 - l2
             inside = ok & (l1 >= -1e-9) & (l2 >= -1e-9) & (l3 >= -1e-9)
             if not inside.any():
@@ -112,6 +178,15 @@ class Surface:
 
 
 _SURFACES: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
+# a scene made by appending instances to a copy of another -> (that scene, its instance count)
+_EXTENDS: "weakref.WeakKeyDictionary[Scene, tuple]" = weakref.WeakKeyDictionary()
+
+
+def note_extension(scene: Scene, parent: Scene, n0: int) -> None:
+    """Record that ``scene`` is a copy of ``parent`` (``n0`` instances) with instances appended,
+    and is not changed afterwards (randomizers never change their input), so its
+    :func:`surface_of` extends the parent's."""
+    _EXTENDS[scene] = (parent, int(n0))
 
 
 def surface_of(scene: Scene, ground_layers=GROUND_LAYERS) -> Surface:
@@ -120,8 +195,15 @@ def surface_of(scene: Scene, ground_layers=GROUND_LAYERS) -> Surface:
     (:meth:`~sim.randomize.scenario.ScenarioRun.check_placements`) runs the same scatter again."""
     per = _SURFACES.setdefault(scene, {})
     key = tuple(ground_layers)
-    if key not in per or per[key].wm is not scene.world_mesh():
-        per[key] = Surface(scene, key)
+    s = per.get(key)
+    if s is not None and (s.world is scene._world if s.world is not None
+                          else scene._world is None and s.n == len(scene.instances)):
+        return s
+    s = None
+    ext = _EXTENDS.get(scene)
+    if ext is not None and scene._world is None:
+        s = surface_of(ext[0], key).extended(scene, ext[1], key)
+    per[key] = s if s is not None else Surface(scene, key)
     return per[key]
 
 

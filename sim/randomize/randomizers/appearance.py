@@ -97,13 +97,15 @@ class MaterialColor(Randomizer):
         names = _materials(env["scene"], values["materials"])
         n = len(names)
         h, s, v = (self.draw_many(p, rng, n) for p in ("hue_shift", "saturation_scale", "value_scale"))
-        out = []
-        for k, nm in enumerate(names):
-            c = np.asarray(env["scene"].materials[nm].color[:3], float)
-            hh, ss, vv = colorsys.rgb_to_hsv(*c)
-            new = np.asarray(colorsys.hsv_to_rgb((hh + h[k]) % 1.0, min(ss * s[k], 1.0), min(vv * v[k], 1.0)))
-            f = np.where(c > 1e-3, new / np.maximum(c, 1e-3), 1.0 + (new - c))
-            out.append((nm, tuple(float(x) for x in np.clip(f, 0.0, 3.0))))
+        mats = env["scene"].materials
+        c = np.array([mats[nm].color[:3] for nm in names], float).reshape(n, 3)
+        new = np.empty_like(c)
+        for k, (hk, sk, vk) in enumerate(zip(h.tolist(), s.tolist(), v.tolist())):  # Python floats: colorsys' arithmetic
+            hh, ss, vv = colorsys.rgb_to_hsv(*c[k].tolist())
+            new[k] = colorsys.hsv_to_rgb((hh + hk) % 1.0, min(ss * sk, 1.0), min(vv * vk, 1.0))
+        with np.errstate(divide="ignore", invalid="ignore"):  # elementwise, as per material before
+            f = np.clip(np.where(c > 1e-3, new / np.maximum(c, 1e-3), 1.0 + (new - c)), 0.0, 3.0)
+        out = [(nm, tuple(f[k].tolist())) for k, nm in enumerate(names)]
         a = as_random(app)
         values["per_object"] = {"hue_shift": summarize(h), "saturation_scale": summarize(s), "value_scale": summarize(v)}
         return replace(a, rgb_factors=tuple(dict(a.rgb_factors, **dict(out)).items()))

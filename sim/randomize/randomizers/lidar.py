@@ -3,7 +3,9 @@
 - ``lidar_mount`` (rig, per traversal/iteration): each LiDAR's rig_from_sensor raised by a
   drawn height (m) and tilted by drawn pitch/roll (deg).
 - ``lidar_noise`` (per frame): the sensor's :class:`~sim.sensors.spec.NoiseModel` plus drawn
-  range noise and dropout (applied by the ray caster's own seeded noise kernel), then on the cast
+  range noise and dropout -- base, range-dependent and intensity-dependent (``p += x * (1 - I)**4``:
+  dark and grazing returns drop first) -- applied by the ray caster's own seeded noise kernel,
+  then on the cast
   scan: an intensity gain, ``lost_beams`` whole rows without returns (a dead laser), and rain/dust
   returns -- a drawn fraction of rays returning early from a particle at a uniform range in
   [min_range, ``particle_max_range_m``], with low intensity and layer 0 (none).
@@ -11,6 +13,7 @@ Camera outputs are never touched.
 """
 from __future__ import annotations
 
+import zlib
 from dataclasses import replace
 
 import numpy as np
@@ -56,16 +59,27 @@ class LidarNoise(Randomizer):
               "lost_beams": Param("lost_beams", "int", {"categorical": [0, 0, 0, 1, 2]}, 0, 4096, doc="rows"),
               "particle_fraction": Param("particle_fraction", "float", {"categorical": [0.0, 0.0, 0.002, 0.01]}, 0, 1,
                                          doc="rain/dust returns"),
-              "particle_max_range_m": Param("particle_max_range_m", "float", 8.0, 0, 1000, unit="m")}
+              "particle_max_range_m": Param("particle_max_range_m", "float", 8.0, 0, 1000, unit="m"),
+              "dropout_low_intensity": Param("dropout_low_intensity", "float", 0.0, 0, 1,
+                                             doc="added weight of (1 - intensity)**4 in the dropout")}
+    # parameters added later draw from their own child stream, so adding one changed neither the
+    # other parameters' values nor the scan hook's draws (particles, lost beams) of a scenario
+    LATER = ("dropout_low_intensity",)
+
+    def draw(self, rng):
+        vals = {k: self.params[k].cast(s.sample(rng)) for k, s in self.samplers.items() if k not in self.LATER}
+        ss = rng.bit_generator.seed_seq
+        for k in self.LATER:
+            child = np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, zlib.crc32(k.encode())))
+            vals[k] = self.params[k].cast(self.samplers[k].sample(np.random.default_rng(child)))
+        return vals
 
     def lidar_spec(self, spec, values, rng, env):
-        from ...sensors.spec import NoiseModel
-
-        b = spec.noise
-        nm = NoiseModel(range_sigma_m=b.range_sigma_m + values["range_sigma_m"],
-                        dropout_base=min(1.0, b.dropout_base + values["dropout"]),
-                        dropout_range=min(1.0, b.dropout_range + values["dropout_range"]),
-                        dropout_low_intensity=b.dropout_low_intensity)
+        b = spec.noise  # replace(): the model's other terms (detection, range growth) carry over
+        nm = replace(b, range_sigma_m=b.range_sigma_m + values["range_sigma_m"],
+                     dropout_base=min(1.0, b.dropout_base + values["dropout"]),
+                     dropout_range=min(1.0, b.dropout_range + values["dropout_range"]),
+                     dropout_low_intensity=min(1.0, b.dropout_low_intensity + values["dropout_low_intensity"]))
         return replace(spec, noise=nm)
 
     def scan(self, scans, values, rng, env):

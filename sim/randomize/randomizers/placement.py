@@ -14,7 +14,7 @@ import numpy as np
 from ...scene import Instance, Material, Part, Prefab
 from ..base import Randomizer, register, summarize
 from ..parameters import Param
-from ._util import copy_scene, surface_of, prefab_radius, route_distance, scene_region, yaw_pose
+from ._util import copy_scene, note_extension, surface_of, prefab_radius, route_distance, yaw_pose
 
 _COMMON = {
     "count": Param("count", "int", {"int_range": [10, 40]}, 0, 10000, doc="objects to place"),
@@ -31,12 +31,12 @@ _COMMON = {
 def _place(r: Randomizer, scene, values, rng, make, label: str, out=None):
     """Place ``values['count']`` objects; ``make(k, rng) -> (prefab, scale, radius m, accept)``
     (``accept()`` is called when the object is placed). Returns (new scene, report)."""
-    reg = values.get("region")
-    if reg is None:
-        reg = scene_region(scene)
-    reg = np.asarray(reg, float)
     on = values.get("on_layers") or ["ground", "sidewalk"]
     env_surface = surface_of(scene, tuple(on))
+    reg = values.get("region")
+    if reg is None:
+        reg = env_surface.region()  # = scene_region(scene), without flattening a derived scene
+    reg = np.asarray(reg, float)
     count = int(values["count"])
     gap = float(values["min_spacing_m"])
     clear = float(values["route_clearance_m"])
@@ -70,8 +70,11 @@ def _place(r: Randomizer, scene, values, rng, make, label: str, out=None):
                       f"(region {reg.tolist()}, min_spacing_m {gap}, route_clearance_m {clear}): "
                       "lower count or spacing, or widen the region")
     out = copy_scene(scene) if out is None else out
+    n0 = len(out.instances)
     for inst in new:
         out.add_instance(inst)
+    if n0 == len(scene.instances):
+        note_extension(out, scene, n0)  # the next placement's surface extends this one's
     return out, {"placed": len(new), "attempts": attempts, "yaw_deg": summarize(yaws), "scale": summarize(scales)}
 
 

@@ -1,0 +1,154 @@
+"""The fast paths of domain randomization (issue 15 speed) give what the plain code gives: the
+placement surface of a scene with instances appended (extended, not rebuilt), the vectorized
+per-material colour draw, and the renderer's appearance written straight into MuJoCo's geom
+buffer. Uses test_dataset's mini town."""
+import colorsys
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_dataset import make_town  # noqa: E402
+
+from sim.randomize.randomizers import _util as U  # noqa: E402
+from sim.randomize.scenario import ScenarioRun, load_scenario  # noqa: E402
+
+PLACE = {"trees": {"type": "scatter", "params": {"prefab": "tree", "count": 6, "region": [-40, -40, 40, 40],
+                                                 "route_clearance_m": 1.0, "min_spacing_m": 0.5}},
+         "dis": {"type": "distractors", "params": {"count": 5, "route_clearance_m": 1.0, "min_spacing_m": 0.5}}}
+
+
+def test_extended_surface_equals_a_full_rebuild():
+    town = make_town()
+    run = ScenarioRun(load_scenario({"randomizers": PLACE}), 4)
+    s = town
+    on = ("ground", "sidewalk")
+    for r in run.scenario.randomizers:
+        vals, rng = run.draws(r, (0, 0, 0))
+        s, _ = r.scene(s, vals, rng, {"rig": None})
+        ext = U.surface_of(s, on)
+        assert ext.world is None  # extended from the scene it was placed into, not rebuilt
+        assert s._world is None  # ... and the derived scene was never flattened for it
+        full = U.Surface(s, on)
+        for a in ("lo", "hi", "kind", "obst", "surf"):
+            assert np.array_equal(getattr(ext, a), getattr(full, a)), (r.label, a)
+        assert ext.region() == U.scene_region(s)
+        g = np.random.default_rng(1)
+        for xy in g.uniform(-45, 45, (200, 2)):
+            assert ext.height(xy) == full.height(xy)
+    # a changed scene is not served a stale surface
+    s.instances[-1].pose[:3, 3] += 5.0
+    s.invalidate()
+    s.world_mesh()
+    assert U.surface_of(s, on).world is s._world
+
+
+def test_material_color_equals_per_material_colorsys():
+    town = make_town()
+    run = ScenarioRun(load_scenario({"randomizers": {"mc": {"type": "material_color", "scope": "frame"}}}), 9)
+    r = run.scenario.randomizers[0]
+    from sim.sensors.camera import Appearance
+
+    for f in range(5):
+        vals, rng = run.draws(r, (f, 0, 0))
+        got = dict(r.appearance(Appearance.default(), dict(vals), rng, {"scene": town}).rgb_factors)
+        vals, rng = run.draws(r, (f, 0, 0))
+        names = [n for n in sorted(town.materials) if n != "default"]
+        h, s, v = (r.draw_many(p, rng, len(names)) for p in ("hue_shift", "saturation_scale", "value_scale"))
+        for k, nm in enumerate(names):  # the reference: one material at a time
+            c = np.asarray(town.materials[nm].color[:3], float)
+            hh, ss, vv = colorsys.rgb_to_hsv(*c)
+            new = np.asarray(colorsys.hsv_to_rgb((hh + h[k]) % 1.0, min(ss * s[k], 1.0), min(vv * v[k], 1.0)))
+            want = np.clip(np.where(c > 1e-3, new / np.maximum(c, 1e-3), 1.0 + (new - c)), 0.0, 3.0)
+            assert np.asarray(got[nm]).tobytes() == want.tobytes(), nm
+
+
+def test_set_appearance_buffer_write_equals_per_geom_loop():
+    pytest.importorskip("mujoco")
+    from sim.backends.mujoco_render import MujocoRenderer
+    from sim.sensors.camera import Appearance, CameraSpec
+
+    town = make_town()
+    try:
+        r = MujocoRenderer(town, CameraSpec("cam", 32, 24, fovy_deg=60.0), Appearance.default())
+    except Exception as e:  # pragma: no cover  (no OpenGL here)
+        pytest.skip(f"no renderer: {e}")
+    try:
+        if r._raw is None:
+            pytest.skip("geom buffer layout not recognised: the loop is the only path")
+        run = ScenarioRun(load_scenario({"randomizers": {"mc": {"type": "material_color", "scope": "frame"},
+                                                         "ic": {"type": "instance_color", "scope": "frame"}}}), 2)
+        for f in range(3):
+            app = run.appearance(Appearance.default(), (f, 0, 0), {"scene": town}, {})
+            r.set_appearance(app)
+            fast = [(np.array(g.rgba), int(g.matid)) for g in r._geoms]
+            raw, r._raw = r._raw, None
+            try:
+                for g in r._geoms:
+                    g.rgba[:] = 0
+                    g.matid = -5
+                r.set_appearance(app)
+                slow = [(np.array(g.rgba), int(g.matid)) for g in r._geoms]
+            finally:
+                r._raw = raw
+            assert len(fast) == len(slow) > 0
+            for (a, ma), (b, mb) in zip(fast, slow):
+                assert a.tobytes() == b.tobytes() and ma == mb
+    finally:
+        r.close()
+
+
+def test_world_mesh_equals_its_parts_flattened_one_by_one():
+    """Scene.world_mesh (pose @ S once per instance, per-face tables by np.repeat) against the
+    plain per-part loop over iter_parts."""
+    town = make_town()
+    run = ScenarioRun(load_scenario({"randomizers": {**PLACE, "vs": {"type": "vehicle_shape"}}}), 5)
+    derived, _ = run.derive(town, None, (0, 0, 0), {}, {})
+    for s in (town, derived):
+        s.invalidate()
+        wm = s.world_mesh()
+        mats = sorted(s.materials)
+        v, f, lay, ins, mat = [], [], [], [], []
+        nv = 0
+        for iid, inst, part, T in s.iter_parts():
+            m = part.mesh.transformed(T)
+            v.append(m.vertices)
+            f.append(m.faces + nv)
+            nv += len(m.vertices)
+            lay += [s.layers.id_of(s.part_layer(inst, part))] * m.n_faces
+            ins += [iid] * m.n_faces
+            mat += [mats.index(s.part_material(inst, part))] * m.n_faces
+        assert wm.vertices.tobytes() == np.concatenate(v).astype(np.float32).tobytes()
+        assert wm.faces.tobytes() == np.concatenate(f).astype(np.int32).tobytes()
+        assert wm.face_layer.tolist() == lay and wm.face_instance.tolist() == ins and wm.face_material.tolist() == mat
+        for k, i in enumerate(s.instances):
+            f0, f1 = wm.instance_faces[k]
+            assert set(wm.face_instance[f0:f1].tolist()) <= {k + 1}
+
+
+def test_procedural_textures_come_back_identical_from_the_set_up_cache(tmp_path, monkeypatch):
+    from sim.backends.mujoco_render import textures as T
+
+    monkeypatch.setenv("SIMGEN_CACHE", str(tmp_path))
+    monkeypatch.delenv("SIMGEN_NO_CACHE", raising=False)
+    monkeypatch.setattr(T, "_DISK", {})
+    monkeypatch.setattr(T, "_DIRTY", set())
+    want = {(n, v): T._make_texture(n, v, 16) for n in ("brick", "noise", "my_facade") for v in range(3)}
+    T.procedural_texture.cache_clear()
+    try:
+        for (n, v), img in want.items():
+            assert T.procedural_texture(n, v, 16).tobytes() == img.tobytes()
+        T.flush_texture_cache()
+        assert list(tmp_path.glob("textures/*.bin"))
+        monkeypatch.setattr(T, "_DISK", {})  # a new process: everything read back from the entry
+        T.procedural_texture.cache_clear()
+        made = []
+        monkeypatch.setattr(T, "_make_texture", lambda *a: made.append(a))
+        for (n, v), img in want.items():
+            got = T.procedural_texture(n, v, 16)
+            assert got.dtype == np.uint8 and got.tobytes() == img.tobytes()
+        assert made == []
+    finally:
+        T.procedural_texture.cache_clear()
