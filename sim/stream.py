@@ -36,6 +36,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from .io.lidar_export import scan_arrays
 from .stream_spec import StreamSpec
 
 __all__ = ["FrameStream", "lidar_arrays", "camera_arrays"]
@@ -45,14 +46,9 @@ def lidar_arrays(scan, i: int = 0) -> dict[str, Any]:
     """The arrays of scan ``i`` of a :class:`~sim.scan.ScanBatch` exactly as a dataset stores them
     (:func:`sim.io.lidar_export.scan_files`): range / intensity float32 (0 where no return),
     label uint16, instance uint32, world_from_sensor (4, 4) float64, max_range (m)."""
-    rng = np.asarray(scan.range[i], np.float32)
-    hit = np.asarray(scan.hit[i], bool) & np.isfinite(rng) & (rng > 0)
-    return {"range": np.where(hit, rng, np.float32(0)).astype(np.float32),
-            "intensity": np.where(hit, np.asarray(scan.intensity[i], np.float32), np.float32(0)).astype(np.float32),
-            "label": np.asarray(scan.label[i]).astype(np.uint16),
-            "instance": np.asarray(scan.instance[i]).astype(np.uint32),
-            "world_from_sensor": np.array(scan.poses[i], np.float64),
-            "max_range": float(scan.spec.max_range)}
+    a = scan_arrays(scan, i)
+    del a["hit"]
+    return {**a, "world_from_sensor": np.array(scan.poses[i], np.float64), "max_range": float(scan.spec.max_range)}
 
 
 def camera_arrays(fr, i: int = 0) -> dict[str, Any]:

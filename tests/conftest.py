@@ -21,6 +21,18 @@ def shared_dir() -> Path:
     return DATA
 
 
+@pytest.fixture(scope="module")
+def gl_ok():
+    """Skip the test where no headless OpenGL backend (EGL / OSMesa) works."""
+    from sim.backends import gl
+    from sim.errors import SimgenError
+
+    try:
+        gl.gl_backend()
+    except SimgenError as e:
+        pytest.skip(f"no headless GL backend: {e}")
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "needs_embree: the test uses the Embree backend (embreex)")
 

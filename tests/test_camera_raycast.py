@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.errors import ConfigError, SimgenError
+from sim.errors import ConfigError
 from sim.scene import Instance, Material, MeshData, Part, Prefab, Scene
 from sim.sensors.camera import CameraSpec, camera_from_dict, camera_preset
 from sim.sensors.spec import LidarSpec
@@ -178,15 +178,6 @@ def test_near_plane_clips_like_opengl(backend):
 
 
 # -- MuJoCo agreement, determinism, selection -----------------------------------------------------
-@pytest.fixture(scope="module")
-def gl_ok():
-    from sim.backends import gl
-
-    try:
-        gl.gl_backend()
-    except SimgenError as e:
-        pytest.skip(f"no headless GL backend: {e}")
-
 
 def _edges(img: np.ndarray) -> np.ndarray:
     H, W = img.shape

@@ -99,15 +99,6 @@ POSES = np.stack([pose_matrix((0, 0, 1.6), (0, 5, 0)),
                   pose_matrix((3, -1, 1.0), (4, -2, -20))])
 
 
-@pytest.fixture(scope="module")
-def gl_ok():
-    from sim.backends import gl
-
-    try:
-        gl.gl_backend()
-    except SimgenError as e:
-        pytest.skip(f"no headless GL backend: {e}")
-
 
 @pytest.fixture(scope="module")
 def scene():

@@ -258,6 +258,18 @@ LIDAR_EXTRAS = ("points", "float", "images", "vis")
 float ``.npy`` panoramas, the 8-bit depth/intensity PNGs, the colourised previews."""
 
 
+def scan_arrays(scan: ScanBatch, i: int) -> dict[str, np.ndarray]:
+    """Scan ``i`` of a batch as a dataset stores it: ``hit`` (bool, a finite positive range),
+    ``range`` / ``intensity`` float32 (0 where no return; m and [0, 1]), ``label`` uint16 and
+    ``instance`` uint32, each (H, W)."""
+    rng = np.asarray(scan.range[i], np.float32)
+    hit = np.asarray(scan.hit[i], bool) & np.isfinite(rng) & (rng > 0)
+    return {"hit": hit, "range": np.where(hit, rng, np.float32(0)).astype(np.float32),
+            "intensity": np.where(hit, np.asarray(scan.intensity[i], np.float32), np.float32(0)).astype(np.float32),
+            "label": np.asarray(scan.label[i]).astype(np.uint16),
+            "instance": np.asarray(scan.instance[i]).astype(np.uint32)}
+
+
 def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = None,
                extra_meta: dict | None = None, no_return_value: int = 0, vis: bool = True,
                vis_scale: int | str = "auto", pixel_index: bool = True,
@@ -280,12 +292,8 @@ def scan_files(scan: ScanBatch, i: int = 0, *, scene=None, seed: int | None = No
     H, W = spec.shape
     if scan.range.shape[1:] != (H, W):
         raise ValueError(f"scan range shape {scan.range.shape[1:]} does not match the spec's {H} x {W}")
-    rng = np.asarray(scan.range[i], np.float32)
-    hit = np.asarray(scan.hit[i], bool) & np.isfinite(rng) & (rng > 0)
-    rng = np.where(hit, rng, np.float32(0)).astype(np.float32)
-    inten = np.where(hit, np.asarray(scan.intensity[i], np.float32), np.float32(0)).astype(np.float32)
-    label = np.asarray(scan.label[i]).astype(np.uint16)
-    inst = np.asarray(scan.instance[i]).astype(np.uint32)
+    a = scan_arrays(scan, i)
+    rng, inten, label, inst, hit = a["range"], a["intensity"], a["label"], a["instance"], a["hit"]
     max_range = float(spec.max_range)
     nr = _check_no_return_value(no_return_value)
 
@@ -381,13 +389,11 @@ def _compact_scan_files(scan: ScanBatch, i: int, *, scene, seed, extra_meta, no_
     n = len(scan)
     i = int(i) % n
     H, W = spec.shape
-    rng = np.asarray(scan.range[i], np.float32)
-    hit = np.asarray(scan.hit[i], bool) & np.isfinite(rng) & (rng > 0)
+    a = scan_arrays(scan, i)
+    hit = a["hit"]
     max_range = float(spec.max_range)
-    arrays = {"range": cz.quantize_range(rng, hit, max_range),
-              "intensity": cz.quantize_intensity(np.where(hit, np.asarray(scan.intensity[i], np.float32), 0)),
-              "label": np.asarray(scan.label[i]).astype(np.uint16),
-              "instance": np.asarray(scan.instance[i]).astype(np.uint32)}
+    arrays = {"range": cz.quantize_range(a["range"], hit, max_range),
+              "intensity": cz.quantize_intensity(a["intensity"]), "label": a["label"], "instance": a["instance"]}
     files: dict[str, bytes] = {"panorama.zst": cz.pack(arrays, delta=("range", "intensity"))}
     keep = set()
     if "points" in outputs:
