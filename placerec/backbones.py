@@ -49,7 +49,10 @@ def list_backbones() -> list[str]:
 
 
 class TinyNet(nn.Module):
-    """conv-bn-relu x 2 per stage, 4 stages with stride-2 pooling: stride 16, ``width * 8`` channels."""
+    """conv-bn-relu x 2 per stage, 4 stages with stride-2 pooling: stride 16, ``width * 8`` channels;
+    inputs need ``min_input`` = 16 pixels in height and width (a smaller side pools to nothing)."""
+
+    min_input = 16
 
     def __init__(self, in_chans: int = 1, width: int = 8):
         super().__init__()

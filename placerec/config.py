@@ -23,6 +23,8 @@ Example (every section and field optional; these are the defaults)::
     augment: {roll: true, flip180: false, erase: false, crop: false, hflip: false}
     train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
             eval_every: 1, batch_size_eval: 32, optimizer: adam}   # optimizer: adam | sgd (momentum 0.9)
+    # train.bn_stats: all  (the frames the final batch-norm statistics are recomputed on: all | real;
+    #   real = the real training frames of a sim:real mix, refused for sim-only runs; see placerec.train)
     eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
     sim: null   # streamed sim mixed into every batch, e.g. {stream: dr-town, share: 0.5, rig: RIG.yaml,
                 #   capture: {mode: distance, interval: 1.0}, laps: 20, workers: 2} (sim.stream_spec, placerec.stream_mix)
@@ -42,6 +44,7 @@ from sim.schema import Bool, Int, Num, Str, check
 __all__ = ["DataConfig", "ModelConfig", "LossConfig", "BatchConfig", "AugmentConfig", "TrainConfig",
            "EvalConfig", "Config", "load_config", "config_from_dict", "DEFAULT_THRESHOLDS"]
 
+BN_STATS = ("all", "real")  # train.bn_stats choices
 DEFAULT_THRESHOLDS = {"outdoor": {"train": 5.0, "test": (25.0, 10.0, 5.0, 2.0)},
                       "indoor": {"train": 1.0, "test": (1.0, 0.5, 0.25, 0.1)}}
 
@@ -162,9 +165,11 @@ class TrainConfig:
     eval_every: int = 1
     batch_size_eval: int = 32
     optimizer: str = "adam"
+    bn_stats: str = "all"  # all | real: the frames precise BN recomputes the statistics on (placerec.train)
 
     def check(self, src):
         _choice(src, "train.optimizer", self.optimizer, ("adam", "sgd"))
+        _choice(src, "train.bn_stats", self.bn_stats, BN_STATS)
         for n in ("epochs", "steps_per_epoch", "batch_size_eval"):
             v = getattr(self, n)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -210,6 +215,8 @@ class Config:
         d.pop("source")
         if d.get("sim") is None:  # real-only runs: the config (and checkpoints) as before streaming existed
             d.pop("sim")
+        if d["train"]["bn_stats"] == "all":  # the default: configs and checkpoints as before the option existed
+            d["train"].pop("bn_stats")
         return d
 
 

@@ -45,6 +45,8 @@ DOCS: dict[str, str] = {
     "train.eval_every": "epochs between evaluations on the queries (0: at the end only)",
     "train.batch_size_eval": "frames per batch when embedding for evaluation",
     "train.optimizer": "adam | sgd (momentum 0.9)",
+    "train.bn_stats": "frames the final batch-norm statistics are recomputed on: all (the training set) | real "
+                      "(a sim:real mix's real training frames only; refused for sim-only runs)",
     "eval.recall_n": "N of recall@N",
     "eval.thresholds_m": "test distances (m) a retrieved frame must be within (null: the environment's)",
     "eval.approximate": "approximate nearest neighbours (faiss HNSW) instead of exact search",
@@ -57,5 +59,7 @@ def default_config_yaml() -> str:
 
     from .config import Config
 
-    return commented_yaml(Config().to_dict(), DOCS, header="simgen placerec train: the default config "
+    d = Config().to_dict()
+    d["train"].setdefault("bn_stats", Config().train.bn_stats)  # to_dict leaves the default out (old bytes)
+    return commented_yaml(d, DOCS, header="simgen placerec train: the default config "
                           "(every section and field optional; --config FILE overrides any of them)")

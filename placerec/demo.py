@@ -37,6 +37,52 @@ def _rig(noise: bool, columns: int) -> dict:
     return d
 
 
+def check_demo_args(*, columns: int, frames: int | None, seeds: int, width: int | None, height: int | None,
+                    device=None, scenario: str | None = None, disable: Sequence[str] | None = None,
+                    epochs: int = 1, steps: int = 1, tiny_width: int = 1) -> None:
+    """Refuse the demo's flags before anything is generated or written (a :class:`ConfigError`
+    naming the flag): ``columns`` must be a column mode of the OS1-64 preset (both domains' rigs
+    are built from it); the panorama ``width`` (default ``min(256, columns)``) and ``height``
+    (default the 64 scanned rows) at least the tiny backbone's smallest input
+    (:attr:`placerec.backbones.TinyNet.min_input` pixels); ``frames``, ``seeds``, ``epochs``,
+    ``steps`` and ``tiny_width`` >= 1;
+    ``device``, ``scenario`` and ``disable`` as the later steps would check them."""
+    from sim.capture.rig import rig_from_dict
+    from sim.errors import ConfigError
+
+    from .backbones import TinyNet
+
+    for noise in (True, False):
+        try:
+            rig_from_dict(_rig(noise, columns))
+        except ConfigError as e:
+            raise ConfigError("--columns", f"options.{e.field}" if e.field else None, e.problem) from None
+    for flag, v in (("--frames", frames), ("--seeds", seeds), ("--epochs", epochs), ("--steps", steps),
+                    ("--tiny-width", tiny_width)):
+        if v is not None and v < 1:
+            raise ConfigError(None, flag, f"expected an integer >= 1, got {v}")
+    small = TinyNet.min_input
+    for flag, v, default in (("--width", width, min(256, columns)), ("--height", height, 64)):
+        if (v if v is not None else default) < small:
+            what = f"the panorama {flag[2:]} (default {default})" if v is None else f"a panorama {flag[2:]}"
+            raise ConfigError(None, flag, f"expected {what} >= {small} (the tiny backbone pools 4 times), "
+                              f"got {v if v is not None else default}")
+    if device is not None:
+        from sim.devices import check_device
+        check_device(device, "--device")
+    if scenario is not None:
+        from sim.randomize import load_scenario
+        sc = load_scenario(scenario)
+        if disable:
+            try:
+                sc.without(disable)
+            except ConfigError as e:
+                raise ConfigError(None, "--disable", e.problem) from None
+    elif disable:
+        raise ConfigError(None, "--disable", f"expected --scenario with it (neutral sim has no randomizers), "
+                          f"got {','.join(disable)}")
+
+
 def sim_dir_name(scenario: str | None, disable: Sequence[str] | None = None) -> str:
     """``sim`` (neutral) or ``sim_<scenario name>[_no-<group>...]`` (one folder per setting)."""
     if scenario is None:
@@ -126,9 +172,11 @@ def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25
     from .sweep import run_sweep, summary_table
 
     out = Path(out)
-    log(f"placerec demo-mix: {STAND_IN}")
+    check_demo_args(columns=columns, frames=frames, seeds=seeds, width=width, height=height, device=device,
+                    scenario=scenario, disable=disable, epochs=epochs, steps=steps, tiny_width=tiny_width)
     cfg = demo_config(width=width or min(256, columns), epochs=epochs, steps=steps, split=split, height=height,
                       tiny_width=tiny_width)
+    log(f"placerec demo-mix: {STAND_IN}")
     kw = {} if scenario is None else {"scenario": scenario, "disable": list(disable) if disable else None}
     real, sim = make_mix_domains_in_child(out / "data", columns=columns, frames=frames, progress=progress, **kw)
     name = "sweep" + ("" if scenario is None else sim_dir_name(scenario, disable)[3:]) + ("_val" if split == "val" else "")

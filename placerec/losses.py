@@ -7,8 +7,16 @@ domain ids (sim:real mixing) no tuple pairs frames of two domains, unless
 ``cross_domain_negatives`` (config ``loss.cross_domain_negatives``; harmful when the domains share
 a layout, see :mod:`placerec.mining`).
 
+Distance: ``D(a, b) = |a/|a| - b/|b||``, the Euclidean distance between the L2-normalised
+embeddings (pytorch-metric-learning's ``LpDistance`` normalises by default; ``power=2`` for the
+triplet loss's ``D^2``), so ``D`` lies in [0, 2] and the margins are in that unit. The model's
+descriptors are unit vectors already (:meth:`placerec.model.PlaceRecNet.forward_head`), so for
+them this is the plain Euclidean distance, as in the thesis and cnnimageretrieval (L2-normalised
+descriptors); embeddings of another norm are normalised, not used raw. Batch-hard mining picks
+the hardest positive / negative by the same distance.
+
 - ``contrastive`` (thesis eq. 3.4, cnnimageretrieval): ``1/2 D^2`` for matching pairs,
-  ``1/2 max(0, tau - D)^2`` for non-matching pairs (D Euclidean); the mean of each, summed.
+  ``1/2 max(0, tau - D)^2`` for non-matching pairs; the mean of each, summed.
 - ``triplet`` (eq. 3.5): ``[D^2(a, p) - D^2(a, n) + alpha]_+`` over all in-batch triplets.
 - ``hermans``: batch-hard soft-margin triplet ``log(1 + exp(D(a, p*) - D(a, n*)))`` (Hermans et
   al.), hardest positive/negative per anchor.
@@ -81,7 +89,7 @@ class PlaceRecLoss:
             return all_pairs(pos, neg)
         if self.miner == "all_triplets":
             return all_triplets(pos, neg)
-        return batch_hard_triplets(emb, pos, neg)
+        return batch_hard_triplets(emb, pos, neg, distance=self.distance)
 
     def __call__(self, emb: torch.Tensor, positions: torch.Tensor, domains: torch.Tensor | None = None) -> torch.Tensor:
         """Loss of (B, D) embeddings with (B, 3) positions; ``domains`` (B,) ids keep positives

@@ -14,7 +14,8 @@ recall@1 at 5 m fell from 0.78 to 0.08 at a sim share of 0.5). From these masks:
 - :func:`all_pairs` -> pytorch-metric-learning pair tuples ``(a1, p, a2, n)`` (ordered pairs);
 - :func:`all_triplets` -> ``(a, p, n)`` for every anchor/positive/negative combination;
 - :func:`batch_hard_triplets` -> Hermans et al.'s batch-hard triplets: per anchor its farthest
-  positive and nearest negative in the current embedding.
+  positive and nearest negative in the current embedding (by the loss's distance: that of the
+  L2-normalised embeddings, :mod:`placerec.losses`).
 
 :class:`HardNegativeCache` holds descriptors of every training frame, refreshed every K steps,
 and returns each anchor's nearest negatives (beyond ``neg_threshold`` in pose) in feature space:
@@ -63,10 +64,12 @@ def all_triplets(pos: torch.Tensor, neg: torch.Tensor):
     return a, p, n
 
 
-def batch_hard_triplets(emb: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor):
-    """Per anchor with a positive and a negative: argmax_p D(a, p), argmin_n D(a, n) (Euclidean)."""
+def batch_hard_triplets(emb: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor, distance=None):
+    """Per anchor with a positive and a negative: argmax_p D(a, p), argmin_n D(a, n). ``distance``:
+    a pytorch-metric-learning distance (the loss's, so mining and loss agree: it normalises the
+    embeddings); None: the Euclidean distance of ``emb`` as given."""
     with torch.no_grad():
-        d = torch.cdist(emb.float(), emb.float())
+        d = torch.cdist(emb.float(), emb.float()) if distance is None else distance(emb.float())
         pos = pos.to(d.device)
         neg = neg.to(d.device)
         ok = pos.any(1) & neg.any(1)

@@ -216,6 +216,8 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
         old = Selection.load(sel_file)
         if (old.train, old.test) != (sel.train, sel.test):
             raise ConfigError(str(sel_file), None, "this folder holds a run with another selection; use another --out")
+    from .train import bn_stats_frames
+    bn_stats_frames(cfg, doms)  # train.bn_stats: real refuses a sim-only cell before anything is written
     out.mkdir(parents=True, exist_ok=True)
     held = set(frame_keys(pools.gallery)) | {k for q in pools.queries.values() for k in frame_keys(q)}
     if held & set(frame_keys(tr)):  # cannot happen with the traversal check; kept as the invariant

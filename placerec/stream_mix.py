@@ -13,7 +13,9 @@ are mined within each domain, as in the on-disk mix (domain ids 0 real, 1 sim).
 The streamed frames are written into slots appended to the real training set (the trainer indexes
 one :class:`~placerec.data.PanoramaSet`), so the training loop is the on-disk one. Every
 simulated frame is used once. The sampler's state (its generator and the stream position, items
-consumed) goes into the checkpoint; a resumed run reopens the stream at that item.
+consumed) goes into the checkpoint; a resumed run reopens the stream at that item. Under
+torchrun every rank draws the same global batch; each rank makes only its shard of the streamed
+items and the ranks exchange them (:class:`sim.stream_ranks.SharedItems`).
 """
 from __future__ import annotations
 
@@ -66,11 +68,14 @@ def open_stream(cfg, frames: int | None = None):
 class StreamMixSampler:
     """The trainer's ``batch_fn`` for streamed sim (module docstring): ``sampler()`` returns
     (indices into :attr:`train_set`, domain ids). ``stream``: a :class:`sim.stream.FrameStream`
-    of K-frame items (:func:`open_stream`)."""
+    of K-frame items (:func:`open_stream`). ``ctx``: the run's :class:`sim.ddp.DistContext`
+    (None: one process); every rank draws the same global batch, each rank makes only its shard
+    of the streamed items and they are exchanged (:class:`sim.stream_ranks.SharedItems`)."""
 
-    def __init__(self, real: PanoramaSet, stream, threshold: float, P: int, K: int, share: float, seed: int = 0):
+    def __init__(self, real: PanoramaSet, stream, threshold: float, P: int, K: int, share: float, seed: int = 0,
+                 ctx=None):
         self.P, self.K, self.share = int(P), int(K), float(share)
-        self.stream = stream
+        self.stream, self.ctx = stream, ctx
         self.pos = positive_lists(real.positions, threshold)
         self.anchors = np.array([i for i, v in enumerate(self.pos) if len(v)], np.int64)
         if self.share < 1.0 and len(self.anchors) == 0:
@@ -98,16 +103,17 @@ class StreamMixSampler:
         """Stream items ``steps`` batches consume."""
         return sim_in_prefix(int(steps) * int(P), float(share))
 
-    def _next_item(self) -> list:
+    def _next_items(self, n: int) -> list:
+        """The next ``n`` stream items (a collective under torch.distributed)."""
         if self._it is None:
-            self._it = iter(self.stream.loader(start=self.consumed))
-        try:
-            item = next(self._it)
-        except StopIteration:
+            from sim.stream_ranks import SharedItems
+            self._it = SharedItems(self.stream, self.consumed, self.ctx)
+        items = self._it.take(n)
+        self.consumed += len(items)
+        if len(items) < n:
             raise ConfigError(None, "sim.frames", f"the sim stream ended after {self.consumed} items of "
-                              f"{self.K} frames: give more frames (or laps) for this many steps") from None
-        self.consumed += 1
-        return item
+                              f"{self.K} frames: give more frames (or laps) for this many steps")
+        return items
 
     def __call__(self) -> tuple[np.ndarray, np.ndarray]:
         ns = self.n_sim_anchors(self.batch_index)
@@ -120,8 +126,8 @@ class StreamMixSampler:
             out.extend(self.rng.choice(v, size=self.K - 1, replace=len(v) < self.K - 1).tolist())
         ts = self.train_set
         slot = self.n_real
-        for _ in range(ns):
-            for f in self._next_item():
+        for item in self._next_items(ns):
+            for f in item:
                 if tuple(f["image"].shape) != tuple(ts.images.shape[1:]):
                     raise ConfigError(None, "data.height/width", f"streamed panoramas are {tuple(f['image'].shape[1:])}, "
                                       f"real ones {tuple(ts.images.shape[2:])}: set data.height and data.width")
@@ -143,10 +149,11 @@ class StreamMixSampler:
         self._it = None  # reopened at the saved position
 
 
-def streaming_sampler(real: PanoramaSet, cfg) -> tuple[PanoramaSet, StreamMixSampler]:
+def streaming_sampler(real: PanoramaSet, cfg, ctx=None) -> tuple[PanoramaSet, StreamMixSampler]:
     """(training set with the stream's slots, its sampler) for a config with ``sim:`` (what
-    :func:`placerec.train.train` calls). The stream holds as many frames as the run consumes
-    (unless ``sim.frames`` says more); a drive too short for them is refused before training."""
+    :func:`placerec.train.train` calls; ``ctx``: its :class:`sim.ddp.DistContext`). The stream
+    holds as many frames as the run consumes (unless ``sim.frames`` says more); a drive too short
+    for them is refused before training."""
     from sim.frame_sources import frame_source_spec
 
     spec = frame_source_spec(cfg.sim, cfg.source)
@@ -161,5 +168,5 @@ def streaming_sampler(real: PanoramaSet, cfg) -> tuple[PanoramaSet, StreamMixSam
             raise ConfigError(cfg.source, "sim.laps" if spec.mode == "drive" else "sim.frames",
                               f"the stream has {have} items of {b.K} frames, the run consumes {need}: "
                               "drive more laps, give more frames or lower the share")
-    smp = StreamMixSampler(real, stream, cfg.data.pos_threshold_m, b.P, b.K, spec.share, seed=tc.seed)
+    smp = StreamMixSampler(real, stream, cfg.data.pos_threshold_m, b.P, b.K, spec.share, seed=tc.seed, ctx=ctx)
     return smp.train_set, smp

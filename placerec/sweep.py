@@ -8,7 +8,8 @@ is (``total``: sim replaces real). For one seed the selections are nested. Share
 (no real training frame; still scored on the real gallery and queries): with ``total`` it takes
 ``total`` sim frames; with a fixed real amount it takes the sim frames of the largest share
 below 1 in the sweep (nested: the same sim frames, the real ones left out), or ``real`` sim frames
-when the sweep has no other share.
+when the sweep has no other share above 0; a continued sweep must keep that count (other shares
+that would change it are refused: :func:`check_sim_only`).
 
 Outputs: ``OUT/results.csv`` (one row per finished cell and real query), ``OUT/results.png``
 (recall@1 against the sim share, one line per test threshold, mean over seeds with a min-max
@@ -29,7 +30,7 @@ from sim.ddp import run_spread, sweep_seeds
 from sim.io.atomic import atomic_save_figure, atomic_write_csv, atomic_write_json
 from sim.io.mixing import MixSpec
 
-__all__ = ["parse_shares", "cell_spec", "sim_only_count", "run_sweep", "collect_results", "plot_results"]
+__all__ = ["parse_shares", "cell_spec", "sim_only_count", "check_sim_only", "run_sweep", "collect_results", "plot_results"]
 
 
 def parse_shares(text: str, name: str = "--sim-share") -> list[float]:
@@ -58,13 +59,27 @@ def cell_spec(share: float, *, real: int | None = None, total: int | None = None
 
 def sim_only_count(shares: Sequence[float], real: int) -> int:
     """Sim frames of the sim-only cell with a fixed real amount: those of the largest share below
-    1 (module docstring), or ``real`` when there is none."""
-    below = [s for s in shares if s < 1.0]
+    1 (module docstring), or ``real`` when there is none (share 0 has no sim frame: ``0,1`` is
+    real-only against ``real`` sim frames)."""
+    below = [s for s in shares if 0.0 < s < 1.0]
     return MixSpec(real=real, sim_share=max(below)).counts()[1] if below else int(real)
 
 
 def _run_dir(out: Path, share: float, seed: int) -> Path:
     return out / "runs" / f"share{share:g}_seed{seed}"
+
+
+def check_sim_only(out: str | os.PathLike, n_sim: int) -> None:
+    """Refuse to continue a sweep whose finished sim-only cells trained on another number of sim
+    frames than ``n_sim``: that count follows the sweep's shares (:func:`sim_only_count`), so
+    continuing with fewer shares (say, more seeds for ``0.25,1`` only) would silently mix two
+    different sim-only cells in one results table."""
+    for f in sorted((Path(out) / "runs").glob("share1_seed*/metrics.json")):
+        had = json.loads(f.read_text(encoding="utf-8"))["train"]["sim"]
+        if had != n_sim:
+            raise ConfigError(str(f), "--sim-share", f"this sweep's sim-only cells train on {had} sim frames (the "
+                              f"largest share below 1 of the shares it was started with), these shares give {n_sim}; "
+                              "pass the same shares, or use another --out")
 
 
 def collect_results(out: str | os.PathLike) -> list[dict]:
@@ -147,8 +162,11 @@ def run_sweep(real_dir, sim_dir, cfg, out, shares: Sequence[float], seeds: int |
     spec = lambda s: cell_spec(s, real=real, total=total, sim_only=n_sim_only)  # noqa: E731
     # refuse the whole grid up front when the largest cell does not fit the pools
     from .mix import mixed_train_set
+    from .train import bn_stats_frames
     for s in (max(shares), min(shares)):
-        mixed_train_set(pools, spec(s), seeds[0])
+        bn_stats_frames(cfg, mixed_train_set(pools, spec(s), seeds[0])[1])  # train.bn_stats: real needs real frames
+    if n_sim_only is not None and max(shares) >= 1.0:
+        check_sim_only(out, n_sim_only)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "sweep.json", {"config": cfg.to_dict(), "real_dir": str(real_dir), "sim_dir": str(sim_dir),
                                            "eval_dir": None if eval_dir is None else str(eval_dir),

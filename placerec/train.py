@@ -7,7 +7,12 @@ descriptors at the end; ``model.pt`` = the final model with its config. Before t
 batch-norm running statistics are recomputed on the training set (:func:`recompute_bn_stats`,
 "precise BN"): after a short run the momentum-averaged ones lag the weights, and the eval-mode
 network then scored below the untrained one for half of the seeds (issue 18 D3). The per-epoch
-evaluations in ``log.csv`` use the running statistics as they are.
+evaluations in ``log.csv`` use the running statistics as they are. ``train.bn_stats`` picks the
+frames: ``all`` (default) the whole training set; ``real`` only the real frames of a sim:real mix
+(domain id 0 of the ``batch_fn``; the test domain's statistics, AdaBN-style, but from labelled
+training frames), the same as ``all`` without a mix; a sim-only run (no real training frame) is
+refused rather than shown unlabeled real frames. Only the final statistics differ: the weights
+are those of ``all`` bit for bit.
 
 Distributed (``torchrun --nproc_per_node K simgen placerec train ...``, :mod:`sim.ddp`): every
 rank draws the same global P x K batch (and augmentation parameters) and embeds its contiguous
@@ -36,7 +41,8 @@ from .losses import make_loss
 from .mining import HardNegativeCache
 from .model import PlaceRecNet, build_model, learn_pca, learn_whitening
 
-__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening", "recompute_bn_stats"]
+__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening", "recompute_bn_stats",
+           "bn_stats_frames"]
 
 log = logging.getLogger("placerec")
 
@@ -180,6 +186,19 @@ def recompute_bn_stats(model, pset, batch: int, device, ctx=None, seed: int = 0,
     return len(chunks)
 
 
+def bn_stats_frames(cfg: Config, domains) -> np.ndarray | None:
+    """Indices of the training frames the final BN statistics come from (``train.bn_stats``):
+    None for all of them (``all``, or no mix: ``domains`` None); ``real``: the frames of domain
+    id 0 (:data:`placerec.mix.DOMAIN_IDS`). Refuses ``real`` when no training frame is real."""
+    if cfg.train.bn_stats == "all" or domains is None:
+        return None
+    real = np.flatnonzero(np.asarray(domains) == 0)
+    if len(real) == 0:
+        raise ConfigError(cfg.source, "train.bn_stats", "expected all for a sim-only run (no real training "
+                          "frame: real statistics would need unlabeled real frames), got 'real'")
+    return real
+
+
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
           stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
@@ -202,7 +221,12 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     tr, gal, qs = sets if sets is not None else load_sets(data, cfg, progress)
     if cfg.sim is not None and batch_fn is None:  # streamed sim frames in every batch (placerec.stream_mix)
         from .stream_mix import streaming_sampler
-        tr, batch_fn = streaming_sampler(tr, cfg)
+        tr, batch_fn = streaming_sampler(tr, cfg, ctx)  # each rank makes its shard of the stream
+    domains = getattr(batch_fn, "domains", None)  # None without a mix: every frame counts as real
+    if batch_fn is not None and domains is None and cfg.train.bn_stats != "all":
+        raise ConfigError(cfg.source, "train.bn_stats", f"expected all: this batch sampler gives no domain ids, "
+                          f"got {cfg.train.bn_stats!r}")
+    bn_idx = bn_stats_frames(cfg, domains)  # checked before anything is written
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
     model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
     if cfg.model.weights is None:
@@ -303,7 +327,8 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}
-    recompute_bn_stats(model, tr, cfg.batch.P * cfg.batch.K, dev, ctx, tc.seed)  # every rank: sync BN
+    bn_set = tr if bn_idx is None else tr.subset(bn_idx.tolist())  # train.bn_stats
+    recompute_bn_stats(model, bn_set, cfg.batch.P * cfg.batch.K, dev, ctx, tc.seed)  # every rank: sync BN
     if not main:
         ctx.barrier()  # rank 0 has written model.pt
         return {"history": history, "out": out, "model": model, "rank": ctx.rank}

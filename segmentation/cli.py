@@ -59,6 +59,8 @@ def _common(p, sweep=False):
     p.add_argument("--steps", type=int, help="training steps (overrides train.steps)")
     p.add_argument("--encoder", help="resnet50 | mobilenet_v2 | xception65 (overrides model.encoder)")
     p.add_argument("--weights", help="local encoder weights file (nothing is downloaded; default: from scratch)")
+    p.add_argument("--init", help="local file with the whole model's initial weights (a run's checkpoint.pt or a "
+                   "state dict of the whole model; overrides model.init): e.g. sim pretraining, then fine-tuning")
     p.add_argument("--size", type=int, help="square training size in pixels (overrides data.size)")
     p.add_argument("--device", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--overwrite", action="store_true",
@@ -67,6 +69,7 @@ def _common(p, sweep=False):
 
 def _overrides(args) -> dict:
     o = {"train.steps": args.steps, "model.encoder": args.encoder, "model.weights": args.weights,
+         "model.init": args.init,
          "data.size": [args.size, args.size] if args.size else None, "train.device": args.device}
     return o
 
@@ -119,9 +122,10 @@ def _own_sweep(p: Path) -> bool:
 def cmd_eval(args) -> int:
     from .train import eval_run
 
-    m = eval_run(args.run, split=args.split)
+    m = eval_run(args.run, split=args.split, progress=not args.quiet)
     c = m.get("checkpoint") or {}
-    print(f"loaded {c.get('path')}: {c.get('encoder')} encoder, step {c.get('step')}", file=sys.stderr)
+    if not args.quiet:
+        print(f"loaded {c.get('path')}: {c.get('encoder')} encoder, step {c.get('step')}", file=sys.stderr)
     if args.json:
         print(json.dumps({k: v for k, v in m.items() if k != "confusion"}, indent=1))
     else:
@@ -189,6 +193,7 @@ def register(sub) -> None:
     q.add_argument("--run", required=True, help="a run folder (seg train --out)")
     q.add_argument("--split", choices=("test", "val", "train"), default="test")
     q.add_argument("--json", action="store_true")
+    q.add_argument("--quiet", action="store_true", help="no progress bar or 'loaded' line: only the result")
     q.set_defaults(fn=cmd_eval)
 
     _sweep_parser(ss.add_parser("sweep-mix", help="grid of real counts x sim counts x seeds: results.csv + IoU plot"),

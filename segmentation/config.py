@@ -70,6 +70,9 @@ class ModelConfig:
     encoder: str = "resnet50"
     weights: str | None = None
     dropout: float = 0.5           # the ASPP projection's dropout (smp's DeepLabV3+ default)
+    # the whole model's initial weights from a local file (an earlier run's checkpoint.pt, or a
+    # state dict of the whole DeepLabV3+, e.g. sim pretraining before real fine-tuning)
+    init: str | None = None
 
     def validate(self, source=None) -> "ModelConfig":
         if not isinstance(self.encoder, str):
@@ -78,6 +81,12 @@ class ModelConfig:
             raise ConfigError(source, "model.dropout", f"expected a number in [0, 1), got {self.dropout!r}")
         if self.weights is not None and not isinstance(self.weights, str):
             raise ConfigError(source, "model.weights", f"expected a file path, got {self.weights!r}")
+        if self.init is not None:
+            if not isinstance(self.init, str) or not self.init:
+                raise ConfigError(source, "model.init", f"expected a file path, got {self.init!r}")
+            if self.weights is not None:
+                raise ConfigError(source, "model.init", "expected model.init or model.weights (encoder only), not "
+                                  f"both, got init {self.init!r} and weights {self.weights!r}")
         return self
 
 
@@ -170,13 +179,15 @@ class RunConfig:
         return cls(parts["data"], MixSpec.from_dict(mix, source), parts["model"], parts["train"], seed, source)
 
     def to_json(self) -> dict:
-        data, train = asdict(self.data), asdict(self.train)
+        data, train, model = asdict(self.data), asdict(self.train), asdict(self.model)
         # fields added later are left out at their defaults: older runs' config.json still match
         if data["val_count"] is None:
             del data["val_count"]
+        if model["init"] is None:
+            del model["init"]
         if train["eval_test"]:
             del train["eval_test"]
-        return {"data": data, "mix": self.mix.to_json(), "model": asdict(self.model), "train": train,
+        return {"data": data, "mix": self.mix.to_json(), "model": model, "train": train,
                 "seed": self.seed}
 
 

@@ -18,6 +18,8 @@ DOCS: dict[str, str] = {
     "mix.val_fraction": "share of the mix held out for validation (0..1)",
     "model.encoder": "DeepLabV3+ encoder: resnet50, mobilenet_v2 or another smp encoder name",
     "model.weights": "local encoder weights file (nothing is downloaded; null: from scratch)",
+    "model.init": "local file with the whole model's initial weights: a run's checkpoint.pt or a state dict "
+                  "of the whole DeepLabV3+ (same encoder and classes; null: random init / model.weights)",
     "model.dropout": "dropout of the ASPP projection (smp's DeepLabV3+ default 0.5)",
     "train.steps": "optimizer steps (null: from train.epochs)",
     "train.epochs": "epochs over the training mix (null: from train.steps)",

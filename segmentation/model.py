@@ -9,12 +9,13 @@ cannot be dilated, which DeepLabV3+'s output stride 16 needs); any other smp enc
 """
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 from sim.errors import ConfigError
 
-__all__ = ["ENCODERS", "encoder_name", "build_model", "load_encoder_weights", "padded_deeplab_class"]
+__all__ = ["ENCODERS", "encoder_name", "build_model", "load_encoder_weights", "load_model_init", "padded_deeplab_class"]
 
 ENCODERS = {"resnet50": "resnet50", "mobilenet_v2": "mobilenet_v2", "xception": "tu-xception65",
             "xception65": "tu-xception65", "xception41": "tu-xception41"}
@@ -124,3 +125,45 @@ def load_encoder_weights(model, path: str | os.PathLike) -> tuple[int, int]:
                           "(wrong encoder?)")
     model.encoder.load_state_dict(best, strict=False)
     return len(best), len(target)
+
+
+def load_model_init(model, path: str | os.PathLike, source: str | None = None, *,
+                    what: str = "a DeepLabV3+") -> dict:
+    """Load a local file into the WHOLE ``model`` (``model.init``; unlike :func:`load_encoder_weights`,
+    every tensor): an earlier run's ``checkpoint.pt`` (its ``model`` state) or a state dict of the
+    whole model (optionally under ``state_dict``/``model``, keys optionally prefixed ``module.`` or
+    ``_orig_mod.``). Every key of the model must be there with the same shape and nothing else:
+    anything less is a :class:`ConfigError` on ``model.init`` and ``model`` is left untouched.
+    Returns ``{"path", "sha256", "tensors"}`` (for train.log and metrics.json)."""
+    import hashlib
+
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(source, "model.init", "expected an existing file (a run's checkpoint.pt or a state dict of "
+                          f"the whole model), got {str(path)!r}{' (a folder)' if p.is_dir() else ''}")
+    try:
+        raw = p.read_bytes()
+        sd = _unwrap(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True))
+    except Exception as e:  # noqa: BLE001  (any read/unpickling/format error is a bad file)
+        raise ConfigError(source, "model.init", f"expected a torch state dict file, got {str(path)!r} "
+                          f"({e.__class__.__name__})") from None
+    if not isinstance(sd, dict) or not any(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise ConfigError(source, "model.init", f"expected a state dict of tensors, got {type(sd).__name__} "
+                          f"in {str(path)!r}")
+    for pre in ("module.", "_orig_mod."):
+        if sd and all(isinstance(k, str) and k.startswith(pre) for k in sd):
+            sd = {k[len(pre):]: v for k, v in sd.items()}
+    target = model.state_dict()
+    missing = [k for k in target if k not in sd]
+    extra = [k for k in sd if k not in target]
+    wrong = [k for k in target if k in sd and (not isinstance(sd[k], torch.Tensor) or sd[k].shape != target[k].shape)]
+    if missing or extra or wrong:
+        first = (f"{wrong[0]}: shape {list(getattr(sd[wrong[0]], 'shape', []))}, model {list(target[wrong[0]].shape)}"
+                 if wrong else f"missing {missing[0]}" if missing else f"unexpected {extra[0]}")
+        raise ConfigError(source, "model.init", f"expected the {len(target)} tensors of {what} (same encoder and "
+                          f"classes), got {len(target) - len(missing) - len(wrong)} matching, {len(missing)} missing, "
+                          f"{len(wrong)} of another shape, {len(extra)} unexpected in {str(path)!r} (first: {first})")
+    model.load_state_dict({k: sd[k] for k in target}, strict=True)
+    return {"path": str(path), "sha256": hashlib.sha256(raw).hexdigest(), "tensors": len(target)}

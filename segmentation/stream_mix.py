@@ -10,7 +10,9 @@ RGB and semantic layer ids, the layer-group class map (``tree`` = tree_trunk + t
 the squash to the training size, then the same normalisation; in the stream's worker process.
 
 State (:meth:`StreamSegBatches.state_dict`: the step and the stream items consumed) goes into the
-checkpoint; :meth:`load_state_dict` continues both.
+checkpoint; :meth:`load_state_dict` continues both. Under torchrun every rank builds the same
+global batches; each rank makes only its shard of the streamed frames and the ranks exchange them
+(:class:`sim.stream_ranks.SharedItems`).
 """
 from __future__ import annotations
 
@@ -62,10 +64,11 @@ class StreamSegBatches:
     """Collated training batches (images float32 (B, 3, H, W) normalised, labels int64 (B, H, W)):
     real items of ``real_ds`` (a :class:`~segmentation.data.SegDataset`) and streamed sim pairs,
     ``share`` of them simulated (module docstring). ``flip``: random horizontal flips from a
-    generator seeded per step (both domains)."""
+    generator seeded per step (both domains). ``ctx``: the run's :class:`sim.ddp.DistContext`
+    (None: one process)."""
 
-    def __init__(self, real_ds, stream, batch: int, share: float, seed: int, flip: bool = False):
-        self.real_ds, self.stream = real_ds, stream
+    def __init__(self, real_ds, stream, batch: int, share: float, seed: int, flip: bool = False, ctx=None):
+        self.real_ds, self.stream, self.ctx = real_ds, stream, ctx
         self.batch, self.share, self.seed, self.flip = int(batch), float(share), int(seed), bool(flip)
         if self.share < 1.0 and len(real_ds) == 0:
             raise ConfigError(None, "mix.real", "a sim share below 1 needs real training items")
@@ -73,17 +76,17 @@ class StreamSegBatches:
         self._it = None
 
     @classmethod
-    def for_run(cls, real_ds, cfg, total_steps: int, opener) -> "StreamSegBatches":
+    def for_run(cls, real_ds, cfg, total_steps: int, opener, ctx=None) -> "StreamSegBatches":
         """The batches of a run (:func:`segmentation.train.train_run`): ``cfg.data.sim`` the stream
         (as many frames as ``total_steps`` consume unless it says more), ``cfg.train`` batch and
-        flip, ``cfg.seed``; ``opener``: :func:`open_seg_stream`."""
+        flip, ``cfg.seed``; ``opener``: :func:`open_seg_stream`; ``ctx``: the run's DistContext."""
         from sim.frame_sources import frame_source_spec
 
         fs = frame_source_spec(cfg.data.sim, cfg.source, "data.sim")
         if fs.frames is None:
             fs = fs.with_frames(max(1, sim_in_prefix(int(total_steps) * cfg.train.batch, fs.share)))
         stream = opener(fs, cfg.data.target, cfg.data.size, cfg.source)
-        return cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip)
+        return cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip, ctx)
 
     def n_sim(self, step: int) -> int:
         B = self.batch
@@ -106,16 +109,17 @@ class StreamSegBatches:
             self._perm_cache = cache = (epoch, rng.permutation(len(self.real_ds)))
         return cache[1]
 
-    def _next_pair(self):
+    def _next_pairs(self, n: int) -> list:
+        """The next ``n`` streamed pairs (a collective under torch.distributed)."""
         if self._it is None:
-            self._it = iter(self.stream.loader(start=self.consumed))
-        try:
-            (pair,) = next(self._it)  # one frame per item
-        except StopIteration:
+            from sim.stream_ranks import SharedItems
+            self._it = SharedItems(self.stream, self.consumed, self.ctx)
+        items = self._it.take(n)
+        self.consumed += len(items)
+        if len(items) < n:
             raise ConfigError(None, "data.sim.frames", f"the sim stream ended after {self.consumed} frames: "
-                              "give more frames for this many steps") from None
-        self.consumed += 1
-        return pair
+                              "give more frames for this many steps")
+        return [pair for (pair,) in items]  # one frame per item
 
     def __iter__(self):
         return self
@@ -131,8 +135,7 @@ class StreamSegBatches:
             x, y = self.real_ds.get(i, bool(flips[k]))
             xs.append(x)
             ys.append(y)
-        for k in range(self.batch - ns, self.batch):
-            rgb, lab = self._next_pair()
+        for k, (rgb, lab) in zip(range(self.batch - ns, self.batch), self._next_pairs(ns)):
             if flips[k]:
                 rgb, lab = rgb[:, ::-1], lab[:, ::-1]
             x = (rgb.astype(np.float32) / 255.0 - MEAN) / STD

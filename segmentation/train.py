@@ -24,6 +24,8 @@ Config YAML (:mod:`segmentation.config`; all sections optional but ``data``)::
       size: [513, 513]                       # height, width the images are squashed to
     mix: {real: 1000, sim: 500, val_fraction: 0.2}   # or sim_share / sim_per_real (sim.io.mixing)
     model: {encoder: resnet50, weights: null}        # resnet50 | mobilenet_v2 | xception65
+    # model.init: RUN/checkpoint.pt (or a whole-model state dict): every tensor from that file
+    # (e.g. sim pretraining, then real fine-tuning); model.weights loads the encoder only
     train: {steps: 30000, batch: 8, lr: 0.0001, eval_every: 1000, checkpoint_every: 1000}
     seed: 0
 
@@ -155,6 +157,18 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     if (out / "metrics.json").is_file():
         m = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
         return RunResult(out, m, m.get("step", 0))
+    names = ClassMap(cfg.data.target, [[0]] * len(cfg.data.target)).names
+    C = len(names)
+    model_log: list[str] = []  # the model is built (and model.init checked) before anything is written
+    model = build_model(cfg.model.encoder, C, weights=cfg.model.weights, seed=cfg.seed, dropout=cfg.model.dropout,
+                        log=model_log.append if cfg.model.init is None else (lambda line: None))  # not "from scratch"
+    init = None
+    if cfg.model.init is not None:
+        from .model import load_model_init
+        init = load_model_init(model, cfg.model.init, cfg.source,
+                               what=f"a DeepLabV3+ {cfg.model.encoder} with {C} classes")
+        model_log.append(f"model initialised from {init['path']} (all {init['tensors']} tensors; sha256 "
+                         f"{init['sha256'][:16]}...): fine-tuning these weights")
     if pools is None:
         pools = prepare_pools(cfg.data, log=log, progress=progress, source=cfg.source)
     selection = make_selection(cfg, pools)
@@ -179,8 +193,6 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     train_ds = SegDataset(selection.train, srcs, cmaps, size)
     val_ds = SegDataset(selection.val, srcs, cmaps, size)
     test_ds = SegDataset([(test_dom, it.key) for it in selection.test], srcs, cmaps, size)
-    names = ClassMap(cfg.data.target, [[0]] * len(cfg.data.target)).names
-    C = len(names)
 
     device = dist_dev or _device(cfg.train.device)
     shard = ctx.shard(cfg.train.batch, "train.batch") if ctx.enabled else slice(None)
@@ -190,14 +202,15 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     sim_batches = None
     if is_stream(cfg.data.sim):  # fresh simulated frames in every batch (segmentation.stream_mix)
         from .stream_mix import StreamSegBatches, open_seg_stream
-        sim_batches = StreamSegBatches.for_run(train_ds, cfg, total, open_seg_stream)
+        sim_batches = StreamSegBatches.for_run(train_ds, cfg, total, open_seg_stream, ctx)  # each rank: its shard
     log(f"run {out}: {selection.count('train', REAL)} real + {selection.count('train', SIM)} sim training, "
         f"{selection.count('val', REAL)} + {selection.count('val', SIM)} validation, {len(selection.test)} test "
         f"images; {total} steps of batch {cfg.train.batch} at {size[0]}x{size[1]} on {device}"
         f"{f' x {ctx.world} processes ({ctx.backend})' if ctx.enabled else ''}"
         f"{' (bf16 autocast)' if amp else ''}")
-    model = build_model(cfg.model.encoder, C, weights=cfg.model.weights, seed=cfg.seed, log=log,
-                        dropout=cfg.model.dropout).to(device)
+    for line in model_log:
+        log(line)
+    model = model.to(device)
     if device.type == "cuda":
         model = model.to(memory_format=torch.channels_last)
     if cfg.train.optimizer == "sgd":
@@ -315,7 +328,8 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     metrics = {"step": step, "classes": names, "selection": {s: {d: selection.count(s, d) for d in (REAL, SIM)}
                                                              for s in ("train", "val", "test")},
                "sim_share": selection.sim_share, "seed": cfg.seed, "encoder": cfg.model.encoder,
-               "weights": cfg.model.weights, "final_loss": rows[-1]["loss"] if rows else None}
+               "weights": cfg.model.weights, "final_loss": rows[-1]["loss"] if rows else None,
+               **({"init": init} if init else {})}
     for split, ds in (("val", val_ds), ("test", test_ds)):
         if len(ds) and (split == "val" or cfg.train.eval_test):
             m = evaluate(model, ds, C, batch=cfg.train.batch, device=device, amp=amp, progress=progress, desc=split)

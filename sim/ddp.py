@@ -103,6 +103,15 @@ class DistContext:
         dist.broadcast_object_list(box, src=0)
         return box[0]
 
+    def all_gather_object(self, obj: Any) -> list:
+        """Every rank's picklable ``obj``, in rank order (one process: ``[obj]``)."""
+        if not self.enabled:
+            return [obj]
+        import torch.distributed as dist
+        box = [None] * self.world
+        dist.all_gather_object(box, obj)
+        return box
+
     def close(self) -> None:
         if self.enabled:
             import torch.distributed as dist

@@ -15,7 +15,10 @@ drive that are positives of each other). Items are made in *blocks* of ``block``
 DataLoader workers, worker w makes blocks w, w + W, w + 2W, ... of the stream from ``start`` on,
 and torch's DataLoader hands blocks out round-robin in worker order, so the consumer sees items
 ``start, start + 1, ...`` whatever W is (:meth:`FrameStream.loader`). Each worker process builds
-the plan itself (seconds: the scene, then one BVH per randomized scene).
+the plan itself (seconds: the scene, then one BVH per randomized scene). Under torch.distributed
+rank r of R makes only blocks r, r + R, ... (its workers share those out the same way), so the
+ranks' shards are disjoint and interleave to the one-process stream; a trainer whose ranks all
+need the global batch exchanges them (:class:`sim.stream_ranks.SharedItems`).
 
 Reproducible: the stream is a function of its :class:`~sim.stream_spec.StreamSpec` (scenario,
 seed, rig, mode, frames, ...). Resuming: the consumer saves how many items it consumed (a
@@ -175,31 +178,41 @@ class FrameStream:
             yield [fr[i * g:(i + 1) * g] for i in range(last - first)]
             k += workers
 
-    def iter_items(self, start: int = 0) -> Iterator[list]:
-        """Items ``start, start + 1, ...`` made in this process."""
-        for blk in self.blocks(start):
+    def iter_items(self, start: int = 0, rank: int = 0, world: int = 1) -> Iterator[list]:
+        """Items of rank ``rank``'s shard from ``start`` (all items ``start, start + 1, ...`` for
+        one process), made in this process."""
+        for blk in self.blocks(start, rank, world):
             yield from blk
 
-    def torch_dataset(self, start: int = 0):
-        """A ``torch.utils.data.IterableDataset`` of this stream's blocks from item ``start``,
-        sharded over DataLoader workers (worker w: blocks w, w + W, ...)."""
-        return _torch_class()(self, start)
+    def torch_dataset(self, start: int = 0, rank: int = 0, world: int = 1):
+        """A ``torch.utils.data.IterableDataset`` of rank ``rank``'s blocks from item ``start``
+        (blocks rank, rank + world, ...), sharded over its DataLoader workers (worker w of W:
+        the rank's blocks w, w + W, ...)."""
+        return _torch_class()(self, start, rank, world)
 
-    def loader(self, start: int = 0, workers: int | None = None, context: str | None = None) -> Iterator[list]:
+    def loader(self, start: int = 0, workers: int | None = None, context: str | None = None,
+               rank: int = 0, world: int = 1) -> Iterator[list]:
         """Items ``start, start + 1, ...`` in order: made in ``workers`` DataLoader worker
         processes (default ``spec.workers``; 0 = in this process). ``context``: the workers'
         multiprocessing start method (default: ``spawn`` when the cast may run on CUDA, which a
-        forked child of a CUDA process cannot use; else the platform's default, ``fork``)."""
+        forked child of a CUDA process cannot use; else the platform's default, ``fork``).
+        ``rank`` of ``world`` (torch.distributed): only that rank's shard, blocks rank, rank +
+        world, ... counted from ``start`` (in order); the ranks' shards are disjoint and
+        interleave to the one-process stream (:class:`sim.stream_ranks.SharedItems` hands every
+        rank all items)."""
+        rank, world = int(rank), int(world)
+        if world < 1 or not 0 <= rank < world:
+            raise ValueError(f"rank {rank} outside a world of {world}")
         w = self.spec.workers if workers is None else int(workers)
         if w <= 0:
-            return self.iter_items(start)
+            return self.iter_items(start, rank, world)
         import torch
         import torch.utils.data
 
         if context is None and (self.spec.backend == "warp" or
                                 (self.spec.backend == "auto" and torch.cuda.is_available())):
             context = "spawn"
-        dl = torch.utils.data.DataLoader(self.torch_dataset(start), batch_size=None, num_workers=w,
+        dl = torch.utils.data.DataLoader(self.torch_dataset(start, rank, world), batch_size=None, num_workers=w,
                                          collate_fn=_identity, prefetch_factor=self.spec.prefetch,
                                          multiprocessing_context=context)
         return (it for blk in dl for it in blk)
@@ -219,16 +232,17 @@ def _torch_class():
         import torch.utils.data
 
         class StreamDataset(torch.utils.data.IterableDataset):
-            """Blocks of a :class:`FrameStream` from item ``start``, this worker's shard."""
+            """Blocks of a :class:`FrameStream` from item ``start``, this worker's shard of rank
+            ``rank``'s blocks (rank r of R, worker w of W: blocks r + R * w + R * W * k)."""
 
-            def __init__(self, stream: FrameStream, start: int = 0):
+            def __init__(self, stream: FrameStream, start: int = 0, rank: int = 0, world: int = 1):
                 super().__init__()
-                self.stream, self.start = stream, int(start)
+                self.stream, self.start, self.rank, self.world = stream, int(start), int(rank), int(world)
 
             def __iter__(self):
                 info = torch.utils.data.get_worker_info()
                 w, n = (0, 1) if info is None else (info.id, info.num_workers)
-                return self.stream.blocks(self.start, w, n)
+                return self.stream.blocks(self.start, self.rank + self.world * w, self.world * n)
 
         StreamDataset.__module__, StreamDataset.__qualname__ = __name__, "StreamDataset"  # picklable (spawn)
         _TORCH_CLASS = StreamDataset

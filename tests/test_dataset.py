@@ -319,6 +319,27 @@ def test_object_changes_are_deterministic_and_off_the_road():
     assert len(sc.instances) == 28  # the input scene is not modified
 
 
+def test_object_changes_never_overlap_a_changed_object():
+    """Every moved or added object keeps clear of every other kept movable object (brute force
+    over all pairs with scipy's cdist, radii from the meshes), in crowded changes too."""
+    from scipy.spatial.distance import cdist
+
+    from sim.capture.traversals import ObjectChanges, _radius, apply_object_changes
+
+    sc = make_town()
+    for seed in range(6):
+        ch = ObjectChanges(move_fraction=1.0, move_m=8.0, add=30, add_gap_m=0.0, add_spread_m=2.0)
+        a, rep = apply_object_changes(sc, ch, seed=seed, route=None)
+        mov = [i for i in a.instances if i.prefab in ("car", "person")]
+        xy = np.array([i.pose[:2, 3] for i in mov])
+        r = np.array([_radius(a, i) for i in mov])
+        gap = cdist(xy, xy) - (r[:, None] + r[None])
+        changed = np.array([i.name in rep["moved"] or i.name in rep["added"] for i in mov])
+        np.fill_diagonal(gap, np.inf)
+        assert rep["moved"] and rep["added"]
+        assert (gap[changed] >= -1e-9).all(), seed
+
+
 def test_placerec_traversals(tmp_path):
     from sim.capture.rig import rig_from_dict
     from sim.capture.traversals import PoseErrorModel, default_traversals

@@ -1,7 +1,6 @@
 """torch.distributed (sim.ddp): CPU sync batch norm against BatchNorm on the whole batch, and
 2-process gloo training (torchrun) against one process on the same global batch, for both trainers."""
 import os
-import socket
 import subprocess
 import sys
 
@@ -10,13 +9,8 @@ import pytest
 import torch
 import yaml
 
+from _procs import spawn_two as _spawn_two
 from sim.ddp import DistContext, world_from_env
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_context_shards_and_env(monkeypatch):
@@ -33,23 +27,6 @@ def test_context_shards_and_env(monkeypatch):
     monkeypatch.setenv("RANK", "x")
     with pytest.raises(ConfigError, match="RANK"):
         world_from_env()
-
-
-def _spawn_two(target, n_results: int, timeout: float) -> list:
-    """Run ``target(rank, 2, port, queue)`` in 2 spawned processes; the first ``n_results`` items
-    they put on the queue."""
-    import torch.multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    port = _free_port()
-    ps = [ctx.Process(target=target, args=(r, 2, port, q)) for r in range(2)]
-    for p in ps:
-        p.start()
-    got = [q.get(timeout=timeout) for _ in range(n_results)]
-    for p in ps:
-        p.join(60)
-    return got
 
 
 def _syncbn_worker(rank, world, port, q):

@@ -14,19 +14,12 @@ from sim.sensors.noise_stats import binned, panorama_from_real, plane_residuals,
 from sim.sensors.presets import LIDAR_PRESETS
 from sim.sensors.spec import LidarSpec, NoiseModel
 
+from _scenes import plane_scene  # a square ground plane (shared with tests/test_raycast.py)
+
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "ouster"
 # measured by tests/benchmarks/noise_calibration.py on the three real OS1-128 frames (front 270
 # deg, beams <= -6 deg): 0.994; the [ASSUMED] preset gave 0.683 in the comparable scene
 REAL_NEAR_GROUND_RATE = 0.994
-
-
-def _plane_scene(reflectivity: float, z: float = 0.0, size: float = 120.0) -> Scene:
-    s = Scene("plane")
-    s.add_material(Material("m", reflectivity=reflectivity))
-    s.add_prefab(Prefab("floor", [Part("main", prim.plane(np.random.default_rng(0), size=(size, size), z=z)["main"])],
-                        layer="road", material="m"))
-    s.add_instance(Instance("floor"))
-    return s
 
 
 def _spec(el, columns=256, **kw) -> LidarSpec:
@@ -71,7 +64,7 @@ def test_calibrated_preset_near_ground_return_rate():
     2 points of the real frames' 0.994 (the real frames' own number: REAL_NEAR_GROUND_RATE)."""
     spec = sim.lidar_preset("os1-128", columns=512, noise=True)
     assert "[ASSUMED]" not in LIDAR_PRESETS["os1-128"].source.split("noise")[-1]
-    rc = _caster(_plane_scene(0.2))
+    rc = _caster(plane_scene(reflectivity=0.2, size=120.0))
     P = np.eye(4)
     P[2, 3] = 2.0
     ng = spec.row_elevation_deg() <= -6.0
@@ -91,7 +84,7 @@ def test_detection_term_matches_formula():
     range sigma grows with range as sqrt(s0^2 + (a r)^2) (normal incidence: no footprint term)."""
     el = tuple(np.linspace(-3.0, -60.0, 24))
     spec = _spec(el, columns=2048, attenuation_per_m=0.0)
-    rc = _caster(_plane_scene(0.3, size=200.0))
+    rc = _caster(plane_scene(reflectivity=0.3, size=200.0))
     P = np.eye(4)
     P[2, 3] = 2.0
     clean = rc.cast(spec, P)
@@ -156,7 +149,7 @@ def test_randomizer_intensity_dependent_dropout():
     P[2, 3] = 2.0
     drop = {}
     for refl in (0.1, 0.9):
-        rc = _caster(_plane_scene(refl))
+        rc = _caster(plane_scene(reflectivity=refl, size=120.0))
         clean = rc.cast(spec, P)
         noisy = rc.cast(r_on.lidar_spec(spec, v_on, None, {}), P, seed=1)
         drop[refl] = 1.0 - noisy.hit[0][clean.hit[0]].mean()

@@ -123,6 +123,26 @@ def test_losses_equal_per_tuple_loops(name):
     assert float(got) == pytest.approx(float(ref), rel=1e-6, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ["contrastive", "triplet", "hermans", "hermans_lg", "lifted"])
+def test_losses_use_the_distance_of_l2_normalised_embeddings(name):
+    """D is the Euclidean distance of the L2-normalised embeddings (losses docstring): scaling each
+    embedding by its own factor changes no loss, batch-hard mining included (a raw Euclidean miner
+    picks other triplets for these scales)."""
+    from placerec.losses import PlaceRecLoss
+    from placerec.mining import batch_hard_triplets, pose_masks
+
+    e, pos = _rand_emb()  # unit vectors
+    scale = torch.from_numpy(np.random.default_rng(4).uniform(0.2, 5.0, (len(e), 1)))
+    fn = PlaceRecLoss(name, 0.7, 6.0)
+    assert float(fn(e * scale, pos)) == pytest.approx(float(fn(e, pos)), rel=1e-6, abs=1e-9)
+    if name == "hermans":
+        pm, nm = pose_masks(pos, 6.0)
+        raw = batch_hard_triplets(e * scale, pm, nm)
+        unit = batch_hard_triplets(e, pm, nm)
+        assert any(not torch.equal(x, y) for x, y in zip(raw, unit))  # the raw distance would mine others
+        assert all(torch.equal(x, y) for x, y in zip(batch_hard_triplets(e * scale, pm, nm, fn.distance), unit))
+
+
 def test_loss_gradients_flow_and_pose_tuples():
     from placerec.losses import PlaceRecLoss
     from placerec.mining import all_triplets, pose_masks

@@ -71,6 +71,22 @@ def test_sim_only_cell_is_nested_in_the_largest_share():
         parse_shares("0,1.5")
 
 
+def test_sim_only_count_skips_share_0_and_a_continued_sweep_keeps_it(tmp_path):
+    from placerec.sweep import check_sim_only, sim_only_count
+
+    # share 0 has no sim frame: "0,1" is real-only against `real` sim frames (it gave 0 frames,
+    # so the sim-only cell was refused as "selects no training frame")
+    assert sim_only_count([0.0, 1.0], 40) == 40 and sim_only_count([0.0, 0.25, 1.0], 60) == 20
+    run = tmp_path / "runs" / "share1_seed0"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps({"train": {"real": 0, "sim": 180}}))
+    check_sim_only(tmp_path, 180)  # the same cell: fine
+    check_sim_only(tmp_path / "new", 60)  # a new sweep: nothing to keep
+    # continuing with fewer shares (0.25, 0.5, 1 -> 60 sim frames) would mix two sim-only cells
+    with pytest.raises(ConfigError, match="train on 180 sim frames.*give 60"):
+        check_sim_only(tmp_path, sim_only_count([0.25, 0.5, 1.0], 60))
+
+
 def test_pool_too_small_is_one_line():
     from placerec.mix import mixed_train_set
 
@@ -314,6 +330,18 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     rows2 = run_sweep(ds["real"], ds["sim"], cfg, out, [0.0, 0.5, 1.0], 2, progress=False, log=lambda s: None)
     assert (out / "runs" / "share0_seed0" / "metrics.json").stat().st_mtime_ns == stamp
     assert json.loads(gone.read_text()) == before and rows2 == rows
+    # continuing with other shares that change the sim-only cell (10 sim frames, not 30) is refused
+    # before anything is trained or written
+    sweep_json = (out / "sweep.json").read_bytes()
+    with pytest.raises(ConfigError, match="sim-only"):
+        run_sweep(ds["real"], ds["sim"], cfg, out, [0.25, 1.0], [2], progress=False, log=lambda s: None)
+    assert not (out / "runs" / "share0.25_seed2").exists() and (out / "sweep.json").read_bytes() == sweep_json
+    # train.bn_stats: real with a sim-only cell in the grid: refused up front, nothing written
+    from dataclasses import replace
+    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all for a sim-only run"):
+        run_sweep(ds["real"], ds["sim"], replace(cfg, train=replace(cfg.train, bn_stats="real")), tmp_path / "bn",
+                  [0.5, 1.0], 1, progress=False, log=lambda s: None)
+    assert not (tmp_path / "bn").exists()
     # CLI: bad share is one line
     assert main(["placerec", "sweep-mix", "--real", str(ds["real"]), "--sim", str(ds["sim"]), "--sim-share", "0,1.5"]) == 2
     err = capsys.readouterr().err.strip()
@@ -332,3 +360,129 @@ def test_mixed_training_with_hard_negatives(tmp_path):
     pools = load_pools(ds["real"], ds["sim"], cfg, progress=False)
     m = train_mixed(pools, cfg, MixSpec(real=30, sim_share=0.5), 0, tmp_path / "run", progress=False)
     assert m["train"] == {"real": 30, "sim": 30} and "q1" in m["queries"]
+
+
+def test_demo_bad_columns_is_one_line_before_anything_is_written(tmp_path, capsys, monkeypatch):
+    """``placerec demo --columns 64``: the OS1-64 preset scans 512, 1024 or 2048 columns (the tiny
+    backbone would take 64), refused up front: one line, exit 2, nothing written."""
+    import placerec.demo as demo
+    from sim.cli import main
+
+    monkeypatch.setattr(demo, "make_mix_domains_in_child", None)  # (generating would fail the test)
+    assert main(["placerec", "demo", "--columns", "64", "--out", str(tmp_path / "demo"), "--quiet"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == ("simgen: error: --columns: options.columns: expected one of [1024, 512, 2048] "
+                                 "(preset 'os1-64'), got 64\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"width": 15}, "--width: expected a panorama width >= 16 (the tiny backbone pools 4 times), got 15"),
+    ({"height": 8}, "--height: expected a panorama height >= 16 (the tiny backbone pools 4 times), got 8"),
+    ({"frames": 0}, "--frames: expected an integer >= 1, got 0"),
+    ({"seeds": 0}, "--seeds: expected an integer >= 1, got 0"),
+    ({"epochs": 0}, "--epochs: expected an integer >= 1, got 0"),
+    ({"steps": 0}, "--steps: expected an integer >= 1, got 0"),
+    ({"tiny_width": 0}, "--tiny-width: expected an integer >= 1, got 0"),
+    ({"device": "cuda:7"}, "--device: expected auto or a device of this machine"),
+    ({"scenario": "dr-twn"}, "--scenario: expected a scenario file or a built-in scenario"),
+    ({"scenario": "dr-town", "disable": ["nope"]}, "--disable: expected a group"),
+    ({"disable": ["lidar"]}, "--disable: expected --scenario with it"),
+])
+def test_demo_sibling_flags_are_refused_before_generating(tmp_path, monkeypatch, kw, msg):
+    import placerec.demo as demo
+
+    def never(*a, **k):
+        raise AssertionError("the demo started generating")
+
+    monkeypatch.setattr(demo, "make_mix_domains_in_child", never)
+    with pytest.raises(ConfigError) as e:
+        demo.run_demo_mix(tmp_path / "demo", progress=False, log=never, **kw)
+    assert str(e.value).startswith(msg) and "\n" not in str(e.value)
+    assert list(tmp_path.iterdir()) == []
+    demo.check_demo_args(columns=512, frames=60, seeds=2, width=16, height=16, device="cpu", scenario="dr-town",
+                         disable=["lidar"])  # the smallest accepted values pass
+
+
+def test_bn_stats_real_uses_only_the_real_frames_and_sim_only_is_refused(tmp_path, capsys):
+    """``train.bn_stats: real``: the final batch-norm running mean / unbiased variance of every layer
+    equal those of its input over the REAL training frames only (brute force: hooks on a train-mode
+    forward of just those frames through the same weights; one batch, P x K = every frame), while
+    ``all`` equals the same over every training frame; the weights are identical; a sim-only cell and
+    a bad value are one-line errors before anything is written; ``all`` leaves the config as before."""
+    import copy
+    from dataclasses import replace
+
+    from placerec.config import config_from_dict
+    from placerec.mix import mixed_train_set, train_mixed
+    from placerec.sweep import cell_spec
+    from placerec.train import load_model
+    from sim.cli import main
+
+    from placerec.data import from_arrays
+    from placerec.mix import MixPools
+
+    def big(n, seq, seed, scale):  # 16 x 64 panoramas (the tiny backbone's pooling needs > 4 rows)
+        rng = np.random.default_rng(seed)
+        pos = np.stack([np.arange(n) * 1.5, np.zeros(n), np.zeros(n)], 1)
+        return from_arrays(rng.uniform(1, scale, (n, 16, 64)).astype(np.float32), pos, max_range=80.0,
+                           sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
+
+    # sim ranges drawn from another interval than the real ones: their BN statistics differ
+    pools = MixPools(big(20, "train", 0, 60), big(30, "sim_a", 1, 20), big(6, "gallery", 2, 60),
+                     {"q1": big(6, "q1", 3, 60)}, "real", "sim")
+    base = {"model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 8, "K": 3},
+            "train": {"epochs": 1, "steps_per_epoch": 2, "lr": 3e-2}, "eval": {"recall_n": [1]}}
+    cfg_all = config_from_dict(base)
+    assert "bn_stats" not in cfg_all.to_dict()["train"]  # the default: configs / checkpoints as before
+    cfg_real = config_from_dict({**base, "train": {**base["train"], "bn_stats": "real"}})
+    spec = MixSpec(real=12, sim_share=0.5)  # 12 real + 12 sim = 24 = P x K: one precise-BN batch
+    tr, doms, _ = mixed_train_set(pools, spec, 0)
+    models = {}
+    for name, cfg in (("all", cfg_all), ("real", cfg_real)):
+        train_mixed(pools, cfg, spec, 0, tmp_path / name, progress=False)
+        models[name] = load_model(tmp_path / name / "model.pt")[0]
+    sa, sr = models["all"].state_dict(), models["real"].state_dict()
+    stats = ("running_mean", "running_var", "num_batches_tracked")
+    assert sa.keys() == sr.keys() and all(torch.equal(sa[k], sr[k]) if torch.is_tensor(sa[k]) else sa[k] == sr[k]
+                                          for k in sa if not k.endswith(stats))  # same training
+    m = copy.deepcopy(models["all"])  # a train-mode forward moves the running statistics: a copy
+    bns = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    seen = {}
+    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
+             for k, b in enumerate(bns)]
+
+    def brute(idx):
+        with torch.no_grad():
+            m.train()(tr.batch(np.asarray(idx)), whiten=False)
+        out = []
+        for k in range(len(bns)):
+            x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
+            out.append((x.mean(1).numpy(), x.var(1, unbiased=True).numpy()))
+        return out
+
+    ref_real, ref_all = brute(np.flatnonzero(doms == 0)), brute(np.arange(len(tr)))
+    for h in hooks:
+        h.remove()
+    names = [n for n, b in models["real"].named_modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    assert len(names) == len(bns) >= 4
+    for k, n in enumerate(names):
+        for name, ref in (("real", ref_real), ("all", ref_all)):
+            np.testing.assert_allclose(models[name].state_dict()[f"{n}.running_mean"].double().numpy(), ref[k][0],
+                                       rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(models[name].state_dict()[f"{n}.running_var"].double().numpy(), ref[k][1],
+                                       rtol=1e-4, atol=1e-6)
+    assert not np.allclose(ref_real[0][0], ref_all[0][0], rtol=1e-3)  # the two options do differ here
+    # sim-only: no real training frame -> refused before the run folder exists
+    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all for a sim-only run"):
+        train_mixed(pools, cfg_real, cell_spec(1.0, real=12, sim_only=24), 0, tmp_path / "simonly", progress=False)
+    assert not (tmp_path / "simonly").exists()
+    assert replace(cfg_real.train, bn_stats="all") == cfg_all.train
+    # CLI: a bad value is one line, exit 2, nothing written
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: {bn_stats: sim}\n")
+    assert main(["placerec", "train", "--data", str(tmp_path / "none"), "--config", str(bad),
+                 "--out", str(tmp_path / "bad_out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"{bad}: train.bn_stats: expected one of all, real, got 'sim'" in err, err
+    assert not (tmp_path / "bad_out").exists()

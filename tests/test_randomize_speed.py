@@ -152,3 +152,134 @@ def test_procedural_textures_come_back_identical_from_the_set_up_cache(tmp_path,
         assert made == []
     finally:
         T.procedural_texture.cache_clear()
+
+
+def test_reused_gl_context_renders_what_a_fresh_one_renders(monkeypatch):
+    """A closed renderer hands its (emptied) GL context to the next renderer of the same size on
+    the main thread (sim.backends.gl.acquire_context): same pixels, labels and depth as a fresh
+    context, for another scene and camera too; the idle pool stays bounded; contexts closed
+    off the main thread are freed, not kept."""
+    pytest.importorskip("mujoco")
+    import threading
+
+    from sim.backends import gl
+    from sim.backends.mujoco_render import MujocoRenderer
+    from sim.sensors.camera import Appearance, CameraSpec
+
+    town = make_town()
+    run = ScenarioRun(load_scenario({"randomizers": {**PLACE, "vs": {"type": "vehicle_shape"}}}), 5)
+    derived, _ = run.derive(town, None, (0, 0, 0), {}, {})
+    P = np.eye(4)
+    P[:3, 3] = [-20.0, 1.0, 2.0]
+    specs = (CameraSpec("cam", 32, 24, fovy_deg=60.0), CameraSpec("cam", 32, 24, fovy_deg=75.0))
+
+    def frames(scene, spec):
+        r = MujocoRenderer(scene, spec, Appearance.default())
+        try:
+            f = r.render(P, rgb=True, depth=True, segmentation=True)
+            return r._ctx, [f.rgb.tobytes(), f.depth.tobytes(), f.semantic.tobytes(), f.instance.tobytes()]
+        finally:
+            r.close()
+
+    monkeypatch.setattr(gl, "_IDLE", {})
+    monkeypatch.setattr(gl, "_IDLE_MAX", 0)  # every renderer on a fresh context: the reference
+    try:
+        want = [frames(s, c)[1] for s, c in ((town, specs[0]), (derived, specs[1]), (town, specs[0]))]
+    except Exception as e:  # pragma: no cover  (no OpenGL here)
+        pytest.skip(f"no renderer: {e}")
+    assert gl._IDLE == {} or all(not v for v in gl._IDLE.values())
+    monkeypatch.setattr(gl, "_IDLE_MAX", 2)
+    ctxs = []
+    for (s, c), w in zip(((town, specs[0]), (derived, specs[1]), (town, specs[0])), want):
+        ctx, got = frames(s, c)
+        ctxs.append(ctx)
+        assert got == w
+    assert ctxs[0] is ctxs[1] is ctxs[2]  # one context served all three
+    assert sum(len(v) for v in gl._IDLE.values()) == 1
+    # a renderer closed off the main thread frees its context
+    box = []
+    t = threading.Thread(target=lambda: box.append(frames(town, specs[0])))
+    t.start()
+    t.join()
+    assert box and box[0][1] == want[0]
+    assert sum(len(v) for v in gl._IDLE.values()) == 1 and box[0][0] is not ctxs[0]
+    gl.free_idle_contexts()
+    assert all(not v for v in gl._IDLE.values())
+
+
+def test_fast_embree_geometry_gives_embreex_triangle_mesh_hits(monkeypatch):
+    """sim.backends._embree_fast fills Embree's buffers with numpy copies: every hit (face, t,
+    u, v, normal) equals embreex's TriangleMesh on the same mesh; the caster's cast is the same
+    either way; it declines (and the caller falls back) for a committed scene, an object of
+    another layout, bad indices or when switched off."""
+    pytest.importorskip("embreex")
+    from embreex import rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+
+    from sim.backends import _embree_fast as E
+    from sim.backends.embree_raycast import EmbreeRaycaster
+
+    town = make_town()
+    wm = town.world_mesh()
+    V = np.ascontiguousarray(wm.vertices, np.float32)
+    F = np.ascontiguousarray(wm.faces, np.int32)
+    g = np.random.default_rng(3)
+    lo, hi = V.min(0), V.max(0)
+    o = g.uniform(lo, hi, (20000, 3)).astype(np.float32)
+    d = g.normal(size=(20000, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ref = rtcs.EmbreeScene()
+    TriangleMesh(ref, V, F)
+    fast = rtcs.EmbreeScene()
+    if not E.add_triangle_mesh(fast, V, F):
+        pytest.skip("the Embree library embreex loaded was not found")
+    a, b = ref.run(o, d, output=1), fast.run(o, d, output=1)
+    assert (a["primID"] >= 0).sum() > 1000
+    for k in ("primID", "geomID", "tfar", "u", "v", "Ng"):
+        assert np.array_equal(a[k], b[k]), k
+    assert not E.add_triangle_mesh(fast, V, F)  # committed by run: declined
+    assert not E.add_triangle_mesh(object(), V, F)
+    bad = F.copy()
+    bad[0, 0] = len(V)
+    assert not E.add_triangle_mesh(rtcs.EmbreeScene(), V, bad)
+    casts = []
+    for on in (True, False):
+        monkeypatch.setattr(E, "enabled", on)
+        c = EmbreeRaycaster(town, threads=1)
+        h = c.cast_rays(o, d, 200.0)
+        casts.append((h.t.tobytes(), h.face.tobytes(), h.normal.tobytes(), h.layer.tobytes(), h.instance.tobytes()))
+        c.close()
+    assert casts[0] == casts[1]
+
+
+def test_face_normals_equal_numpy_cross_and_norm():
+    """sim.backends._common.face_normals (component products in np.cross's order) against the
+    plain np.cross / np.linalg.norm formula, bit for bit, degenerate faces and wide scales included."""
+    from sim.backends._common import face_normals
+
+    g = np.random.default_rng(5)
+    V = (g.normal(size=(3000, 3)) * g.choice([1e-6, 1.0, 1e4], (3000, 1))).astype(np.float32)
+    F = g.integers(0, 3000, (50000, 3)).astype(np.int32)
+    F[:50, 1] = F[:50, 0]  # two equal corners
+    F[50:100] = F[50:100, :1]  # a point
+    tri = V[F].astype(np.float64)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    want = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), 0.0).astype(np.float32)
+    got = face_normals(V, F)
+    assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+    assert np.all(got[:100] == 0)
+
+
+def test_procedural_texture_mean_is_kept_only_for_the_same_texture(monkeypatch):
+    """mjcf._procedural_mean (the material colour's texture mean, kept across compiles) equals the
+    array's mean, and is recomputed when procedural_texture serves another array."""
+    from sim.backends.mujoco_render import mjcf
+
+    monkeypatch.setattr(mjcf, "_MEANS", {})
+    want = float(mjcf.procedural_texture("brick", 1, 16).mean())
+    assert mjcf._procedural_mean("brick", 1, 16) == want
+    assert mjcf._procedural_mean("brick", 1, 16) == want
+    other = np.full((16, 16, 3), 7, np.uint8)
+    monkeypatch.setattr(mjcf, "procedural_texture", lambda n, v, s: other)
+    assert mjcf._procedural_mean("brick", 1, 16) == 7.0

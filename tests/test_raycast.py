@@ -16,6 +16,8 @@ from sim.scene import Instance, Material, Part, Prefab, Scene
 from sim.sensors.spec import LidarSpec, NoiseModel
 from sim.transforms import pose_from_xyzyaw, pose_matrix
 
+from _scenes import plane_scene as _plane_scene  # a square plane at height z (shared with test_noise_calibration)
+
 # The Warp tests run on the CPU in CI; SIMGEN_WARP_DEVICE=cuda runs them on a GPU.
 WARP_DEVICE = os.environ.get("SIMGEN_WARP_DEVICE", "cpu")
 
@@ -162,17 +164,6 @@ def test_inside_icosphere(backend):
     p_unit = sc.points[0] / np.linalg.norm(sc.points[0], axis=-1, keepdims=True)
     assert np.all(np.einsum("hwk,hwk->hw", sc.normal[0], p_unit) < -0.99)
     assert np.all(sc.label == scene.layers.id_of("wall")) and np.all(sc.instance == 1)
-
-
-def _plane_scene(z: float = 0.0, reflectivity: float = 0.8, size: float = 200.0) -> Scene:
-    """A square plane (size m) at height z; kept moderate: float32 hit precision scales with the
-    triangle's coordinates (a 2 km triangle gives ~1e-4 m errors)."""
-    s = Scene("plane")
-    s.add_material(Material("paint", reflectivity=reflectivity))
-    s.add_prefab(Prefab("floor", [Part("main", prim.plane(np.random.default_rng(0), size=(size, size), z=z)["main"])],
-                        layer="road", material="paint"))
-    s.add_instance(Instance("floor"))
-    return s
 
 
 @pytest.mark.parametrize("backend", ["warp", "embree"])

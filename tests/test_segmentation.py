@@ -399,3 +399,110 @@ def test_fixed_real_validation_split(data_root, tmp_path):
     m = train_run(c, tmp_path / "run", progress=False, echo=False).metrics
     assert "test" not in m and m["val"]["images"] == 4 and m["selection"]["val"] == {"real": 4, "sim": 0}
     assert m["selection"]["test"]["real"] == 4
+
+
+# ---------------------------------------------------------------------------------------------
+# model.init: whole-model initialisation (sim pretraining, then real fine-tuning)
+# ---------------------------------------------------------------------------------------------
+def test_model_init_copies_every_tensor(tmp_path):
+    import hashlib
+
+    from segmentation.model import build_model, load_model_init
+
+    src = build_model("mobilenet_v2", 2, seed=1, log=lambda s: None)
+    with torch.no_grad():  # running BN statistics too, not only parameters
+        for m in src.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-1, 1)
+    ref = {k: v.clone() for k, v in src.state_dict().items()}
+    files = {"plain.pt": ref, "ddp.pt": {"module." + k: v for k, v in ref.items()},
+             "checkpoint.pt": {"model": ref, "step": 7, "rows": [{"step": 7, "loss": 0.5}]}}
+    for name, obj in files.items():
+        torch.save(obj, tmp_path / name)
+        dst = build_model("mobilenet_v2", 2, seed=2, log=lambda s: None)
+        assert not torch.equal(dst.state_dict()["segmentation_head.0.weight"], ref["segmentation_head.0.weight"])
+        info = load_model_init(dst, tmp_path / name)
+        got = dst.state_dict()
+        assert set(got) == set(ref) and info["tensors"] == len(ref)
+        for k in ref:
+            assert torch.equal(got[k], ref[k]), (name, k)
+        assert info["sha256"] == hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
+
+
+def test_model_init_bad_files_one_line_error_via_cli(data_root, tmp_path, capsys):
+    from segmentation.model import build_model
+    from sim.cli import main
+
+    torch.save(build_model("mobilenet_v2", 3, seed=0, log=lambda s: None).state_dict(), tmp_path / "3cls.pt")
+    torch.save(build_model("mobilenet_v2", 2, seed=0, log=lambda s: None).encoder.state_dict(), tmp_path / "enc.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file at all")
+    cfg = tmp_path / "seg.yaml"
+    cfg.write_text(f"data: {{real: {data_root}, size: [48, 64], test_count: 4}}\nmix: {{real: 16}}\n"
+                   "model: {encoder: mobilenet_v2}\ntrain: {steps: 2, batch: 4}\n")
+    cases = {"none.pt": "expected an existing file", "junk.pt": "expected a torch state dict file",
+             "3cls.pt": "of another shape", "enc.pt": "missing"}
+    for name, why in cases.items():
+        out = tmp_path / f"out_{name}"
+        rc = main(["seg", "train", "--config", str(cfg), "--init", str(tmp_path / name), "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2, (name, err)
+        assert err.count("\n") == 1 and err.startswith(f"simgen: error: {cfg}: model.init: expected "), err
+        assert why in err and f"got " in err and "Traceback" not in err, err
+        assert not out.exists() or not any(out.rglob("*")), sorted(out.rglob("*"))
+    both = tmp_path / "both.yaml"
+    both.write_text(cfg.read_text().replace("encoder: mobilenet_v2", f"encoder: mobilenet_v2, init: {tmp_path / 'enc.pt'}, "
+                                            f"weights: {tmp_path / 'enc.pt'}"))
+    assert main(["seg", "train", "--config", str(both), "--out", str(tmp_path / "o2"), "--quiet"]) == 2
+    assert "model.init: expected model.init or model.weights" in capsys.readouterr().err
+
+
+def test_fine_tuned_run_starts_from_the_source_and_is_deterministic(data_root, tmp_path):
+    from dataclasses import replace
+
+    from segmentation.model import build_model
+
+    from segmentation.train import prepare_pools
+
+    base = _cfg(data_root, steps=3, precise_bn=1)
+    pools = prepare_pools(base.data, log=lambda s: None, progress=False)  # shared by the runs (same data)
+    src = train_run(base, tmp_path / "pre", pools=pools, progress=False, echo=False)
+    ck = str(tmp_path / "pre" / "checkpoint.pt")
+    ft = replace(base, model=replace(base.model, init=ck), train=replace(base.train, steps=3, lr=0.01))
+    # stopped before its first step: the saved model is exactly the source's final model
+    train_run(ft, tmp_path / "start", pools=pools, progress=False, echo=False, stop_at=0)
+    a0 = torch.load(ck, weights_only=False)["model"]
+    b0 = torch.load(tmp_path / "start" / "checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(a0[k], b0[k]) for k in a0)
+    runs = [train_run(ft, tmp_path / d, pools=pools, progress=False, echo=False) for d in ("ft1", "ft2")]
+    w1, w2 = (torch.load(tmp_path / d / "checkpoint.pt", weights_only=False)["model"] for d in ("ft1", "ft2"))
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    assert runs[0].metrics == runs[1].metrics and runs[0].metrics["init"]["path"] == ck
+    assert (tmp_path / "ft1" / "metrics.json").read_bytes() == (tmp_path / "ft2" / "metrics.json").read_bytes()
+    ft_log = (tmp_path / "ft1" / "train.log").read_text()
+    assert "model initialised from " + ck in ft_log and "trained from scratch" not in ft_log
+    assert json.loads((tmp_path / "ft1" / "config.json").read_text())["model"]["init"] == ck
+    # the source differs from a fresh init of the same seed (so the equality above is the init's doing);
+    # a run without init keeps the config.json of older runs (no init key) and records no init
+    fresh = build_model("mobilenet_v2", 2, seed=base.seed, log=lambda s: None).state_dict()
+    assert not all(torch.equal(fresh[k], a0[k]) for k in a0)
+    assert "init" not in json.loads((tmp_path / "pre" / "config.json").read_text())["model"]
+    assert "init" not in src.metrics
+
+
+def test_seg_eval_quiet_prints_only_the_result(data_root, tmp_path, capsys):
+    """``seg eval --quiet`` (as the other commands' --quiet): no progress bar, no 'loaded' line,
+    only the result (the same numbers as without it)."""
+    from sim.cli import main
+
+    cfg = _cfg(data_root, steps=1, batch=2, eval_test=False, precise_bn=0)
+    import dataclasses
+    cfg.mix = dataclasses.replace(cfg.mix, val_fraction=0.0)  # no validation pass: a fast run
+    train_run(cfg, tmp_path / "run", progress=False, echo=False)
+    capsys.readouterr()
+    assert main(["seg", "eval", "--run", str(tmp_path / "run")]) == 0
+    loud = capsys.readouterr()
+    assert "loaded " in loud.err and "test: " in loud.err  # the 'loaded' line and the progress bar
+    assert loud.out.startswith("test (4 images): mIoU ")
+    assert main(["seg", "eval", "--run", str(tmp_path / "run"), "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == "" and quiet.out == loud.out and quiet.out.count("\n") == 1

@@ -79,10 +79,20 @@ def check_poses(poses) -> np.ndarray:
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F, 3) float32 unit normals ``normalize(cross(b - a, c - a))`` (0 for degenerate faces)."""
-    tri = vertices[faces].astype(np.float64)
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), 0.0).astype(np.float32)
+    # (the products, differences and sums of np.cross / np.linalg.norm, in their order: same bits,
+    # ~2x faster than gathering (F, 3, 3) and calling them)
+    v = np.asarray(vertices).astype(np.float64)
+    f = np.asarray(faces)
+    a = v[f[:, 0]]
+    e1 = v[f[:, 1]] - a
+    e2 = v[f[:, 2]] - a
+    n = np.empty_like(e1)
+    n[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    n[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    n[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    ln = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])[:, None]
+    ok = ln > 0
+    return np.where(ok, n / np.where(ok, ln, 1.0), 0.0).astype(np.float32)
 
 
 class RaycasterBase:

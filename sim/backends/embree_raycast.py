@@ -9,7 +9,16 @@ world rays (Warp kernel), trace (Embree), post-processing (the shared
 :func:`sim.backends._post.finish_hit`, through :data:`~sim.backends._post.finish_records_kernel`:
 packed face records and the world directions of the first kernel reused). Large ``cast_rays`` batches are split the same way.
 Results do not depend on the thread count or the chunking. (Chunks much smaller than ~16k rays
-lose parallel efficiency to the per-call work embreex does with the GIL held.)
+lose parallel efficiency to the per-call work embreex does with the GIL held.) A cast with fewer
+chunks than threads (one pose of <= ``chunk_rays`` rays: a streamed frame with its own noise
+spec) is cut into one sector per thread. The trace hands embreex the chunk's slice of the ``t``
+buffer as ``dists``, which embreex writes in place; only its face ids are copied.
+
+What embreex (4.4) offers and does not: ``EmbreeScene.run`` loops ``rtcIntersect1`` over the
+rays with the GIL released; no packet/stream queries (``rtcIntersect4/8/16/1M``), no output
+arrays of the caller's (``output=1`` allocates u, v, Ng, primID, geomID per call), no build
+quality; ``robust=False`` traces ~14 % faster but moves the hit distance of ~7 % of the town's
+returns by an ulp or more (and 0.001 % of rays hit another face), so the default (robust) stays.
 
 embreex exposes no geometry update, so :meth:`set_instance_pose` marks the BVH stale and the next
 query rebuilds it: a full rebuild, not a refit (~0.3 s for the 374k-triangle town here).
@@ -30,7 +39,7 @@ from embreex.mesh_construction import TriangleMesh
 from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
-from . import _post
+from . import _embree_fast, _post
 from ._common import FLOAT32_MAX, RaycasterBase, check_poses
 
 
@@ -103,7 +112,8 @@ class EmbreeRaycaster(RaycasterBase):
                 self._escene = None
             else:
                 sc = rtcs.EmbreeScene()
-                TriangleMesh(sc, self.vertices, self.faces)
+                if not _embree_fast.add_triangle_mesh(sc, self.vertices, self.faces):  # same geometry, numpy copies
+                    TriangleMesh(sc, self.vertices, self.faces)
                 z = np.zeros((1, 3), np.float32)
                 sc.run(z, z + np.float32([0, 0, 1]))  # commit (build) now, not inside the first cast
                 self._escene = sc
@@ -159,6 +169,17 @@ class EmbreeRaycaster(RaycasterBase):
         t = np.where(face >= 0, r["tfar"], np.float32(-1.0)).astype(np.float32)
         return t, face
 
+    def _trace_into(self, buf: _RayBuffer, s: int, n: int, max_t: float) -> None:
+        """Trace ``buf``'s rays ``s .. s + n`` into ``buf.face`` (-1 = none) and ``buf.t``: embreex
+        writes the hit distances into the ``dists`` array it is given (misses keep ``max_t``; the
+        post step reads a miss from ``face < 0``), so only the face ids are copied."""
+        if self._escene is None:
+            buf.t[s:s + n], buf.face[s:s + n] = -1.0, -1
+            return
+        t = buf.t[s:s + n]
+        t.fill(min(max_t, FLOAT32_MAX))
+        buf.face[s:s + n] = self._escene.run(buf.o[s:s + n], buf.d[s:s + n], dists=t, output=1)["primID"]
+
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
         R = spec.n_rays
@@ -173,9 +194,12 @@ class EmbreeRaycaster(RaycasterBase):
             Pw = _post.poses_array(P, cpu)
             max_t = _post.max_ray_t(spec)
             buf = self._buffer(total)
-            order, sectors = _post.sector_chunks(spec, self.chunk_rays, cpu)
-            parts = [(p, k0, n) for p in range(len(P)) for k0, n in sectors]
             pool = self._thread_pool() if total >= self.min_parallel_rays else None
+            chunk = self.chunk_rays
+            if pool is not None and len(P) * -(-R // chunk) < self.threads:  # e.g. one pose, one chunk:
+                chunk = max(1024, -(-R // max(1, self.threads // len(P))))  # cut it so every thread has work
+            order, sectors = _post.sector_chunks(spec, chunk, cpu)
+            parts = [(p, k0, n) for p in range(len(P)) for k0, n in sectors]
             stats = {"prep_s": 0.0, "trace_s": 0.0, "finish_s": 0.0, "chunks": len(parts),
                      "threads": self.threads if pool is not None else 1}
 
@@ -186,7 +210,7 @@ class EmbreeRaycaster(RaycasterBase):
                 wp.launch(_post.world_rays_kernel, dim=n, device=cpu,
                           inputs=[p, k0, Pw, pat.origins, pat.directions, order, buf.wo[s:s + n], buf.wd[s:s + n]])
                 t1 = time.perf_counter()
-                buf.t[s:s + n], buf.face[s:s + n] = self._trace_built(buf.o[s:s + n], buf.d[s:s + n], max_t)
+                self._trace_into(buf, s, n, max_t)
                 t2 = time.perf_counter()
                 wp.launch(_post.finish_records_kernel, dim=n, device=cpu,
                           inputs=[p, k0, pat.origins, pat.directions, order, buf.wt[s:s + n],

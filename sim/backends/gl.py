@@ -179,6 +179,56 @@ def create_context(width: int, height: int):
     return ctx
 
 
+# idle GL contexts of closed renderers, per (backend, width, height), main thread only: a fresh
+# context makes the next MjrContext pay its driver set-up again (llvmpipe: ~0.15 CPU s of ~0.33)
+_IDLE: dict[tuple, list] = {}
+_IDLE_MAX = 2
+
+
+def _reusable() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
+def acquire_context(width: int, height: int):
+    """:func:`create_context`, or an idle context of the same backend and size that a closed
+    renderer handed back with :func:`release_context` (made current either way)."""
+    if _reusable():
+        idle = _IDLE.get((gl_backend(), int(width), int(height)))
+        while idle:
+            ctx = idle.pop()
+            try:
+                ctx.make_current()
+                return ctx
+            except Exception:
+                try:
+                    ctx.free()
+                except Exception:
+                    pass
+    return create_context(width, height)
+
+
+def release_context(ctx, width: int, height: int) -> None:
+    """Keep ``ctx`` (no render context of its own left in it) for :func:`acquire_context`, or free
+    it: off the main thread, or beyond a few idle ones."""
+    if _reusable():
+        idle = _IDLE.setdefault((gl_backend(), int(width), int(height)), [])
+        if len(idle) < _IDLE_MAX:
+            idle.append(ctx)
+            return
+    ctx.free()
+
+
+def free_idle_contexts() -> None:
+    """Free every idle context (at exit, before the GL display goes)."""
+    for idle in list(_IDLE.values()):
+        while idle:
+            try:
+                idle.pop().free()
+            except Exception:
+                pass
+
+
 def renderer_string() -> str:
     """GL_RENDERER of the current context (e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)' or an NVIDIA GPU).
     When this process probed (or read the probe from the cache) it is the probe's answer: the same

@@ -225,6 +225,10 @@ def apply_object_changes(scene: Scene, changes: ObjectChanges, seed: int, route=
     mov_flags = [movable(i) for i in scene.instances]
     report["movable"] = int(sum(mov_flags))
     placed: list[tuple[np.ndarray, float]] = []  # (xy, radius) of kept movable objects
+    # the same centres and radii as arrays, for a vectorised first pass of the overlap test
+    cap = len(scene.instances) + max(0, int(changes.add))
+    pxy = np.empty((cap, 2))
+    prad = np.empty(cap)
     radii: dict[str, float] = {}
 
     def rad(inst: Instance) -> float:
@@ -236,20 +240,33 @@ def apply_object_changes(scene: Scene, changes: ObjectChanges, seed: int, route=
     def route_dist(xy: np.ndarray) -> float:
         return float("inf") if route is None else abs(float(route.project(xy[None])[1][0]))
 
-    def free(xy: np.ndarray, r: float, skip: int | None = None, near: float = float("inf")) -> bool:
+    def free(xy: np.ndarray, r: float, skip: int | None = None, near=None) -> bool:
         """No overlap with other movable objects, and at least ``r + clearance_m`` from the
-        route (or as far as ``near``, where the object already stood, if that is closer)."""
-        for k, (q, rq) in enumerate(placed):
-            if k != skip and np.linalg.norm(xy - q) < r + rq:
-                return False
-        return route_dist(xy) >= min(r + changes.clearance_m, near) - 1e-6
+        route (or as far as ``near()``, where the object already stood, if that is closer;
+        ``near`` is called only when needed: route distances are pure, so the answer is the
+        same as comparing with ``min(r + clearance_m, near())``)."""
+        n = len(placed)
+        if n:
+            # vectorised pass with a margin (a superset of the overlaps), then the exact scalar
+            # test on those few: the same decisions as testing every pair with np.linalg.norm
+            d = xy[None, :] - pxy[:n]
+            near_k = np.flatnonzero(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+                                    < (r + prad[:n]) * (1 + 1e-9) + 1e-9)
+            for k in near_k.tolist():
+                q, rq = placed[k]
+                if k != skip and np.linalg.norm(xy - q) < r + rq:
+                    return False
+        d, need = route_dist(xy), r + changes.clearance_m
+        if d >= need - 1e-6 or near is None:  # min(need, near) - 1e-6 <= need - 1e-6
+            return d >= need - 1e-6
+        return d >= min(need, near()) - 1e-6
 
     kept: list[Instance] = []
     anchors: list[int] = []  # indices into kept of the movable objects
     draws = []
+    changed: set[int] = set()  # id() of the moved and added instances (validated when added)
     for inst, mv in zip(scene.instances, mov_flags):
-        c = replace(inst, pose=inst.pose.copy(), scale=inst.scale.copy(),
-                    part_layers=dict(inst.part_layers), part_materials=dict(inst.part_materials))
+        c = _copy_instance(inst)
         if not mv or not changes.enabled:
             kept.append(c)
             continue
@@ -259,6 +276,7 @@ def apply_object_changes(scene: Scene, changes: ObjectChanges, seed: int, route=
             continue
         anchors.append(len(kept))
         placed.append((c.pose[:2, 3].copy(), rad(c)))
+        pxy[len(placed) - 1], prad[len(placed) - 1] = placed[-1]
         draws.append((u_move, shift, turn))
         kept.append(c)
     for slot, (ki, (u_move, shift, turn)) in enumerate(zip(anchors, draws)):
@@ -270,32 +288,59 @@ def apply_object_changes(scene: Scene, changes: ObjectChanges, seed: int, route=
         a = math.radians(turn * changes.turn_deg)
         Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
         T[:3, :3] = Rz @ T[:3, :3]
-        if free(T[:2, 3], placed[slot][1], skip=slot, near=route_dist(c.pose[:2, 3])):  # else it stays
+        if free(T[:2, 3], placed[slot][1], skip=slot, near=lambda: route_dist(c.pose[:2, 3])):  # else it stays
             c.pose = T
+            changed.add(id(c))
             placed[slot] = (T[:2, 3].copy(), placed[slot][1])
+            pxy[slot] = placed[slot][0]
             report["moved"].append(c.name)
     anchors = [kept[k] for k in anchors]
     n_add = changes.add if anchors else 0
     if changes.add and not anchors:
         report["note"] = "no movable objects of the given classes in the scene to add copies of"
+    near_anchor: dict[int, float] = {}  # route distance of each anchor (its pose is final now)
+
+    def near_of(i: int):
+        def f() -> float:
+            if i not in near_anchor:
+                near_anchor[i] = route_dist(anchors[i].pose[:2, 3])
+            return near_anchor[i]
+        return f
+
     for k in range(n_add):
         for _try in range(20):
-            a = anchors[int(rng.integers(len(anchors)))]
+            ai = int(rng.integers(len(anchors)))
+            a = anchors[ai]
             r = rad(a)
             side = 1.0 if rng.random() < 0.5 else -1.0
             dist = 2 * r + changes.add_gap_m + rng.uniform(0, changes.add_spread_m)
             T = a.pose.copy()
             T[:3, 3] += T[:3, 0] * side * dist
-            if free(T[:2, 3], r, near=route_dist(a.pose[:2, 3])):
+            if free(T[:2, 3], r, near=near_of(ai)):
                 name = f"{a.name}+add{k}"
                 kept.append(replace(a, pose=T, scale=a.scale.copy(), name=name,
                                     part_layers=dict(a.part_layers), part_materials=dict(a.part_materials)))
+                changed.add(id(kept[-1]))
                 placed.append((T[:2, 3].copy(), r))
+                pxy[len(placed) - 1], prad[len(placed) - 1] = placed[-1]
                 report["added"].append(name)
                 break
     for inst in kept:
-        new.add_instance(inst)
+        if id(inst) in changed or not inst.name:
+            new.add_instance(inst)
+        else:  # an unchanged copy of an instance ``scene`` already holds (validated there)
+            new.instances.append(inst)
     return new, report
+
+
+def _copy_instance(i: Instance) -> Instance:
+    """``dataclasses.replace(i, pose=copy, scale=copy, part dicts copied)`` without re-running
+    ``__post_init__`` (the fields of an instance are already normalized)."""
+    c = object.__new__(type(i))
+    c.__dict__.update(i.__dict__)
+    c.pose, c.scale = i.pose.copy(), i.scale.copy()
+    c.part_layers, c.part_materials = dict(i.part_layers), dict(i.part_materials)
+    return c
 
 
 # ---------------------------------------------------------------------------------------------

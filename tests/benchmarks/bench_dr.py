@@ -6,9 +6,11 @@ semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"`
 alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x), of wall time and of the process's CPU
 time (user + system, all threads: the load-independent figure on a shared box).
 The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
-The heavy imports (MuJoCo, Warp, the backends) are done before any timing, and the in-memory
-compiled-model cache is emptied before each run, so every run pays what a fresh process pays
-(neutral: the town's model from the on-disk cache; dr-town: a new model per randomized scene).
+The heavy imports (MuJoCo, Warp, the backends) and the process's first GL context (the driver's
+one-off set-up) are done before any timing, and the in-memory
+compiled-model cache and the idle GL contexts are emptied before each run, so every run pays what
+a fresh process pays (neutral: the town's model from the on-disk cache; dr-town: a new model per
+randomized scene, its first renderer on a new GL context).
 """
 from __future__ import annotations
 
@@ -37,14 +39,15 @@ def main() -> None:
     town = load_scene("town", 0)
     rig = _rig(a.size)
     import sim.backends.mujoco_render.mjcf as mjcf
-    from sim.backends import get_raycaster, resolve_backend
-    from sim.backends.mujoco_render import MujocoRenderer  # noqa: F401  (imports outside the timing)
+    from sim.backends import get_raycaster, gl, resolve_backend
+    from sim.backends.mujoco_render import MujocoRenderer  # (imports outside the timing)
 
     from sim.backends.mujoco_render._mj import _mujoco
 
     _mujoco()  # shared by both runs (the neutral one would otherwise pay the import)
     resolve_backend("auto")
     get_raycaster(town, "auto")
+    MujocoRenderer(town, rig.cameras[0].spec).close()  # the process's first GL context: driver set-up, once
     tmp = Path(tempfile.mkdtemp(prefix="bench_dr_"))
     times: dict[str, list[float]] = {"neutral": [], a.scenario: []}
     cpu: dict[str, list[float]] = {"neutral": [], a.scenario: []}
@@ -53,6 +56,7 @@ def main() -> None:
             for name, sc in (("neutral", None), (a.scenario, scenario)):
                 out = tmp / f"{name}_{r}"
                 mjcf._CACHE.clear()  # as in a fresh process
+                getattr(gl, "free_idle_contexts", lambda: None)()  # ... which has no GL context to reuse
                 t, c = time.perf_counter(), time.process_time()
                 generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
                 times[name].append(time.perf_counter() - t)

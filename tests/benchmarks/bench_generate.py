@@ -4,6 +4,7 @@ RGB + segmentation + depth camera, everything written to disk (dataset folder, h
     python tests/benchmarks/bench_generate.py                    # CPU here: town, 24 frames per mode
     python tests/benchmarks/bench_generate.py --frames 400 --backend warp   # the GPU machine
     python tests/benchmarks/bench_generate.py --workers 1,2 --repeats 3      # serial vs Ray workers
+    python tests/benchmarks/bench_generate.py --formats v1,compact          # v1 vs compact frames
 
 Prints a markdown table: per mode the end-to-end rate (setup included: caster/BVH build, MuJoCo
 model compile), the steady rate (after the first batch), and a per-frame breakdown measured on
@@ -62,25 +63,26 @@ class _Clock:
         self._D.DatasetWriter.write_frame = self._real
 
 
-def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int, workers: int = 0) -> dict:
-    """One generate() run; ``workers`` 0: the serial path, N >= 1: N Ray workers."""
+def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int, workers: int = 0,
+             fmt: str = "v1") -> dict:
+    """One generate() run; ``workers`` 0: the serial path, N >= 1: N Ray workers; ``fmt``: frame format."""
     from sim.generate import generate
 
-    out = tmp / f"{mode}"
+    out = tmp / f"{mode}-{fmt}"
     shutil.rmtree(out, ignore_errors=True)
     kw = dict(capture={"mode": "time", "interval": 1.0}) if mode == "drive" else {}
     if workers:
         kw.update(workers=workers, ray_address="local")  # "local": Ray even with one worker
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with _Clock() as c:
         generate(scene, mode, _rig(), frames=frames, out=out, seed=0, backend=backend, progress=False,
-                 batch=batch, **kw)
-    t1 = time.perf_counter()
+                 batch=batch, frame_format=fmt, **kw)
+    t1, c1 = time.perf_counter(), time.process_time()
     st = np.array(c.stamps)
     first = min(batch * max(workers, 1), len(st)) - 1  # steady: after every worker's first chunk
     steady = (len(st) - 1 - first) / (st[-1] - st[first]) if len(st) > first + 1 else float("nan")
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
-    return {"mode": mode, "frames": len(st), "total_s": t1 - t0, "fps": len(st) / (t1 - t0), "steady_fps": steady,
+    return {"mode": mode, "format": fmt, "cpu_ms": 1e3 * (c1 - c0) / max(len(st), 1), "frames": len(st), "total_s": t1 - t0, "fps": len(st) / (t1 - t0), "steady_fps": steady,
             "first_s": st[0] - t0 if len(st) else float("nan"),
             "mb_per_frame": size / 1e6 / max(len(st), 1), "out": out}
 
@@ -170,6 +172,7 @@ def main(argv=None) -> int:
     ap.add_argument("--backend", default="auto", choices=["auto", "warp", "embree"])
     ap.add_argument("--modes", default="drive,random")
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--formats", default="v1", help="frame formats to time in turn, e.g. v1,compact")
     ap.add_argument("--out", default=None, help="work folder (default: a temp folder, deleted)")
     ap.add_argument("--workers", default=None, help="e.g. 1,2: also compare the serial path with Ray workers")
     ap.add_argument("--repeats", type=int, default=1, help="round-robin repeats of the --workers comparison")
@@ -184,7 +187,8 @@ def main(argv=None) -> int:
     t_scene = time.perf_counter() - t
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="simgen-bench-"))
     try:
-        rows = [run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch) for m in args.modes.split(",")]
+        rows = [run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch, fmt=f.strip())
+                for m in args.modes.split(",") for f in args.formats.split(",")]
         bd = breakdown(scene, rows[0]["out"], args.backend)
         if workers:
             wrows, t_ray = compare_workers(scene, [m.strip() for m in args.modes.split(",")], args.frames,
@@ -196,11 +200,12 @@ def main(argv=None) -> int:
     print("\n### simgen generate: OS1-64 (64x1024) + 640x480 RGB/semantic/depth camera, written to disk\n")
     print(f"scene `{args.scene}` ({n_tri:,} triangles, loaded in {t_scene:.1f} s); {cpu}; caster {bd['caster']}; "
           f"GL `{bd['gl']}`; batch {args.batch}\n")
-    print("| mode | frames | end-to-end frames/s | steady frames/s | first frame after (s) | MB/frame |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print(f"load average {os.getloadavg()[0]:.1f}\n")
+    print("| mode | format | frames | end-to-end frames/s | steady frames/s | first frame after (s) | CPU ms/frame | MB/frame |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
-        print(f"| {r['mode']} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | {r['first_s']:.1f} | "
-              f"{r['mb_per_frame']:.2f} |")
+        print(f"| {r['mode']} | {r['format']} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | {r['first_s']:.1f} | "
+              f"{r['cpu_ms']:.0f} | {r['mb_per_frame']:.2f} |")
     print("\n(end-to-end: from the generate() call to the finished dataset, setup included; the first mode "
           "also pays the one-off imports of the ray caster and MuJoCo. steady: after the first batch.)")
     print("\n| stage (per frame) | ms |")

@@ -126,16 +126,22 @@ def world_rays(spec, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- timing -------------------------------------------------------------------------------------------
-def interleaved(fns: dict, repeats: int) -> dict[str, list[float]]:
-    """Warm each up once, then time them round-robin ``repeats`` times (seconds)."""
+def interleaved(fns: dict, repeats: int, cpu: dict | None = None) -> dict[str, list[float]]:
+    """Warm each up once, then time them round-robin ``repeats`` times (seconds of wall time;
+    ``cpu``, if given, gets each call's process CPU time, all threads, in seconds)."""
     for f in fns.values():
         f()
     times = {k: [] for k in fns}
+    if cpu is not None:
+        cpu.update({k: [] for k in fns})
     for _ in range(repeats):
         for k, f in fns.items():
+            c0 = time.process_time()
             t0 = time.perf_counter()
             f()
             times[k].append(time.perf_counter() - t0)
+            if cpu is not None:
+                cpu[k].append(time.process_time() - c0)
     return times
 
 
@@ -203,6 +209,7 @@ def bench_cpu(args) -> dict:
         rs.add_triangles(o3d.core.Tensor(wm.vertices), o3d.core.Tensor(wm.faces.astype(np.uint32)))
         rays = o3d.core.Tensor(np.concatenate([o, d], 1))
         fns["Open3D RaycastingScene.cast_rays (peer)"] = lambda: rs.cast_rays(rays)
+        fns["Open3D cast_rays, 1 thread"] = lambda: rs.cast_rays(rays, nthreads=1)
     except Exception as e:  # pragma: no cover (optional)
         o3d_note = f"Open3D unavailable: {type(e).__name__}: {e}"
         print("#", o3d_note)
@@ -216,16 +223,26 @@ def bench_cpu(args) -> dict:
         check["open3d vs embree max |dt| (m) on common hits"] = float(np.abs(t_o3d[both] + spec.beam_origin_offset_m
                                                                               - ref.range[0][both]).max())
 
-    times = interleaved(fns, args.repeats)
+    cpu: dict = {}
+    times = interleaved(fns, args.repeats, cpu)
     peer = "Open3D RaycastingScene.cast_rays (peer)"
     peer_rate = n_rays / np.median(times[peer]) if peer in times else None
+    # CPU time (process, all threads) against Open3D at the same thread count: 1-thread rows
+    # against Open3D with nthreads=1, the others against Open3D's automatic thread count
+    peer1 = "Open3D cast_rays, 1 thread"
     rows = []
     for k, ts in times.items():
         med = float(np.median(ts))
         rate = n_rays / med
+        c = float(np.median(cpu[k]))
+        ref = peer1 if ("1 thread" in k and peer1 in cpu) else peer
         rows.append({"method": k, "ms": f"{med * 1e3:.1f}", "Mrays/s": f"{rate / 1e6:.2f}",
                      "vs Open3D": f"{rate / peer_rate:.2f}x" if peer_rate else "n/a",
-                     "median_s": med, "rays_per_s": rate, "all_s": [round(t, 5) for t in ts]})
+                     "cpu_ms": f"{c * 1e3:.1f}",
+                     "vs Open3D (CPU)": f"{np.median(cpu[ref]) / c:.2f}x vs {'1 thread' if ref == peer1 else 'auto'}"
+                     if ref in cpu else "n/a",
+                     "median_s": med, "rays_per_s": rate, "all_s": [round(t, 5) for t in ts],
+                     "cpu_median_s": c, "cpu_all_s": [round(t, 5) for t in cpu[k]]})
     # dynamic instance update cost: refit (warp) vs rebuild (embree)
     iid = 2 if len(scene.instances) >= 2 else 1
     p_iid = w1.instance_pose(iid)
@@ -247,7 +264,8 @@ def bench_cpu(args) -> dict:
     print(f"# load average after: {machine_info().get('loadavg_1m')}")
     print()
     print(markdown_table(rows, [("method", "method"), ("ms", "ms / scan"), ("Mrays/s", "Mrays/s"),
-                                ("vs Open3D", "vs Open3D")]))
+                                ("vs Open3D", "vs Open3D"), ("cpu_ms", "CPU ms / scan"),
+                                ("vs Open3D (CPU)", "vs Open3D, CPU time, same threads")]))
     for r in (w1, w2, e1, et):
         r.close()
     return {"mode": "cpu", "note": note, "triangles": int(wm.n_faces), "rays_per_scan": n_rays,

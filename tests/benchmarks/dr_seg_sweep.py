@@ -5,7 +5,7 @@ One command, resumable (every training run is a :func:`segmentation.train.train_
 
     python tests/benchmarks/dr_seg_sweep.py --out /tmp/segdr all
 
-Phases (``all`` = data, sweep, plot; ``converge``, ``tune`` and ``ablate`` are run on their own):
+Phases (``all`` = data, sweep, plot; ``converge``, ``tune``, ``ablate`` and ``pretrain`` are run on their own):
 
 - ``data``: the stand-in real domain exactly as :func:`segmentation.demo.make_domains` makes it
   (park scene, random appearance, seed 0) with a larger pool, the neutral town sim domain and the
@@ -19,6 +19,10 @@ Phases (``all`` = data, sweep, plot; ``converge``, ``tune`` and ``ablate`` are r
 - ``sweep``: real-only, sim-only and real + sim at several shares for neutral and randomized sim,
   ``--seeds`` seeds, at ``--steps``; the test split is scored once per run (final settings only).
 - ``ablate``: randomized sim at one share with one randomizer group left out at a time (``--disable``).
+- ``pretrain``: sim-only pretraining (``--pretrain-steps``, or an earlier sweep's sim-only runs with
+  ``--pretrain-from``), then real fine-tuning from those weights (``model.init``) for each of
+  ``--finetune-steps``, validation only; ``--score-test`` scores the test split once for the budget
+  chosen on validation and pairs it per seed with the real-only runs in ``--baseline``.
 - ``plot``: ``--results``/seg_dr_mix.csv and .png (test tree IoU vs sim share, both sim kinds,
   mean over seeds with the min-max band and the single seeds).
 """
@@ -64,7 +68,7 @@ def generate_data(args, scenario=None, disable=(), n_dr: int | None = None) -> N
         raise SystemExit(f"data generation failed (exit code {p.exitcode})")
 
 
-def base_cfg(args, sim: str | None, steps: int, eval_test: bool):
+def base_cfg(args, sim: str | None, steps: int, eval_test: bool, init: str | None = None):
     from segmentation.train import RunConfig
 
     data = {"real": str(args.out / "data" / "real_standin_park"), "test_count": args.test, "val_count": args.val,
@@ -72,20 +76,23 @@ def base_cfg(args, sim: str | None, steps: int, eval_test: bool):
     if sim:
         data["sim"] = str(args.out / "data" / sim)
     return RunConfig.from_dict({
-        "data": data, "mix": {"real": 0, "val_fraction": 0.0}, "model": {"encoder": "mobilenet_v2"},
+        "data": data, "mix": {"real": 0, "val_fraction": 0.0},
+        "model": {"encoder": "mobilenet_v2", **({"init": init} if init else {})},
         "train": {"steps": steps, "batch": args.batch, "lr": args.lr, "checkpoint_every": 50, "log_every": 10,
                   "precise_bn": 8, "device": args.device, "eval_test": eval_test},
         "seed": 0})
 
 
-def run_cells(args, folder: str, sim: str | None, cells, steps: int, eval_test: bool, seeds) -> list[dict]:
-    """Train (or skip) every (real, sim, seed) cell in ``OUT/folder``; the sweep machinery's rows."""
+def run_cells(args, folder: str, sim: str | None, cells, steps: int, eval_test: bool, seeds,
+              init: str | None = None) -> list[dict]:
+    """Train (or skip) every (real, sim, seed) cell in ``OUT/folder``; the sweep machinery's rows
+    (``init``: every cell starts from this whole-model file, ``model.init``)."""
     from segmentation.sweep import collect_results, run_sweep
 
     if args.phase == "plot":  # finished runs only, nothing trained
         return [x for x in collect_results(args.out / folder) if (x["real"], x["sim"]) in set(cells)
                 and x["seed"] in seeds and x["steps"] == steps]
-    cfg = base_cfg(args, sim, steps, eval_test)
+    cfg = base_cfg(args, sim, steps, eval_test, init)
     rows = []
     for r, s in cells:
         rows += [x for x in run_sweep(cfg, args.out / folder, [r], [s], list(seeds), progress=False,
@@ -186,6 +193,164 @@ def ablate(args) -> None:
     atomic_write_csv(args.out / "ablate.csv", rows)
 
 
+def _sweep_dir(kind: str, ds: str) -> str:
+    return f"sweep/{kind}" if ds in ("sim_town", "sim_dr-town") else f"sweep/{kind}-{ds[4:]}"
+
+
+def _finished(run: Path, steps: int) -> dict:
+    import json
+
+    f = run / "metrics.json"
+    if not f.is_file():
+        raise SystemExit(f"{run}: not a finished run (no metrics.json)")
+    m = json.loads(f.read_text())
+    if m.get("step") != steps:
+        raise SystemExit(f"{run}: trained {m.get('step')} steps, expected {steps} (--pretrain-steps)")
+    return m
+
+
+def score_test_once(run: Path) -> float:
+    """The test tree IoU of a finished validation-only run (``train.eval_test: false``), scored from
+    its final checkpoint once and kept in ``RUN/test_once.json`` (later calls read that file)."""
+    import json
+
+    from segmentation.train import eval_run
+    from sim.io.atomic import atomic_write_json
+
+    f = run / "test_once.json"
+    if not f.is_file():
+        m = eval_run(run, split="test", progress=False)
+        atomic_write_json(f, {"test": {"miou": m["miou"], "iou": m["iou"], "images": m["images"]},
+                              "classes": m["classes"], "checkpoint": m["checkpoint"]})
+    m = json.loads(f.read_text())
+    return m["test"]["iou"][m["classes"].index("tree")]
+
+
+def pretrain(args) -> list[dict]:
+    """Sim pretraining, then real fine-tuning: per seed and sim kind, a sim-only run (``--sim-only``
+    images, ``--pretrain-steps``; trained here under ``OUT/pretrain``, or taken from an earlier
+    sweep's finished sim-only runs with ``--pretrain-from ROOT``), then ``--real`` real images from
+    its final weights (``model.init``) for each of ``--finetune-steps``, validation only. The
+    fine-tuning budget is chosen per kind on validation (mean over the seeds run); with
+    ``--score-test`` the chosen runs' test split is scored once (``test_once.json``) and compared
+    paired per seed with the real-only runs under ``--baseline`` (``real<R>_sim0_seed<K>``)."""
+    import json
+
+    kinds = [("randomized", sim_folder(args.scenario)), ("neutral", "sim_town")]
+    kinds = [k for k in kinds if k[0] in args.kinds]
+    rows = []
+    for seed in range(args.first_seed, args.seeds):
+        for kind, ds in kinds:
+            cell = f"real0_sim{args.sim_only}_seed{seed}"
+            if args.pretrain_from:
+                pre = args.pretrain_from / _sweep_dir(kind, ds) / "runs" / cell
+                _finished(pre, args.pretrain_steps)
+            else:
+                folder = f"pretrain/{kind}_sim{args.sim_only}_steps{args.pretrain_steps}"
+                run_cells(args, folder, ds, [(0, args.sim_only)], args.pretrain_steps, False, [seed])
+                pre = args.out / folder / "runs" / cell
+            pm = json.loads((pre / "metrics.json").read_text())
+            for ft in args.finetune_steps:
+                folder = f"pretrain/{kind}_sim{args.sim_only}_steps{args.pretrain_steps}_ft{ft}"
+                for r in run_cells(args, folder, None, [(args.real, 0)], ft, False, [seed],
+                                   init=str(pre / "checkpoint.pt")):
+                    rows.append({"sim_kind": kind, "pretrain": str(pre), "pretrain_steps": args.pretrain_steps,
+                                 "pretrain_val_iou_tree": pm["val"]["iou"][pm["classes"].index("tree")],
+                                 "finetune_steps": ft, **r, "run": str(args.out / folder / "runs" / r["run"])})
+                print(f"{kind} seed {seed} pretrain {args.pretrain_steps} + fine-tune {ft}: validation tree IoU "
+                      f"{rows[-1]['val_iou_tree']:.4f}", flush=True)
+    chosen = {}
+    for (kind, ft), m in _table(rows, by=("sim_kind", "finetune_steps")).items():
+        print(f"{kind:10s} pretrain {args.pretrain_steps} + fine-tune {ft:4d}: validation tree IoU {m[0]:.4f} "
+              f"({m[1]:.4f}-{m[2]:.4f}, {m[3]} seeds)")
+        if kind not in chosen or m[0] > chosen[kind][1]:
+            chosen[kind] = (ft, m[0])
+    for kind, (ft, v) in chosen.items():
+        print(f"{kind}: fine-tuning budget chosen on validation: {ft} steps (validation {v:.4f})")
+    if args.score_test:
+        for r in rows:
+            if r["finetune_steps"] == chosen[r["sim_kind"]][0]:
+                r["test_iou_tree"] = score_test_once(Path(r["run"]))
+                base = args.baseline / f"real{args.real}_sim0_seed{r['seed']}" if args.baseline else None
+                if base is not None and (base / "metrics.json").is_file():
+                    bm = json.loads((base / "metrics.json").read_text())
+                    r["baseline_test_iou_tree"] = bm["test"]["iou"][bm["classes"].index("tree")]
+                    r["paired_diff"] = r["test_iou_tree"] - r["baseline_test_iou_tree"]
+        for kind, (ft, _) in chosen.items():
+            sub = [r for r in rows if r["sim_kind"] == kind and r["finetune_steps"] == ft]
+            t = [r["test_iou_tree"] for r in sub]
+            d = [r["paired_diff"] for r in sub if "paired_diff" in r]
+            print(f"{kind}: pretrain {args.pretrain_steps} + fine-tune {ft}, test tree IoU {np.mean(t):.4f} "
+                  f"({min(t):.4f}-{max(t):.4f}, {len(t)} seeds)" + (
+                      f"; paired diff. to real-only {np.mean(d):+.4f} ({min(d):+.4f}..{max(d):+.4f})" if d else ""))
+    from sim.io.atomic import atomic_write_csv
+    atomic_write_csv(args.out / f"pretrain_steps{args.pretrain_steps}.csv", rows)
+    if args.score_test:
+        plot_pretrain(args, [r for r in rows if r["finetune_steps"] == chosen[r["sim_kind"]][0]])
+    return rows
+
+
+def plot_pretrain(args, rows: list[dict]) -> None:
+    """``--results``/seg_dr_pretrain.{csv,png}: test tree IoU per seed of real-only, sim-only
+    (the pretraining runs, as scored when they were trained) and pretrain + fine-tune, per sim kind."""
+    import json
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim.io.atomic import atomic_save_figure, atomic_write_csv
+
+    def tree(run):
+        m = json.loads((Path(run) / "metrics.json").read_text())
+        return m["test"]["iou"][m["classes"].index("tree")] if m.get("test") else None
+
+    out = []
+    for r in rows:
+        out += [{"setting": "real only", "sim_kind": "", "seed": r["seed"], "test_iou_tree": r.get("baseline_test_iou_tree")},
+                {"setting": "sim only (pretraining)", "sim_kind": r["sim_kind"], "seed": r["seed"],
+                 "test_iou_tree": tree(r["pretrain"])},
+                {"setting": "pretrain + fine-tune", "sim_kind": r["sim_kind"], "seed": r["seed"],
+                 "test_iou_tree": r["test_iou_tree"], "paired_diff": r.get("paired_diff")}]
+    seen, uniq = set(), []
+    for r in out:  # the real-only row once per seed
+        key = (r["setting"], r["sim_kind"], r["seed"])
+        if key not in seen and r["test_iou_tree"] is not None:
+            seen.add(key)
+            uniq.append(r)
+    args.results.mkdir(parents=True, exist_ok=True)
+    atomic_write_csv(args.results / "seg_dr_pretrain.csv", uniq,
+                     ["setting", "sim_kind", "seed", "test_iou_tree", "paired_diff"])
+    cols = [("real only", ""), ("sim only (pretraining)", "neutral"), ("pretrain + fine-tune", "neutral"),
+            ("sim only (pretraining)", "randomized"), ("pretrain + fine-tune", "randomized")]
+    cols = [c for c in cols if any((r["setting"], r["sim_kind"]) == c for r in uniq)]
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
+    seeds = sorted({r["seed"] for r in uniq})
+    for j, (setting, kind) in enumerate(cols):
+        v = {r["seed"]: r["test_iou_tree"] for r in uniq if (r["setting"], r["sim_kind"]) == (setting, kind)}
+        c = "gray" if not kind else ("C0" if kind == "neutral" else "C1")
+        ys = [v[k] for k in seeds if k in v]
+        ax.bar(j, np.mean(ys), color=c, alpha=0.35, width=0.6)
+        ax.errorbar(j, np.mean(ys), yerr=[[np.mean(ys) - min(ys)], [max(ys) - np.mean(ys)]], color=c, capsize=4)
+        ax.plot([j] * len(ys), ys, "o", color=c, markersize=4)
+    base = {r["seed"]: r["test_iou_tree"] for r in uniq if r["setting"] == "real only"}
+    if base:
+        ax.axhline(np.mean(list(base.values())), color="gray", ls="--", lw=0.8)
+        ax.axhline(0.9 * np.mean(list(base.values())), color="gray", ls=":", lw=0.8, label="0.9x real only")
+    ax.set_xticks(range(len(cols)))
+    ax.set_xticklabels([f"{s}\n{k or str(args.real) + ' real'}" for s, k in cols], fontsize=7)
+    ax.set_ylabel("test tree IoU (stand-in real, 100 images)")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3, axis="y")
+    ft = sorted({r["finetune_steps"] for r in rows})
+    ax.set_title(f"segmentation: sim pretraining ({args.sim_only} sim, {args.pretrain_steps} steps) then {args.real} "
+                 f"real ({'/'.join(map(str, ft))} steps), {len(seeds)} seeds\n(MobileNetV2 DeepLabV3+ from scratch, "
+                 f"{args.size}px; bar = mean, whisker = min-max, dots = seeds)", fontsize=9)
+    fig.tight_layout()
+    atomic_save_figure(args.results / "seg_dr_pretrain.png", fig)
+    plt.close(fig)
+
+
 def plot(args, rows: list[dict]) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -231,7 +396,7 @@ def plot(args, rows: list[dict]) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=("data", "converge", "tune", "sweep", "ablate", "plot", "all"))
+    p.add_argument("phase", choices=("data", "converge", "tune", "sweep", "ablate", "pretrain", "plot", "all"))
     p.add_argument("--out", type=Path, default=Path("/tmp/segdr"))
     p.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
     p.add_argument("--render-size", type=int, default=96, help="rendered px (the demo's 96)")
@@ -261,6 +426,15 @@ def main(argv=None) -> int:
     p.add_argument("--ablate-sim", type=int, default=20)
     p.add_argument("--ablate-seeds", type=int, default=1)
     p.add_argument("--ablate-sim-only", action="store_true")
+    p.add_argument("--pretrain-steps", type=int, default=100, help="pretrain: sim-only steps")
+    p.add_argument("--pretrain-from", type=Path, default=None,
+                   help="pretrain: an earlier sweep's --out whose finished sim-only runs are the pretraining")
+    p.add_argument("--finetune-steps", type=lambda t: [int(x) for x in t.split(",")], default=[300, 600])
+    p.add_argument("--kinds", type=lambda t: t.split(","), default=["randomized", "neutral"])
+    p.add_argument("--score-test", action="store_true",
+                   help="pretrain: score the test split once for the validation-chosen fine-tuning budget")
+    p.add_argument("--baseline", type=Path, default=None,
+                   help="pretrain: real-only run folders (real<R>_sim0_seed<K>) for the paired comparison")
     args = p.parse_args(argv)
     args.out = args.out.resolve()
     if args.phase in ("data", "all"):
@@ -272,6 +446,8 @@ def main(argv=None) -> int:
         tune(args)
     if args.phase == "ablate":
         ablate(args)
+    if args.phase == "pretrain":
+        pretrain(args)
     if args.phase in ("sweep", "plot", "all"):
         rows = sweep(args, on_seed=lambda rows: plot(args, rows) if args.phase != "plot" else None)
         plot(args, rows)

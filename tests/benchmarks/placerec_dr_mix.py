@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threshold", type=int, default=5, help="test threshold of the main plot (m)")
     ap.add_argument("--select-on", default="v1,v2", help="queries the best share is chosen on")
     ap.add_argument("--label", default="dr-town")
+    ap.add_argument("--note", default="", help="appended to the plot title (e.g. the code state)")
     a = ap.parse_args(argv)
     neutral = read(a.neutral / "results.csv", "neutral")
     randomized = read(a.randomized / "results.csv", a.label)
@@ -91,7 +92,8 @@ def main(argv=None) -> int:
         ax.legend(fontsize=8, loc="lower left")
     n = len({r["seed"] for r in rows})
     fig.suptitle(f"Place recognition, stand-in real domain (simulated town, other seed, noisy OS1-64; not real data):"
-                 f"\nneutral vs randomized sim, mean of {n} seeds, band min-max", fontsize=9)
+                 f"\nneutral vs randomized sim, mean of {n} seeds, band min-max" + (f"; {a.note}" if a.note else ""),
+                 fontsize=9)
     fig.tight_layout()
     atomic_save_figure(a.out.with_suffix(".png"), fig)
     plt.close(fig)

@@ -258,9 +258,8 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
             if m.texture:
                 tname = texture(m.texture, var)
                 mm.textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = tname
-                img = (procedural_texture(m.texture, var, texture_size) if _resolve_image(m.texture, scene) is None
-                       else None)
-                mean = float(img.mean()) / 255.0 if img is not None else 1.0
+                mean = (_procedural_mean(m.texture, var, texture_size) / 255.0
+                        if _resolve_image(m.texture, scene) is None else 1.0)
                 c[:3] = np.clip(c[:3] / max(mean, 0.5), 0.0, 1.0)  # keep the average colour
             c[3] = max(c[3], 0.02)  # MuJoCo skips fully transparent geoms; the LiDAR does not
             mm.rgba = c.tolist()
@@ -397,6 +396,24 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
         center=center,
         extent=extent,
     )
+
+
+_MEANS: dict = {}  # (name, variant, size) -> (the texture array, its mean)
+
+
+def _procedural_mean(name: str, variant: int, size: int) -> float:
+    """Mean byte value of a procedural texture, kept while ``procedural_texture`` serves the same
+    array (a randomized scene's compile asks for ~150 of them)."""
+    img = procedural_texture(name, variant, size)
+    key = (name, variant, size)
+    hit = _MEANS.get(key)
+    if hit is not None and hit[0] is img:
+        return hit[1]
+    if len(_MEANS) > 4096:
+        _MEANS.clear()
+    mean = float(img.mean())
+    _MEANS[key] = (img, mean)
+    return mean
 
 
 @functools.lru_cache(maxsize=32)

@@ -35,6 +35,7 @@ def _close_all() -> None:
             r.close()
         except Exception:
             pass
+    gl.free_idle_contexts()
 
 
 class MujocoRenderer:
@@ -79,7 +80,8 @@ class MujocoRenderer:
         with _MODEL_LOCK:
             m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), bw)
             m.vis.global_.offheight = max(int(m.vis.global_.offheight), bh)
-            self._ctx = gl.create_context(bw, bh)
+            self._ctx = gl.acquire_context(bw, bh)
+            self._ctx_size = (bw, bh)
             try:
                 self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
             except Exception as e:
@@ -371,6 +373,7 @@ class MujocoRenderer:
         con, ctx = self._con, self._ctx
         self._con = None
         self._ctx = None
+        freed = con is None
         if con is not None:
             try:
                 if ctx is not None:
@@ -378,11 +381,15 @@ class MujocoRenderer:
                         con.free()
                 else:
                     con.free()
+                freed = True
             except Exception:
                 pass
         if ctx is not None:
             try:
-                ctx.free()
+                if freed:  # an empty context: the next renderer of this size reuses it
+                    gl.release_context(ctx, *self._ctx_size)
+                else:
+                    ctx.free()
             except Exception:
                 pass
         _LIVE.discard(self)

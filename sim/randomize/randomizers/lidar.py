@@ -85,25 +85,32 @@ class LidarNoise(Randomizer):
     def scan(self, scans, values, rng, env):
         spec = scans.spec
         N, H, W = scans.range.shape
-        rng_ = scans.range.copy()
-        pts, nrm, inten = scans.points.copy(), scans.normal.copy(), scans.intensity.copy()
-        lab, ins, hit = scans.label.copy(), scans.instance.copy(), scans.hit.copy()
-        inten = np.where(hit, np.clip(inten * values["intensity_gain"], 0, 1), 0).astype(np.float32)
+        inten = np.where(scans.hit, np.clip(scans.intensity * values["intensity_gain"], 0, 1), 0).astype(np.float32)
         frac = float(values["particle_fraction"])
+        k = int(values["lost_beams"])
+        if frac <= 0 and k <= 0:  # only the gain: the other arrays are the cast's, shared (never written)
+            return replace(scans, intensity=inten)
+        rng_ = scans.range.copy()
+        pts, nrm = scans.points.copy(), scans.normal.copy()
+        lab, ins, hit = scans.label.copy(), scans.instance.copy(), scans.hit.copy()
         if frac > 0:
-            o, d = spec.ray_pattern()
+            o, d = _ray_pattern(spec)
             n0 = spec.beam_origin_offset_m
+            o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+            flat = [a.reshape(N, H * W, *a.shape[3:]) for a in (rng_, pts, nrm, inten, lab, ins, hit)]
             for i in range(N):
                 m = rng.random((H, W)) < frac
                 r = rng.uniform(spec.min_range, max(spec.min_range, values["particle_max_range_m"]), (H, W))
                 m &= (~hit[i]) | (r < rng_[i])
+                j = np.flatnonzero(m)  # the particle rays, in row-major order (as a boolean mask picks them)
                 R = scans.poses[i][:3, :3]
-                rng_[i][m] = r[m]
-                pts[i][m] = (o[m] + (r[m] - n0)[:, None] * d[m]).astype(np.float32)
-                nrm[i][m] = (-(d[m] @ R.T)).astype(np.float32)
-                inten[i][m] = rng.uniform(0.0, 0.08, int(m.sum()))
-                lab[i][m], ins[i][m], hit[i][m] = 0, 0, True
-        k = int(values["lost_beams"])
+                fr, fp, fn, fi, fl, fs, fh = (a[i] for a in flat)
+                rj, dj = r.reshape(-1)[j], d[j]
+                fr[j] = rj
+                fp[j] = (o[j] + (rj - n0)[:, None] * dj).astype(np.float32)
+                fn[j] = (-(dj @ R.T)).astype(np.float32)
+                fi[j] = rng.uniform(0.0, 0.08, len(j))
+                fl[j], fs[j], fh[j] = 0, 0, True
         if k > 0:
             rows = rng.choice(H, size=min(k, H), replace=False)
             for a in (rng_, inten, lab, ins):
@@ -113,3 +120,25 @@ class LidarNoise(Randomizer):
             hit[:, rows] = False
             values["lost_rows"] = sorted(int(r) for r in rows)
         return replace(scans, range=rng_, points=pts, normal=nrm, intensity=inten, label=lab, instance=ins, hit=hit)
+
+
+_PATTERNS: dict = {}
+
+
+def _ray_pattern(spec) -> tuple[np.ndarray, np.ndarray]:
+    """``spec.ray_pattern()`` (sensor-frame (H, W, 3) float64 origins / unit directions, read-only),
+    cached by the fields it depends on: ``lidar_noise`` makes a new spec every frame (its noise
+    terms), the pattern stays the same."""
+    key = (tuple(spec.elevation_deg), spec.columns, spec.azimuth_start_deg, spec.azimuth_step_deg,
+           None if spec.azimuth_offset_deg is None else tuple(spec.azimuth_offset_deg),
+           None if spec.column_shift is None else tuple(spec.column_shift), spec.beam_origin_offset_m,
+           tuple(spec.lidar_to_sensor))
+    pat = _PATTERNS.get(key)
+    if pat is None:
+        o, d = spec.ray_pattern()
+        o.setflags(write=False)
+        d.setflags(write=False)
+        if len(_PATTERNS) >= 8:
+            _PATTERNS.clear()
+        pat = _PATTERNS[key] = (o, d)
+    return pat

@@ -1,0 +1,136 @@
+"""Fill an embreex scene's triangle geometry with numpy copies instead of embreex's per-element loop.
+
+``embreex.mesh_construction.TriangleMesh`` copies the vertex and index arrays into Embree's buffers
+one numpy element at a time (a Python-level index per coordinate: ~0.3 CPU s for the town's 380k
+triangles, twice the BVH build itself). :func:`add_triangle_mesh` makes the same geometry through
+Embree's C API (``rtcNewGeometry`` / ``rtcSetNewGeometryBuffer``, the library embreex loaded, via
+ctypes) with the same buffer layout (float3 vertices at a 16-byte stride, uint3 indices at 12), so
+the BVH and every hit are the same; ``tests/test_randomize_speed.py`` checks hits against
+``TriangleMesh``. It reads the ``RTCScene`` handle out of the ``EmbreeScene`` object (its first C
+field, checked against the object size and the public ``is_committed`` field next to it); when any
+check fails it returns False and the caller uses ``TriangleMesh``.
+"""
+from __future__ import annotations
+
+import ctypes
+import threading
+
+import numpy as np
+
+_RTC_GEOMETRY_TYPE_TRIANGLE = 0
+_RTC_BUFFER_TYPE_INDEX = 0
+_RTC_BUFFER_TYPE_VERTEX = 1
+_RTC_FORMAT_UINT3 = 0x5003
+_RTC_FORMAT_FLOAT3 = 0x9003
+_HEAD = ctypes.sizeof(ctypes.c_ssize_t) + ctypes.sizeof(ctypes.c_void_p)  # PyObject_HEAD
+_PTR = ctypes.sizeof(ctypes.c_void_p)
+
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_tried = False
+enabled = True  # False: always embreex's TriangleMesh (tests compare the two)
+
+
+def _library() -> ctypes.CDLL | None:
+    """The Embree library embreex loaded in this process (by its path in /proc/self/maps), with
+    the prototypes used here; None if it cannot be found."""
+    global _lib, _tried
+    with _lock:
+        if _tried:
+            return _lib
+        _tried = True
+        try:
+            import embreex.rtcore_scene  # noqa: F401  (loads the library)
+
+            path = None
+            with open("/proc/self/maps") as f:
+                for line in f:
+                    p = line.split()[-1] if line.strip() else ""
+                    name = p.rsplit("/", 1)[-1]
+                    if name.startswith("libembree4") and ".so" in name:
+                        path = p
+                        break
+            if path is None:
+                return None
+            lib = ctypes.CDLL(path)
+            vp, u, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
+            lib.rtcGetSceneDevice.restype, lib.rtcGetSceneDevice.argtypes = vp, [vp]
+            lib.rtcNewGeometry.restype, lib.rtcNewGeometry.argtypes = vp, [vp, ctypes.c_int]
+            lib.rtcSetNewGeometryBuffer.restype = vp
+            lib.rtcSetNewGeometryBuffer.argtypes = [vp, ctypes.c_int, u, ctypes.c_int, sz, sz]
+            lib.rtcCommitGeometry.restype, lib.rtcCommitGeometry.argtypes = None, [vp]
+            lib.rtcAttachGeometry.restype, lib.rtcAttachGeometry.argtypes = u, [vp, vp]
+            lib.rtcReleaseGeometry.restype, lib.rtcReleaseGeometry.argtypes = None, [vp]
+            lib.rtcReleaseDevice.restype, lib.rtcReleaseDevice.argtypes = None, [vp]
+            lib.rtcGetDeviceError.restype, lib.rtcGetDeviceError.argtypes = ctypes.c_int, [vp]
+            _lib = lib
+        except Exception:
+            _lib = None
+        return _lib
+
+
+def _scene_handle(sc) -> int | None:
+    """The ``RTCScene`` of an ``embreex.rtcore_scene.EmbreeScene`` (fields: scene_i, is_committed,
+    device), or None if the object does not have that layout."""
+    if type(sc).__basicsize__ != _HEAD + 3 * _PTR or sc.is_committed != 0:
+        return None
+    addr = id(sc)
+    flag = ctypes.c_int.from_address(addr + _HEAD + _PTR)
+    try:
+        sc.is_committed = 0x5A17
+        ok = flag.value == 0x5A17
+    finally:
+        sc.is_committed = 0
+    if not ok or flag.value != 0:
+        return None
+    h = ctypes.c_void_p.from_address(addr + _HEAD).value
+    return h or None
+
+
+def add_triangle_mesh(sc, vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Attach one triangle geometry, (V, 3) float32 world vertices and (F, 3) int32 faces, to the
+    uncommitted embreex scene ``sc``, as ``TriangleMesh(sc, vertices, faces)`` would. False (and
+    nothing attached) when the fast path is off or unavailable."""
+    if not enabled:
+        return False
+    lib = _library()
+    if lib is None:
+        return False
+    v = np.ascontiguousarray(vertices, np.float32).reshape(-1, 3)
+    f = np.ascontiguousarray(faces, np.int32).reshape(-1, 3)
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        return False
+    scene = _scene_handle(sc)
+    if scene is None:
+        return False
+    device = lib.rtcGetSceneDevice(scene)  # a new reference
+    if not device:
+        return False
+    try:
+        lib.rtcGetDeviceError(device)  # clear an earlier error
+        geom = lib.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
+        if not geom:
+            return False
+        try:
+            vb = lib.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, 16, len(v))
+            ib = lib.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, 12, len(f))
+            if (len(v) and not vb) or (len(f) and not ib) or lib.rtcGetDeviceError(device) != 0:
+                return False
+            if len(v):
+                vbuf = np.ctypeslib.as_array((ctypes.c_float * (4 * len(v))).from_address(vb)).reshape(-1, 4)
+                vbuf[:, :3] = v
+                vbuf[:, 3] = 0.0
+            if len(f):
+                ibuf = np.ctypeslib.as_array((ctypes.c_uint32 * (3 * len(f))).from_address(ib)).reshape(-1, 3)
+                ibuf[:] = f.view(np.uint32)
+            lib.rtcCommitGeometry(geom)
+            if lib.rtcGetDeviceError(device) != 0:
+                return False
+            lib.rtcAttachGeometry(scene, geom)
+            if lib.rtcGetDeviceError(device) != 0:  # attached but broken: not something to fall back from
+                raise RuntimeError("Embree could not attach the scene's triangle geometry")
+            return True
+        finally:
+            lib.rtcReleaseGeometry(geom)  # the scene holds its own reference once attached
+    finally:
+        lib.rtcReleaseDevice(device)
