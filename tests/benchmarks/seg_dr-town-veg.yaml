@@ -1,0 +1,17 @@
+# dr-town with wider vegetation placement and tree-shape ranges: the candidate kept on validation
+# (issue 15 segmentation, tests/benchmarks/RESULTS.md "Vegetation ranges tuned on validation")
+extends: dr-town
+name: dr-town-veg
+randomizers:
+  extra_trees:
+    params:
+      prefab: {categorical: [tree_oak, tree_oak_2, tree_oak_3, tree_oak_4, tree_pine, tree_pine_2, tree_pine_3, tree_pine_4, tree_birch, tree_birch_2, tree_birch_3, tree_birch_4, bush, bush_2, bush_3]}
+      count: {int_range: [40, 90]}
+      scale: {uniform: [0.6, 1.5]}
+      route_clearance_m: 2.0
+  tree_shape:
+    params:
+      variants: 4
+      height_scale: {uniform: [0.6, 1.5]}
+      crown_scale: {uniform: [0.6, 1.5]}
+      lean_deg: {uniform: [0.0, 15.0]}
