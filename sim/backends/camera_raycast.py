@@ -177,20 +177,13 @@ def _max_t(spec: CameraSpec, dirs: np.ndarray) -> float:
     return float(spec.far / float(dirs[:, 0].min()) * (1 + 1e-6))
 
 
-class _EmbreeBuffers:
+class _Clipped:
+    """Per-pixel "hit before the near plane" flags (n,) uint8 with a zero-copy Warp view."""
+
     def __init__(self, n: int):
         self.n = n
-        self.o = np.empty((n, 3), np.float32)
-        self.d = np.empty((n, 3), np.float32)
-        self.t = np.empty(n, np.float32)
-        self.face = np.empty(n, np.int32)
-        self.clipped = np.empty(n, np.uint8)
-        cpu = "cpu"
-        self.wo = wp.array(self.o, dtype=wp.vec3, device=cpu, copy=False)
-        self.wd = wp.array(self.d, dtype=wp.vec3, device=cpu, copy=False)
-        self.wt = wp.array(self.t, dtype=wp.float32, device=cpu, copy=False)
-        self.wf = wp.array(self.face, dtype=wp.int32, device=cpu, copy=False)
-        self.wc = wp.array(self.clipped, dtype=wp.uint8, device=cpu, copy=False)
+        self.flags = np.empty(n, np.uint8)
+        self.wflags = wp.array(self.flags, dtype=wp.uint8, device="cpu", copy=False)
 
 
 class CameraCaster:
@@ -215,7 +208,7 @@ class CameraCaster:
         self._dirs = _dirs_array(spec, self.device)
         self._max_t = _max_t(spec, self._dirs_np)
         self._faces = _post.face_data(caster.face_normal_refl, caster.face_layer, caster.face_instance, self.device)
-        self._buf: _EmbreeBuffers | None = None
+        self._clipped: _Clipped | None = None
 
     # -- casting -------------------------------------------------------------------------------
     def cast(self, poses) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -291,9 +284,9 @@ class CameraCaster:
         rc = self.caster
         n_pix = self.n_pix
         total = len(P) * n_pix
-        if self._buf is None or self._buf.n < total:
-            self._buf = _EmbreeBuffers(total)
-        buf = self._buf
+        if self._clipped is None or self._clipped.n < total:
+            self._clipped = _Clipped(total)
+        clipped = self._clipped
         cpu = wp.get_device("cpu")
         Pw = _post.poses_array(P, cpu)
         near, far = float(self.spec.near), float(self.spec.far)
@@ -305,20 +298,21 @@ class CameraCaster:
             p, r0, n = part
             s = p * n_pix + r0
             wp.launch(camera_rays_kernel, dim=n, device=cpu, inputs=[p, r0, Pw, self._dirs, buf.wo[s:s + n], buf.wd[s:s + n]])
-            buf.t[s:s + n], buf.face[s:s + n] = rc._trace_built(buf.o[s:s + n], buf.d[s:s + n], self._max_t)
+            rc._trace_into(buf, s, n, self._max_t)
             wp.launch(camera_finish_kernel, dim=n, device=cpu,
                       inputs=[s, r0, near, far, self._dirs, buf.wt[s:s + n], buf.wf[s:s + n], self._faces,
-                              buf.wc[s:s + n], out])
+                              clipped.wflags[s:s + n], out])
 
         with rc._lock:
             rc._build()
+            buf = rc._buffer(total)  # the caster's own reusable ray/hit buffer, ours while we hold its lock
             pool = rc._thread_pool() if total >= rc.min_parallel_rays else None
             if pool is None:
                 for part in parts:
                     work(part)
             else:
                 list(pool.map(work, parts))
-            idx = np.flatnonzero(buf.clipped[:total])
+            idx = np.flatnonzero(clipped.flags[:total])
             if idx.size:  # hits in front of the near plane: trace on from the plane
                 self._retrace_clipped(idx, buf.o[idx], buf.d[idx], rc._trace_built, depth, layer, inst)
 
