@@ -14,16 +14,10 @@ from sim.sensors.camera import CameraSpec, camera_from_dict, camera_preset
 from sim.sensors.spec import LidarSpec
 from sim.transforms import pose_matrix
 
+from _scenes import box_mesh as _box
+
 BACKENDS = ["warp", pytest.param("embree", marks=pytest.mark.skipif(
     __import__("importlib").util.find_spec("embreex") is None, reason="embreex not installed"))]
-
-
-def _box(size, center=(0, 0, 0)) -> MeshData:
-    s = np.asarray(size, float) / 2
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * s + center
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    return MeshData(v, f)
 
 
 def _quad(half: float) -> MeshData:

@@ -15,16 +15,10 @@ from sim.sensors.camera import (Appearance, CameraSpec, Frames, camera_preset, c
                                 list_camera_presets)
 from sim.transforms import pose_matrix
 
+from _scenes import box_mesh as _box
+
 
 # -- fixtures ---------------------------------------------------------------------------------
-def _box(size, center=(0, 0, 0)) -> MeshData:
-    s = np.asarray(size, float) / 2
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * s + center
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    return MeshData(v, f)
-
-
 def _sphere(radius, n=12, center=(0, 0, 0)) -> MeshData:
     th = np.linspace(0, np.pi, n + 1)
     ph = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
