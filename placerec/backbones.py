@@ -21,7 +21,7 @@ import torch.nn as nn
 
 from sim.errors import ConfigError
 
-__all__ = ["BACKBONES", "create_backbone", "list_backbones", "TinyNet"]
+__all__ = ["BACKBONES", "create_backbone", "list_backbones", "TinyNet", "check_input_size"]
 
 log = logging.getLogger("placerec")
 
@@ -92,7 +92,8 @@ def _load_state(path: Path) -> dict:
     try:
         sd = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is a user error
-        raise ConfigError(str(path), None, f"cannot read weights ({type(e).__name__}: {e})") from None
+        first = (str(e).strip().splitlines() or [""])[0][:200]  # torch's messages run over several lines
+        raise ConfigError(str(path), None, f"cannot read weights ({type(e).__name__}: {first})") from None
     for k in ("state_dict", "model", "model_state"):
         if isinstance(sd, dict) and k in sd and isinstance(sd[k], dict):
             sd = sd[k]
@@ -101,21 +102,76 @@ def _load_state(path: Path) -> dict:
     return {k.removeprefix("module."): v for k, v in sd.items() if torch.is_tensor(v)}
 
 
+def _network(name: str, in_chans: int, width: int) -> Backbone:
+    """The randomly initialised backbone (on the current default device)."""
+    if name == "tiny":
+        net = TinyNet(in_chans, width)
+    else:
+        import timm
+
+        net = timm.create_model(BACKBONES[name], pretrained=False, num_classes=0, global_pool="", in_chans=in_chans)
+    return Backbone(name, net, net.num_features)
+
+
+def _fits(bb: Backbone, in_chans: int, height: int, width: int) -> bool:
+    """Whether ``bb`` (eval mode, on the meta device) maps a (height, width) input to a non-empty
+    feature map."""
+    try:
+        with torch.no_grad():
+            y = bb(torch.empty((1, in_chans, height, width), device="meta"))
+    except (RuntimeError, ValueError):  # "Output size is too small", a kernel larger than the input, ...
+        return False
+    return y.ndim == 4 and min(y.shape[-2:]) >= 1
+
+
+def _smallest_above(ok, n: int, cap: int = 1 << 14) -> int | None:
+    """The smallest m > n with ``ok(m)`` (``ok`` monotone, false at n), or None below ``cap``:
+    doubling, then bisection (a few forward passes)."""
+    lo, hi = n + 1, max(2 * n, n + 1)
+    while not ok(hi):
+        if hi >= cap:
+            return None
+        lo, hi = hi + 1, min(2 * hi, cap)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if ok(mid) else (mid + 1, hi)
+    return lo
+
+
+def check_input_size(name: str, in_chans: int, height: int, width: int, *, tiny_width: int = 8,
+                     source: str | None = None, got: dict | None = None) -> None:
+    """Refuse a (height, width) panorama (pixels) the backbone cannot take (its downsampling
+    leaves no feature map, e.g. ``vgg16`` below 32 rows): one forward pass on the meta device
+    (shapes only, no arithmetic, no memory); on failure the smallest size is found the same way.
+    Raises :class:`ConfigError` on ``data.height`` / ``data.width`` of ``source``; ``got``: what
+    to print for a field instead of its number (e.g. ``null (the dataset's 8 rows)``)."""
+    if name not in BACKBONES:
+        return  # create_backbone names the field
+    with torch.device("meta"):
+        bb = _network(name, in_chans, tiny_width).eval()
+    if _fits(bb, in_chans, height, width):
+        return
+    big, got = 1 << 12, got or {}
+    if not _fits(bb, in_chans, height, max(width, big)):
+        field, v, unit = "height", height, "rows"
+        lo = _smallest_above(lambda h: _fits(bb, in_chans, h, max(width, big)), height)
+    else:
+        field, v, unit = "width", width, "columns"
+        lo = _smallest_above(lambda w: _fits(bb, in_chans, height, w), width)
+    if lo is None:
+        raise ConfigError(source, "data", f"expected a panorama size the {name} backbone can take, got "
+                          f"{height} x {width} pixels")
+    raise ConfigError(source, f"data.{field}", f"expected >= {lo} {unit} for the {name} backbone (its "
+                      f"downsampling leaves no feature map of fewer), got {got.get(field, v)}")
+
+
 def create_backbone(name: str, in_chans: int = 1, weights: str | os.PathLike | None = None, *,
                     width: int = 8, source: str | None = None) -> Backbone:
     """A backbone by registry name (see the module docstring); ``weights``: a local file or None
     (random init, logged)."""
     if name not in BACKBONES:
         raise ConfigError(source, "model.backbone", f"unknown backbone {name!r} (expected one of: {', '.join(BACKBONES)})")
-    if name == "tiny":
-        net = TinyNet(in_chans, width)
-        bb = Backbone(name, net, net.num_features)
-    else:
-        import timm
-
-        tname = BACKBONES[name]
-        net = timm.create_model(tname, pretrained=False, num_classes=0, global_pool="", in_chans=in_chans)
-        bb = Backbone(name, net, net.num_features)
+    bb = _network(name, in_chans, width)
     if weights is None:
         log.info("backbone %s: random initialisation (no --weights given; nothing is downloaded)", name)
         return bb

@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 from pathlib import Path
+
+from sim.errors import ConfigError
 
 __all__ = ["register", "parse_set"]
 
@@ -43,12 +46,16 @@ def cmd_train(a):
     check_device(a.device, "--device")
     if a.weights:
         cfg.model.weights = a.weights
-    if a.epochs:
+    if a.epochs is not None:  # 0 and negatives refused (not "if a.epochs:", which ignored a 0)
+        if a.epochs < 1:
+            raise ConfigError(None, "--epochs", f"expected an integer >= 1, got {a.epochs}")
         cfg.train.epochs = a.epochs
     from sim.ddp import world_from_env
-    from sim.io.outdir import run_folder
+    from sim.io.outdir import check_out, run_folder
 
     rank0 = world_from_env()[0] == 0
+    check_out(a.out, command="placerec train", own=_own_run, overwrite=a.overwrite)  # the cheap check first
+    _check_size(a.data, cfg)  # before the run folder is made
     with run_folder(a.out, "placerec train", own=_own_run, overwrite=a.overwrite, lock=rank0) as where:
         s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True)
     if s.get("rank", 0) != 0:  # torchrun: rank 0 reports
@@ -57,6 +64,29 @@ def cmd_train(a):
         print(s["table"])
     print(f"model: {Path(a.out) / 'model.pt'}")
     return 0
+
+
+def _numbers(text: str, flag: str, conv, ok, expected: str) -> list:
+    """The comma-separated values of ``flag`` (``conv``: int or float), each passing ``ok``; else
+    one :class:`ConfigError` line naming the flag."""
+    try:
+        vals = [conv(p) for p in str(text).split(",") if p.strip()]
+    except ValueError:
+        vals = []
+    if not vals or not all(ok(v) for v in vals):
+        raise ConfigError(None, flag, f"expected {expected}, got {text!r}")
+    return vals
+
+
+def _check_size(data, cfg) -> None:
+    """Refuse, from the first training frame, a panorama size the backbone cannot take."""
+    from .data import load_panoramas
+    from .model import check_panoramas
+
+    c = cfg.data
+    one = load_panoramas(data, c.train, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height,
+                         width=c.width, progress=False, limit=1)
+    check_panoramas(cfg, one.images.shape)
 
 
 def _own_run(p: Path) -> bool:
@@ -72,12 +102,17 @@ def _own_sweep(p: Path) -> bool:
     return (p / "sweep.json").is_file()
 
 
-def _load(spec, cfg, progress):
+def _load(spec, cfg, progress, checkpoint=None):
+    """The panoramas of ``spec`` as the checkpoint's config reads them (its backbone must take them)."""
     from .data import load_panoramas
     d, s = parse_set(spec)
+    from .model import check_panoramas
+
     c = cfg.data
-    return load_panoramas(d, s, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height, width=c.width,
-                          progress=progress)
+    ps = load_panoramas(d, s, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height, width=c.width,
+                        progress=progress)
+    check_panoramas(cfg, ps.images.shape, source=checkpoint)
+    return ps
 
 
 def cmd_eval(a):
@@ -87,17 +122,24 @@ def cmd_eval(a):
     from sim.io.outdir import check_out, run_folder
 
     _log()
+    thr = _numbers(a.thresholds, "--thresholds", float, lambda t: math.isfinite(t) and t > 0,
+                   "comma-separated distances > 0 m") if a.thresholds else None
+    ns = _numbers(a.n, "--n", int, lambda n: n >= 1, "comma-separated integers >= 1") if a.n else None
+    if a.loop_radius is not None and not (math.isfinite(a.loop_radius) and a.loop_radius > 0):
+        raise ConfigError(None, "--loop-radius", f"expected a distance > 0 m, got {a.loop_radius}")
+    if a.min_gap_s is not None and not (math.isfinite(a.min_gap_s) and a.min_gap_s >= 0):
+        raise ConfigError(None, "--min-gap-s", f"expected a time >= 0 s, got {a.min_gap_s}")
     if a.out is not None:
         check_out(a.out, command="placerec eval", own=_own_eval, overwrite=a.overwrite)
     dev = pick_device(a.device)
     model, cfg = load_model(a.checkpoint, dev)
-    thr = [float(t) for t in a.thresholds.split(",")] if a.thresholds else cfg.test_thresholds()
-    ns = [int(n) for n in a.n.split(",")] if a.n else cfg.eval.recall_n
-    gal = _load(a.gallery, cfg, not a.quiet)
+    thr = thr or cfg.test_thresholds()
+    ns = ns or cfg.eval.recall_n
+    gal = _load(a.gallery, cfg, not a.quiet, a.checkpoint)
     qs = {}
     for q in a.query:
         d, s = parse_set(q)
-        qs[s or Path(d).name] = _load(q, cfg, not a.quiet)
+        qs[s or Path(d).name] = _load(q, cfg, not a.quiet, a.checkpoint)
     with (run_folder(a.out, "placerec eval", own=_own_eval, overwrite=a.overwrite) if a.out is not None
           else contextlib.nullcontext()) as where:
         res = evaluate_sets(model, gal, qs, ns=ns, thresholds=thr, device=dev, approximate=a.approximate,
@@ -130,7 +172,7 @@ def cmd_embed(a):
         check_out(p, command="placerec embed", kind="file", overwrite=a.overwrite)
     dev = pick_device(a.device)
     model, cfg = load_model(a.checkpoint, dev)
-    ps = _load(a.data if a.sequence is None else f"{a.data}:{a.sequence}", cfg, not a.quiet)
+    ps = _load(a.data if a.sequence is None else f"{a.data}:{a.sequence}", cfg, not a.quiet, a.checkpoint)
     e = embed(model, ps, device=dev, progress=not a.quiet)
     with claimed(out, "placerec embed", kind="file", overwrite=a.overwrite):
         atomic_save_npy(out, e)
@@ -145,10 +187,11 @@ def cmd_sweep_mix(a):
 
     _log()
     cfg = load_config(a.config)
-    if a.epochs:
+    if a.epochs is not None:  # 0 and negatives refused (not "if a.epochs:", which ignored a 0)
+        if a.epochs < 1:
+            raise ConfigError(None, "--epochs", f"expected an integer >= 1, got {a.epochs}")
         cfg.train.epochs = a.epochs
     if a.real_count is not None and a.total is not None:
-        from sim.errors import ConfigError
         raise ConfigError(None, "--total", "give --real-count or --total, not both")
     sims = [s.strip() for s in a.sim_sequences.split(",") if s.strip()] if a.sim_sequences else None
     from sim.io.outdir import run_folder

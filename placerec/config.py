@@ -23,8 +23,9 @@ Example (every section and field optional; these are the defaults)::
     augment: {roll: true, flip180: false, erase: false, crop: false, hflip: false}
     train: {epochs: 10, steps_per_epoch: 100, lr: 1.0e-4, weight_decay: 1.0e-4, seed: 0, amp: true,
             eval_every: 1, batch_size_eval: 32, optimizer: adam}   # optimizer: adam | sgd (momentum 0.9)
-    # train.bn_stats: all  (the frames the final batch-norm statistics are recomputed on: all | real;
-    #   real = the real training frames of a sim:real mix, refused for sim-only runs; see placerec.train)
+    # train.bn_stats: all  (the frames the final batch-norm statistics are recomputed on: all | real |
+    #   real-unlabeled; real = the real training frames of a sim:real mix, refused for sim-only runs;
+    #   real-unlabeled = the real pool's images without poses (AdaBN, sim-only too); see placerec.train)
     eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
     sim: null   # streamed sim mixed into every batch, e.g. {stream: dr-town, share: 0.5, rig: RIG.yaml,
                 #   capture: {mode: distance, interval: 1.0}, laps: 20, workers: 2} (sim.stream_spec, placerec.stream_mix)
@@ -44,7 +45,8 @@ from sim.schema import Bool, Int, Num, Str, check
 __all__ = ["DataConfig", "ModelConfig", "LossConfig", "BatchConfig", "AugmentConfig", "TrainConfig",
            "EvalConfig", "Config", "load_config", "config_from_dict", "DEFAULT_THRESHOLDS"]
 
-BN_STATS = ("all", "real")  # train.bn_stats choices
+BN_STATS = ("all", "real", "real-unlabeled")  # train.bn_stats choices
+MAX_SIDE = 16384  # data.height / width bound: larger asked torch for terabytes (a traceback)
 DEFAULT_THRESHOLDS = {"outdoor": {"train": 5.0, "test": (25.0, 10.0, 5.0, 2.0)},
                       "indoor": {"train": 1.0, "test": (1.0, 0.5, 0.25, 0.1)}}
 
@@ -69,8 +71,8 @@ class DataConfig:
         _choice(src, "data.environment", self.environment, ("outdoor", "indoor"))
         for n in ("height", "width"):
             v = getattr(self, n)
-            if v is not None and (not isinstance(v, int) or v < 1):
-                raise ConfigError(src, f"data.{n}", f"expected a positive integer or null, got {v!r}")
+            if v is not None and (not isinstance(v, int) or not 1 <= v <= MAX_SIDE):
+                raise ConfigError(src, f"data.{n}", f"expected an integer in 1..{MAX_SIDE} (pixels) or null, got {v!r}")
         if self.pos_threshold_m is None:
             self.pos_threshold_m = DEFAULT_THRESHOLDS[self.environment]["train"]
         if self.neg_threshold_m is None:
@@ -107,6 +109,10 @@ class ModelConfig:
         _choice(src, "model.pool", self.pool, POOLS)
         _choice(src, "model.whitening", self.whitening, ("none", "learned", "pca"))
         _pos(src, "model.gem_p", self.gem_p)
+        if self.tiny_width > 256:  # channels width..8*width: 10**6 asked for 36 TB (a traceback)
+            raise ConfigError(src, "model.tiny_width", f"expected an integer in 1..256, got {self.tiny_width!r}")
+        if self.gem_p > 100:  # GeM is max pooling long before; a float32 parameter overflowed (traceback)
+            raise ConfigError(src, "model.gem_p", f"expected a number in (0, 100], got {self.gem_p!r}")
         for n in ("netvlad_clusters", "tiny_width", "whitening_dim"):
             v = getattr(self, n)
             if v is not None and v < 1:
@@ -165,7 +171,7 @@ class TrainConfig:
     eval_every: int = 1
     batch_size_eval: int = 32
     optimizer: str = "adam"
-    bn_stats: str = "all"  # all | real: the frames precise BN recomputes the statistics on (placerec.train)
+    bn_stats: str = "all"  # all | real | real-unlabeled: the frames precise BN recomputes the statistics on
 
     def check(self, src):
         _choice(src, "train.optimizer", self.optimizer, ("adam", "sgd"))
@@ -175,8 +181,13 @@ class TrainConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(src, f"train.{n}", f"expected an integer >= 1, got {v!r}")
         _pos(src, "train.lr", self.lr)
-        if self.weight_decay < 0:
-            raise ConfigError(src, "train.weight_decay", f"expected a finite number >= 0, got {self.weight_decay!r}")
+        # upper bounds: larger overflowed torch's float32 optimizer state (a traceback, not a run)
+        if self.lr > 1e3:
+            raise ConfigError(src, "train.lr", f"expected a number in (0, 1000], got {self.lr!r}")
+        if not 0 <= self.weight_decay <= 1e3:
+            raise ConfigError(src, "train.weight_decay", f"expected a number in [0, 1000], got {self.weight_decay!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2 ** 63:
+            raise ConfigError(src, "train.seed", f"expected an integer in 0..2**63-1, got {self.seed!r}")
         if not isinstance(self.eval_every, int) or self.eval_every < 0:
             raise ConfigError(src, "train.eval_every", f"expected an integer >= 0, got {self.eval_every!r}")
 

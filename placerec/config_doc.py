@@ -46,7 +46,8 @@ DOCS: dict[str, str] = {
     "train.batch_size_eval": "frames per batch when embedding for evaluation",
     "train.optimizer": "adam | sgd (momentum 0.9)",
     "train.bn_stats": "frames the final batch-norm statistics are recomputed on: all (the training set) | real "
-                      "(a sim:real mix's real training frames only; refused for sim-only runs)",
+                      "(a sim:real mix's real training frames only; refused for sim-only runs) | real-unlabeled "
+                      "(a mix's real pool, images only, poses never used: AdaBN, sim-only runs too)",
     "eval.recall_n": "N of recall@N",
     "eval.thresholds_m": "test distances (m) a retrieved frame must be within (null: the environment's)",
     "eval.approximate": "approximate nearest neighbours (faiss HNSW) instead of exact search",

@@ -104,8 +104,9 @@ def from_arrays(ranges, positions, *, max_range: float, intensity=None, timestam
 
 def load_panoramas(dataset, sequences: Sequence[str] | str | None = None, *, sensor: str | None = None,
                    channels: str = "depth", bits: int = 8, height: int | None = None, width: int | None = None,
-                   progress: bool = True) -> PanoramaSet:
-    """Panoramas of ``sequences`` (all when None) of a dataset folder or :class:`sim.dataset.Dataset`."""
+                   progress: bool = True, limit: int | None = None) -> PanoramaSet:
+    """Panoramas of ``sequences`` (all when None) of a dataset folder or :class:`sim.dataset.Dataset`
+    (only the first ``limit`` frames when given: e.g. 1, to check the size before a run)."""
     import sim.dataset
 
     ds = dataset if not isinstance(dataset, (str, os.PathLike)) else sim.dataset.open(dataset)
@@ -126,7 +127,7 @@ def load_panoramas(dataset, sequences: Sequence[str] | str | None = None, *, sen
                 raise ConfigError(str(ds.root), "data", f"no sequence {s!r} (sequences: {', '.join(ds.sequences)})")
             frames += ds.sequence(s).frames
     max_range = float(ds.sensor_info(sensor)["spec"]["max_range"])
-    it = frames
+    it = frames = frames if limit is None else frames[:limit]
     if progress:
         from tqdm import tqdm
         it = tqdm(frames, desc=f"loading {Path(ds.root).name}", unit="scan", leave=False)
@@ -158,11 +159,11 @@ class PKSampler:
     its state is saved with checkpoints (``state_dict``)."""
 
     def __init__(self, pos_lists: list[np.ndarray], P: int, K: int, seed: int = 0, hard_negatives: int = 0,
-                 cache=None):
+                 cache=None, source: str | None = None):
         self.pos = pos_lists
         self.anchors = np.array([i for i, v in enumerate(pos_lists) if len(v)], np.int64)
-        if len(self.anchors) == 0:
-            raise ConfigError(None, "data.pos_threshold_m", "no training frame has a positive within the threshold")
+        if len(self.anchors) == 0:  # source: the config file the threshold came from
+            raise ConfigError(source, "data.pos_threshold_m", "no training frame has a positive within the threshold")
         self.P, self.K, self.m = int(P), int(K), int(hard_negatives)
         self.cache = cache
         self.rng = np.random.default_rng(seed)

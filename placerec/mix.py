@@ -18,6 +18,9 @@ contains every smaller one; changing the sim amount never changes which real fra
   issue 15): harmful when the domains share a layout (the demo's sim town has the real town's
   roads), where the model learns a real-vs-sim direction and changed-condition real queries
   collapse onto a few gallery frames (recall@1 at 5 m 0.78 real-only, 0.08 at share 0.5).
+- ``train.bn_stats: real-unlabeled`` (AdaBN, also for sim-only cells): the final batch-norm
+  statistics come from the images of the whole real pool, handed to training without poses
+  (:func:`placerec.train.unlabeled_frames`); ``real``: from the selected real training frames.
 - Batches respect the ratio (:class:`MixedPKSampler`): P anchors per batch, the cumulative number
   of simulated anchors after b batches is ``round(b * P * share)``, each anchor with K - 1
   positives of its own domain. A share of 1 (sim only) is a selection with a total and no real
@@ -227,8 +230,10 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
         sel.save(out)
     sampler = MixedPKSampler(tr.positions, doms, cfg.data.pos_threshold_m, cfg.batch.P, cfg.batch.K, seed=seed,
                              cross_domain_negatives=cfg.loss.cross_domain_negatives)
+    from .train import unlabeled_frames
+    unl = unlabeled_frames(pools.real) if cfg.train.bn_stats == "real-unlabeled" else None  # images only
     s = train(None, cfg, out, device=device, progress=progress, stop_after_epoch=stop_after_epoch,
-              sets=(tr, pools.gallery, pools.queries), batch_fn=sampler)
+              sets=(tr, pools.gallery, pools.queries), batch_fn=sampler, unlabeled=unl)
     if "stopped" in s or "eval" not in s:
         return {"stopped": s.get("stopped"), "rank": s.get("rank", 0)}
     thresholds = cfg.test_thresholds()

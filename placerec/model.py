@@ -17,10 +17,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .backbones import create_backbone
+from .backbones import check_input_size, create_backbone
 from .pooling import create_pool
 
-__all__ = ["PlaceRecNet", "Whitening", "learn_whitening", "learn_pca", "build_model"]
+__all__ = ["PlaceRecNet", "Whitening", "learn_whitening", "learn_pca", "build_model", "check_panoramas"]
 
 
 class Whitening(nn.Module):
@@ -144,3 +144,16 @@ def build_model(cfg, in_chans: int, *, seed: int = 0, weights=None, source=None)
             pool = create_pool(cfg.pool, bb.out_channels, p=cfg.gem_p, learnable=cfg.gem_learnable,
                                per_channel=cfg.gem_per_channel)
     return PlaceRecNet(bb, pool)
+
+
+def check_panoramas(cfg, shape, source=None) -> None:
+    """Refuse panoramas of ``shape`` (..., C, H, W) that the backbone of ``cfg`` (a
+    :class:`~placerec.config.Config`) cannot take (:func:`~placerec.backbones.check_input_size`),
+    naming ``data.height`` / ``data.width`` of ``source`` (default ``cfg.source``)."""
+    C, H, W = (int(n) for n in tuple(shape)[-3:])
+    got = {}
+    for f, v, unit in (("height", H, "rows"), ("width", W, "columns")):
+        set_to = getattr(cfg.data, f)
+        got[f] = set_to if set_to is not None else f"null (the panoramas' {v} {unit} as stored)"
+    check_input_size(cfg.model.backbone, C, H, W, tiny_width=cfg.model.tiny_width,
+                     source=cfg.source if source is None else source, got=got)

@@ -10,9 +10,11 @@ network then scored below the untrained one for half of the seeds (issue 18 D3).
 evaluations in ``log.csv`` use the running statistics as they are. ``train.bn_stats`` picks the
 frames: ``all`` (default) the whole training set; ``real`` only the real frames of a sim:real mix
 (domain id 0 of the ``batch_fn``; the test domain's statistics, AdaBN-style, but from labelled
-training frames), the same as ``all`` without a mix; a sim-only run (no real training frame) is
-refused rather than shown unlabeled real frames. Only the final statistics differ: the weights
-are those of ``all`` bit for bit.
+training frames), the same as ``all`` without a mix, refused for a sim-only run (no real training
+frame); ``real-unlabeled`` the images of the real dataset's training frames handed in as
+``unlabeled`` (AdaBN for sim-only runs: poses removed before training sees them,
+:func:`unlabeled_frames`). Only the final statistics differ: the weights are those of ``all``
+bit for bit.
 
 Distributed (``torchrun --nproc_per_node K simgen placerec train ...``, :mod:`sim.ddp`): every
 rank draws the same global P x K batch (and augmentation parameters) and embeds its contiguous
@@ -35,14 +37,14 @@ from sim.io.atomic import atomic_write_csv
 
 from .augment import Augment
 from .config import Config, config_from_dict
-from .data import PKSampler, load_panoramas, positive_lists
+from .data import PanoramaSet, PKSampler, load_panoramas, positive_lists
 from .evaluate import embed, evaluate_sets, recall_table
 from .losses import make_loss
 from .mining import HardNegativeCache
-from .model import PlaceRecNet, build_model, learn_pca, learn_whitening
+from .model import PlaceRecNet, build_model, check_panoramas, learn_pca, learn_whitening
 
 __all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening", "recompute_bn_stats",
-           "bn_stats_frames"]
+           "bn_chunks", "bn_stats_frames", "unlabeled_frames"]
 
 log = logging.getLogger("placerec")
 
@@ -135,7 +137,8 @@ def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
     except ConfigError:
         raise
     except Exception as e:  # noqa: BLE001
-        raise ConfigError(str(p), None, f"not a placerec checkpoint ({type(e).__name__}: {e})") from None
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise ConfigError(str(p), None, f"not a placerec checkpoint ({type(e).__name__}: {first})") from None
     hist = ck.get("history") or []
     last = hist[-1] if hist else {}
     log.info("loaded %s: %s backbone, %s pooling, trained %s epochs (%s steps), %d parameters", p,
@@ -144,7 +147,7 @@ def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
     return model.to(device).eval(), cfg
 
 
-def _init_netvlad(model, tr, dev, seed, n_images=64):
+def _init_netvlad(model, tr, dev, seed, n_images=64, source=None):
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(tr), min(n_images, len(tr)), replace=False)
     with torch.no_grad():
@@ -154,22 +157,48 @@ def _init_netvlad(model, tr, dev, seed, n_images=64):
         model.train()
     if len(local) > 50000:
         local = local[rng.choice(len(local), 50000, replace=False)]
+    if len(local) < model.pool.clusters:  # before anything is written (k-means needs a point per centre)
+        raise ConfigError(source, "model.netvlad_clusters", f"expected at most {len(local)} (the local features of "
+                          f"the {len(idx)} training images k-means starts from), got {model.pool.clusters}")
     model.pool.init_from_features(local, seed=seed)
+
+
+def bn_chunks(n: int, batch: int, seed: int = 0, max_batches: int = 200, min_size: int = 1) -> list[np.ndarray]:
+    """The precise-BN batches over ``n`` frames: a seeded permutation split into
+    ``ceil(n / batch)`` chunks of nearly equal size (sizes differ by at most one, each <= ``batch``),
+    so every frame is used once. At most ``max_batches`` chunks (beyond ``max_batches * batch``
+    frames the first ones of the permutation are used) and, with ``min_size`` (the world size
+    under torchrun: every rank gets a frame of every chunk; ``batch`` is raised to it) at most
+    ``n // min_size`` chunks; none when ``n < min_size``."""
+    min_size, n = max(1, int(min_size)), int(n)
+    batch = max(int(batch), min_size)
+    k = min(-(-n // batch), int(max_batches), n // min_size)
+    if k <= 0:
+        return []
+    order = np.random.default_rng(seed).permutation(n)[:min(n, k * batch)]
+    return np.array_split(order, k)
+
+
+def _rank_share(n: int, ctx) -> slice:
+    """This rank's contiguous share of ``n`` items, the shares differing by at most one (sync BN
+    weighs each rank by its count, so an uneven split gives the one-process statistics)."""
+    lo, hi = (ctx.rank * n) // ctx.world, ((ctx.rank + 1) * n) // ctx.world
+    return slice(lo, hi)
 
 
 @torch.no_grad()
 def recompute_bn_stats(model, pset, batch: int, device, ctx=None, seed: int = 0, max_batches: int = 200) -> int:
     """Precise BN: reset every batch-norm layer's running mean/var and set them to the average
-    over global batches of ``batch`` frames of ``pset`` (seeded order, no augmentation, at most
-    ``max_batches``), forwarded in train mode. Under torchrun each rank forwards its share of every
-    batch (synchronised BN: the statistics of one process). Returns the number of batches used."""
+    (each batch weighted equally: ``momentum=None``) over the batches of :func:`bn_chunks` (every
+    frame of ``pset`` once, seeded order, no augmentation, batches of nearly equal size <= ``batch``),
+    forwarded in train mode. Under torchrun each rank forwards its share of every batch (shares
+    differ by at most one frame; synchronised BN: the statistics of one process, the same batches
+    as in one process). Returns the number of batches used."""
     bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     world = ctx.world if ctx is not None and ctx.enabled else 1
-    b = min(max(world, int(batch) - int(batch) % world), len(pset) - len(pset) % world)
-    if not bns or b < world or b == 0:
+    chunks = bn_chunks(len(pset), batch, seed, max_batches, min_size=world)
+    if not bns or not chunks:
         return 0
-    order = np.random.default_rng(seed).permutation(len(pset))
-    chunks = [order[i:i + b] for i in range(0, len(pset) - b + 1, b)][:max_batches]
     momenta, was = [m.momentum for m in bns], model.training
     for m in bns:
         m.reset_running_stats()
@@ -177,7 +206,7 @@ def recompute_bn_stats(model, pset, batch: int, device, ctx=None, seed: int = 0,
     model.train()
     try:
         for c in chunks:
-            sl = ctx.shard(len(c), "batch (precise BN)") if world > 1 else slice(None)
+            sl = _rank_share(len(c), ctx) if world > 1 else slice(None)
             model(pset.batch(c[sl], device), whiten=False)
     finally:
         for m, mom in zip(bns, momenta):
@@ -188,26 +217,39 @@ def recompute_bn_stats(model, pset, batch: int, device, ctx=None, seed: int = 0,
 
 def bn_stats_frames(cfg: Config, domains) -> np.ndarray | None:
     """Indices of the training frames the final BN statistics come from (``train.bn_stats``):
-    None for all of them (``all``, or no mix: ``domains`` None); ``real``: the frames of domain
+    None for all of them (``all``, or no mix: ``domains`` None) and for ``real-unlabeled`` (those
+    come from outside the training set: :func:`unlabeled_frames`); ``real``: the frames of domain
     id 0 (:data:`placerec.mix.DOMAIN_IDS`). Refuses ``real`` when no training frame is real."""
-    if cfg.train.bn_stats == "all" or domains is None:
+    if cfg.train.bn_stats in ("all", "real-unlabeled") or domains is None:
         return None
     real = np.flatnonzero(np.asarray(domains) == 0)
     if len(real) == 0:
-        raise ConfigError(cfg.source, "train.bn_stats", "expected all for a sim-only run (no real training "
-                          "frame: real statistics would need unlabeled real frames), got 'real'")
+        raise ConfigError(cfg.source, "train.bn_stats", "expected all or real-unlabeled for a sim-only run (no "
+                          "real training frame; real-unlabeled takes the real frames' images only), got 'real'")
     return real
 
 
+def unlabeled_frames(ps: PanoramaSet) -> PanoramaSet:
+    """The frames of ``ps`` without their labels, for ``train.bn_stats: real-unlabeled`` (AdaBN):
+    the images (shared, not copied), sequence names and ids; positions and timestamps NaN. The
+    poses of ``ps`` are never read, so nothing downstream can use them."""
+    n = len(ps.images)
+    return PanoramaSet(ps.images, np.full((n, 3), np.nan), np.full(n, np.nan), list(ps.sequences), list(ps.ids),
+                       ps.channels, ps.source)
+
+
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
-          stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None) -> dict:
+          stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None,
+          unlabeled: PanoramaSet | None = None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
 
     ``stop_after_epoch`` stops after that epoch (as if interrupted; a re-run resumes).
     ``sets``: pre-loaded (train, gallery, queries) to skip reading the dataset.
     ``batch_fn``: a callable ``() -> (indices, domain ids or None)`` drawing each global batch
     instead of the P x K sampler (sim:real mixing, :mod:`placerec.mix`); it must have
-    ``state_dict`` / ``load_state_dict``. Under torchrun the run is distributed (module docstring).
+    ``state_dict`` / ``load_state_dict``. ``unlabeled``: real frames whose images alone give the
+    final BN statistics (``train.bn_stats: real-unlabeled``; :func:`unlabeled_frames`), required
+    by that option and used by no other. Under torchrun the run is distributed (module docstring).
     """
     from sim.ddp import init_distributed, wrap_model
 
@@ -218,15 +260,22 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     main = ctx.is_main
     progress = progress and main
     tc = cfg.train
+    if cfg.train.bn_stats == "real-unlabeled" and unlabeled is None:
+        raise ConfigError(cfg.source, "train.bn_stats", "expected all or real: real-unlabeled takes the real "
+                          "dataset's training frames of a sim:real mix (placerec sweep-mix, demo-mix), this run has "
+                          "none, got 'real-unlabeled'")
     tr, gal, qs = sets if sets is not None else load_sets(data, cfg, progress)
     if cfg.sim is not None and batch_fn is None:  # streamed sim frames in every batch (placerec.stream_mix)
         from .stream_mix import streaming_sampler
         tr, batch_fn = streaming_sampler(tr, cfg, ctx)  # each rank makes its shard of the stream
     domains = getattr(batch_fn, "domains", None)  # None without a mix: every frame counts as real
-    if batch_fn is not None and domains is None and cfg.train.bn_stats != "all":
+    if batch_fn is not None and domains is None and cfg.train.bn_stats == "real":
         raise ConfigError(cfg.source, "train.bn_stats", f"expected all: this batch sampler gives no domain ids, "
                           f"got {cfg.train.bn_stats!r}")
     bn_idx = bn_stats_frames(cfg, domains)  # checked before anything is written
+    check_panoramas(cfg, tr.images.shape)  # a size the backbone can take (one line, not a pooling traceback)
+    if batch_fn is None and cfg.batch.K > len(tr):  # K frames per place: 10**9 drew 10**9 positives per anchor
+        raise ConfigError(cfg.source, "batch.K", f"expected at most {len(tr)} (the training frames), got {cfg.batch.K}")
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
     model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
     if cfg.model.weights is None:
@@ -241,7 +290,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     cache = HardNegativeCache(tr.positions, neg_thr, cfg.batch.refresh_every) if cfg.batch.hard_negatives else None
     if batch_fn is None:
         sampler = PKSampler(positive_lists(tr.positions, pos_thr), cfg.batch.P, cfg.batch.K, seed=tc.seed,
-                            hard_negatives=cfg.batch.hard_negatives, cache=cache)
+                            hard_negatives=cfg.batch.hard_negatives, cache=cache, source=cfg.source)
         draw = lambda: (sampler.sample(), None)  # noqa: E731
     else:
         sampler, draw = batch_fn, batch_fn
@@ -269,7 +318,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         start_epoch, step, history = ck["epoch"], ck["step"], ck["history"]
         log.info("resumed from %s at epoch %d", ck_path, start_epoch)
     elif cfg.model.pool == "netvlad":
-        _init_netvlad(model, tr, dev, tc.seed)
+        _init_netvlad(model, tr, dev, tc.seed, source=cfg.source)
     if main:
         out.mkdir(parents=True, exist_ok=True)
     # = model in one process; DDP with SyncBN under torchrun (same Parameter objects: opt still holds them)
@@ -327,7 +376,10 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}
-    bn_set = tr if bn_idx is None else tr.subset(bn_idx.tolist())  # train.bn_stats
+    if cfg.train.bn_stats == "real-unlabeled":  # AdaBN: real images, never their poses
+        bn_set = unlabeled
+    else:
+        bn_set = tr if bn_idx is None else tr.subset(bn_idx.tolist())  # train.bn_stats
     recompute_bn_stats(model, bn_set, cfg.batch.P * cfg.batch.K, dev, ctx, tc.seed)  # every rank: sync BN
     if not main:
         ctx.barrier()  # rank 0 has written model.pt

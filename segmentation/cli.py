@@ -1,4 +1,4 @@
-"""Segmentation commands: ``simgen seg train|eval|sweep-mix|demo`` (old spellings ``simgen sweep-mix``
+"""Segmentation commands: ``simgen seg train|eval|adapt-bn|sweep-mix|demo`` (old spellings ``simgen sweep-mix``
 and ``simgen demo-seg`` still work and name the new one).
 
 ``register(sub)`` adds them to the ``simgen`` argument parser (``sub``: its sub-parsers). Every
@@ -8,6 +8,7 @@ are :class:`~sim.errors.SimgenError` (one line, no traceback, from ``simgen``'s 
     simgen seg train --config seg.yaml --real 1000 --sim 500 --out runs/a
     simgen seg train --config seg.yaml --real /data/ADE20K/training --sim-share 0.3 --steps 30000
     simgen seg eval  --run runs/a --split test
+    simgen seg adapt-bn --run runs/sim-only --images real_unlabeled/ --out runs/sim-only-adabn
     simgen seg sweep-mix --config seg.yaml --real /data/ade --sim out/town --real-counts 100,1000 \\
                          --sim-counts 0,20,...,2000 --seeds 5 --out sweeps/ade
     simgen seg demo  --out out/demo-seg
@@ -134,6 +135,21 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_adapt_bn(args) -> int:
+    from .adapt_bn import adapt_run
+
+    m = adapt_run(args.run, args.images, args.out, chunk=args.chunk, scope=args.layers, eval_test=not args.no_test,
+                  device=args.device, overwrite=args.overwrite, progress=not args.quiet,
+                  log=(lambda line: None) if args.quiet else (lambda line: print(line, file=sys.stderr)))
+    for split in ("val", "test"):
+        r = m.get(split)
+        if r:
+            print(f"{split}: mIoU {r['miou']:.4f} " + " ".join(
+                f"{n}={v:.4f}" for n, v in zip(m["classes"], r["iou"]) if v is not None))
+    print(f"run: {args.out}")
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from sim.yamlio import read_yaml
 
@@ -167,7 +183,7 @@ def cmd_sweep(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    out = run_demo(args.out, steps=args.steps or 60, seeds=args.seeds, workers=args.workers)
+    out = run_demo(args.out, steps=args.steps, seeds=args.seeds, workers=args.workers)  # it checks them
     print(f"demo-seg: {out}/results.csv, {out}/results.png (the 'real' domain is a simulated stand-in)")
     return 0
 
@@ -195,6 +211,21 @@ def register(sub) -> None:
     q.add_argument("--json", action="store_true")
     q.add_argument("--quiet", action="store_true", help="no progress bar or 'loaded' line: only the result")
     q.set_defaults(fn=cmd_eval)
+
+    q = ss.add_parser("adapt-bn", help="AdaBN: a finished run's batch-norm statistics re-estimated on unlabeled "
+                      "target-domain images (no label is read); a new run folder")
+    q.add_argument("--run", required=True, help="a finished run folder (seg train --out)")
+    q.add_argument("--images", required=True, help="unlabeled images: a list file (one path a line), a simgen "
+                   "dataset (its camera rgb.png), a folder with images/, or a folder of image files")
+    q.add_argument("--out", required=True, help="the new run folder (written atomically)")
+    q.add_argument("--layers", choices=("all", "encoder"), default="all",
+                   help="batch-norm layers re-estimated: all (AdaBN) or the encoder's only")
+    q.add_argument("--chunk", type=int, default=64, help="images per forward pass (more: one pass per layer)")
+    q.add_argument("--no-test", action="store_true", help="score the validation split only (tuning)")
+    q.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: the run's train.device)")
+    q.add_argument("--overwrite", action="store_true", help="replace what is at --out")
+    q.add_argument("--quiet", action="store_true", help="only the result lines")
+    q.set_defaults(fn=cmd_adapt_bn)
 
     _sweep_parser(ss.add_parser("sweep-mix", help="grid of real counts x sim counts x seeds: results.csv + IoU plot"),
                   cmd_sweep)

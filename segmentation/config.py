@@ -174,8 +174,8 @@ class RunConfig:
         if not isinstance(mix, dict):
             raise ConfigError(source, "mix", f"expected a mapping, got {type(mix).__name__}")
         seed = d.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ConfigError(source, "seed", f"expected an integer, got {seed!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:  # 2**64 overflowed torch
+            raise ConfigError(source, "seed", f"expected an integer in 0..2**63-1, got {seed!r}")
         return cls(parts["data"], MixSpec.from_dict(mix, source), parts["model"], parts["train"], seed, source)
 
     def to_json(self) -> dict:

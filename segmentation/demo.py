@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from sim.errors import ConfigError
 from sim.io.atomic import atomic_write_bytes
 
 STAND_IN = "STAND-IN 'real' domain: simulated park scene with random appearance (not real data)"
@@ -89,6 +90,9 @@ def run_demo(out: str | Path = "out/demo-seg", *, size: int = 96, steps: int = 6
     from .sweep import run_sweep
     from .train import RunConfig
 
+    for flag, v in (("--steps", steps), ("--seeds", seeds), ("--workers", workers)):  # before minutes of data
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(None, flag, f"expected an integer >= 1, got {v!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log(f"demo-seg: {STAND_IN}; sim domain: town scene, neutral appearance")

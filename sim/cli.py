@@ -338,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.fn(args) or 0)
     except SimgenError as e:
-        print(f"simgen: error: {_as_flag(e, args)}", file=sys.stderr)
+        line = " ".join(p.strip() for p in _as_flag(e, args).splitlines() if p.strip())  # one line, always
+        print(f"simgen: error: {line}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as e:
         extra = _OPTIONAL_MODULES.get((e.name or "").split(".")[0])
@@ -364,8 +365,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _as_flag(e: SimgenError, args) -> str:
     """A ConfigError about an argument (no file, field = the argument's name) names the flag:
-    ``--scene: ...`` rather than ``<config>: scene: ...``."""
-    if isinstance(e, ConfigError) and e.source is None and e.field and not str(e.field).startswith("-"):
+    ``--scene: ...`` rather than ``<config>: scene: ...``. A dotted field (``data.pos_threshold_m``)
+    is a config field even where its section shares a flag's name (``--data``, ``--sim``)."""
+    if (isinstance(e, ConfigError) and e.source is None and e.field and not str(e.field).startswith("-")
+            and "." not in str(e.field)):
         head = str(e.field).split(".")[0].split("[")[0]
         if head and head != "fn" and getattr(args, head, None) is not None:
             return f"--{str(e.field).replace('_', '-')}: {e.problem}"

@@ -132,3 +132,33 @@ def test_demo_runs_end_to_end(tmp_path):
     r2 = simgen("demo", "--out", d, "--frames", "2", "--columns", "512", "--camera", "rgb-320x240")
     assert r2.returncode == 0, r2.stderr[-3000:]
     assert [p.stat().st_mtime_ns for p in frames] == stamps
+
+
+def test_error_message_over_several_lines_is_printed_as_one(monkeypatch, capsys):
+    """A SimgenError whose text spans lines (e.g. a library's message quoted in it) still gives
+    exactly one 'simgen: error:' line."""
+    import sim.registry
+    from sim.cli import main
+    from sim.errors import SimgenError
+
+    def boom():
+        raise SimgenError("weights.pt: cannot read (UnpicklingError: first line\n\n  second line\nthird)")
+
+    monkeypatch.setattr(sim.registry, "list_scenes", boom)
+    assert main(["scenes"]) == 2
+    err = capsys.readouterr().err
+    assert err == "simgen: error: weights.pt: cannot read (UnpicklingError: first line second line third)\n"
+
+
+def test_dotted_config_field_is_not_taken_for_a_flag():
+    """ConfigError(None, 'data.pos_threshold_m') under `placerec train --data DIR` was printed as
+    '--data.pos-threshold-m: ...' (a flag that does not exist); a bare argument name still is one."""
+    import argparse
+
+    from sim.cli import _as_flag
+    from sim.errors import ConfigError
+
+    ns = argparse.Namespace(data="DIR", sim="SIM", seed=1)
+    assert _as_flag(ConfigError(None, "data.pos_threshold_m", "no positive"), ns) == "<config>: data.pos_threshold_m: no positive"
+    assert _as_flag(ConfigError(None, "sim.rig", "no LiDAR"), ns) == "<config>: sim.rig: no LiDAR"
+    assert _as_flag(ConfigError(None, "seed", "expected an integer"), ns) == "--seed: expected an integer"

@@ -620,3 +620,78 @@ def test_recompute_bn_stats_sets_the_running_statistics_of_the_data():
         x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
         np.testing.assert_allclose(b.running_mean.double().numpy(), x.mean(1).numpy(), rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(b.running_var.double().numpy(), x.var(1, unbiased=True).numpy(), rtol=1e-4, atol=1e-6)
+
+
+def test_bn_chunks_partition_every_frame_in_nearly_equal_batches():
+    """``bn_chunks``: ceil(n / batch) chunks (at most ``max_batches``, at most n // min_size), each
+    <= batch (raised to min_size) and >= min_size, sizes differing by at most one, together every frame once (a
+    permutation of the first frames when ``max_batches`` cuts), independent of ``min_size`` when it
+    does not bind (torchrun forwards the same batches as one process)."""
+    from placerec.train import bn_chunks
+
+    for n in range(0, 75):
+        for batch in (1, 2, 5, 18, 24, 80):
+            for mb, ms in ((200, 1), (3, 1), (200, 2), (200, 4)):
+                ch = bn_chunks(n, batch, seed=n, max_batches=mb, min_size=ms)
+                b = max(batch, ms)  # a batch below the world size is raised to it
+                k = min(math.ceil(n / b), mb, n // ms)
+                assert len(ch) == k, (n, batch, mb, ms)
+                if not k:
+                    continue
+                sizes = [len(c) for c in ch]
+                assert max(sizes) <= b and min(sizes) >= ms and max(sizes) - min(sizes) <= 1
+                used = np.concatenate(ch)
+                assert len(np.unique(used)) == len(used) == min(n, k * b) and used.max() < n
+                if ms > 1 and k == math.ceil(n / batch):
+                    assert all(np.array_equal(a, b) for a, b in zip(ch, bn_chunks(n, batch, seed=n)))
+    assert [len(c) for c in bn_chunks(60, 24)] == [20, 20, 20]  # the demo's 60 real frames: all of them
+
+
+def test_recompute_bn_stats_averages_the_statistics_of_chunks_covering_every_frame():
+    """Precise BN over 14 frames in batches of at most 4: 4 chunks of 4, 4, 3, 3 frames of the
+    seeded permutation (sizes worked out by hand, not with ``bn_chunks``), every frame once; each
+    BN layer's running mean / var = the plain average over the 4 chunks of the per-chunk mean /
+    unbiased variance of the layer's input (hooks on a train-mode forward of each chunk; train mode
+    normalises by batch statistics, so those inputs do not depend on the running ones). The old
+    rule (3 full batches, 2 frames dropped) gives other statistics."""
+    import copy
+
+    from placerec.config import ModelConfig
+    from placerec.data import from_arrays
+    from placerec.model import build_model
+    from placerec.train import recompute_bn_stats
+
+    rng = np.random.default_rng(5)
+    ps = from_arrays(rng.uniform(1, 60, (14, 16, 64)).astype(np.float32), np.zeros((14, 3)), max_range=80.0)
+    m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=0).eval()
+    ref_m = copy.deepcopy(m)
+    bns = [b for b in ref_m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    seen = {}
+    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
+             for k, b in enumerate(bns)]
+
+    def chunk_stats(idx):
+        with torch.no_grad():
+            ref_m.train()(ps.batch(idx), whiten=False)
+        out = []
+        for k in range(len(bns)):
+            x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
+            out.append((x.mean(1).numpy(), x.var(1, unbiased=True).numpy()))
+        return out
+
+    order = np.random.default_rng(7).permutation(14)
+    bounds = np.cumsum([0, 4, 4, 3, 3])
+    per_chunk = [chunk_stats(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+    old_rule = [chunk_stats(order[a:a + 4]) for a in (0, 4, 8)]
+    for h in hooks:
+        h.remove()
+    assert recompute_bn_stats(m, ps, 4, "cpu", seed=7) == 4
+    got = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    assert len(got) == len(bns) >= 4 and all(int(b.num_batches_tracked) == 4 for b in got)
+    for k, b in enumerate(got):
+        mean = np.mean([c[k][0] for c in per_chunk], 0)
+        var = np.mean([c[k][1] for c in per_chunk], 0)
+        np.testing.assert_allclose(b.running_mean.double().numpy(), mean, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(b.running_var.double().numpy(), var, rtol=1e-4, atol=1e-6)
+    old_mean = np.mean([c[0][0] for c in old_rule], 0)
+    assert not np.allclose(got[0].running_mean.double().numpy(), old_mean, rtol=1e-3, atol=1e-5)

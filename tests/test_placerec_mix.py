@@ -338,7 +338,7 @@ def test_sweep_end_to_end_and_resumable(tmp_path, capsys):
     assert not (out / "runs" / "share0.25_seed2").exists() and (out / "sweep.json").read_bytes() == sweep_json
     # train.bn_stats: real with a sim-only cell in the grid: refused up front, nothing written
     from dataclasses import replace
-    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all for a sim-only run"):
+    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all or real-unlabeled for a sim-only run"):
         run_sweep(ds["real"], ds["sim"], replace(cfg, train=replace(cfg.train, bn_stats="real")), tmp_path / "bn",
                   [0.5, 1.0], 1, progress=False, log=lambda s: None)
     assert not (tmp_path / "bn").exists()
@@ -474,7 +474,7 @@ def test_bn_stats_real_uses_only_the_real_frames_and_sim_only_is_refused(tmp_pat
                                        rtol=1e-4, atol=1e-6)
     assert not np.allclose(ref_real[0][0], ref_all[0][0], rtol=1e-3)  # the two options do differ here
     # sim-only: no real training frame -> refused before the run folder exists
-    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all for a sim-only run"):
+    with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all or real-unlabeled for a sim-only run"):
         train_mixed(pools, cfg_real, cell_spec(1.0, real=12, sim_only=24), 0, tmp_path / "simonly", progress=False)
     assert not (tmp_path / "simonly").exists()
     assert replace(cfg_real.train, bn_stats="all") == cfg_all.train
@@ -484,5 +484,96 @@ def test_bn_stats_real_uses_only_the_real_frames_and_sim_only_is_refused(tmp_pat
     assert main(["placerec", "train", "--data", str(tmp_path / "none"), "--config", str(bad),
                  "--out", str(tmp_path / "bad_out")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and f"{bad}: train.bn_stats: expected one of all, real, got 'sim'" in err, err
+    assert err.count("\n") == 0 and f"{bad}: train.bn_stats: expected one of all, real, real-unlabeled, got 'sim'" in err, err
     assert not (tmp_path / "bad_out").exists()
+
+
+class _NoPoses:
+    """Stands in for a set's positions / timestamps: any read fails the test."""
+
+    def _read(self, *a, **k):
+        raise AssertionError("a real frame's pose or timestamp was read")
+
+    __getitem__ = __array__ = __len__ = __iter__ = _read
+
+    def __getattr__(self, name):
+        raise AssertionError(f"a real frame's pose or timestamp was read ({name})")
+
+
+def test_bn_stats_real_unlabeled_takes_the_real_images_and_never_their_poses(tmp_path):
+    """AdaBN for sim-only runs (``train.bn_stats: real-unlabeled``): a sim-only cell whose real pool's
+    positions and timestamps fail the test when read trains; its final batch-norm running mean /
+    unbiased variance equal the statistics of the 20 real pool images (brute force: hooks on a
+    train-mode forward of those images through the same weights, one batch since P x K = 24), while
+    ``all`` gives those of the 24 sim training frames; the weights are identical to the ``all`` run;
+    training without a mix refuses the option (one line naming the file and field, nothing written)."""
+    import copy
+
+    import yaml
+
+    from placerec.config import config_from_dict
+    from placerec.data import from_arrays
+    from placerec.mix import MixPools, mixed_train_set, train_mixed
+    from placerec.sweep import cell_spec
+    from placerec.config import load_config
+    from placerec.train import load_model, train
+
+    def big(n, seq, seed, scale):  # 16 x 64 panoramas (the tiny backbone's pooling needs > 4 rows)
+        rng = np.random.default_rng(seed)
+        pos = np.stack([np.arange(n) * 1.5, np.zeros(n), np.zeros(n)], 1)
+        return from_arrays(rng.uniform(1, scale, (n, 16, 64)).astype(np.float32), pos, max_range=80.0,
+                           sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
+
+    real = big(20, "train", 0, 60)
+    real_images = real.images.clone()
+    real.positions, real.timestamps = _NoPoses(), _NoPoses()  # the labels: never to be read
+    pools = MixPools(real, big(30, "sim_a", 1, 20), big(6, "gallery", 2, 60), {"q1": big(6, "q1", 3, 60)},
+                     "real", "sim")
+    base = {"model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 8, "K": 3},
+            "train": {"epochs": 1, "steps_per_epoch": 2, "lr": 3e-2}, "eval": {"recall_n": [1]}}
+    spec = cell_spec(1.0, real=12, sim_only=24)  # sim only: 24 sim frames, no real one
+    tr, doms, _ = mixed_train_set(pools, spec, 0)
+    assert len(tr) == 24 and (doms == 1).all()
+    models = {}
+    for name in ("all", "real-unlabeled"):
+        cfg = config_from_dict({**base, "train": {**base["train"], "bn_stats": name}})
+        m = train_mixed(pools, cfg, spec, 0, tmp_path / name, progress=False)
+        assert m["train"] == {REAL: 0, SIM: 24}
+        models[name] = load_model(tmp_path / name / "model.pt")[0]
+    sa, su = models["all"].state_dict(), models["real-unlabeled"].state_dict()
+    stats = ("running_mean", "running_var", "num_batches_tracked")
+    assert sa.keys() == su.keys() and all(torch.equal(sa[k], su[k]) if torch.is_tensor(sa[k]) else sa[k] == su[k]
+                                          for k in sa if not k.endswith(stats))  # same training
+    m = copy.deepcopy(models["all"])
+    bns = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    seen = {}
+    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
+             for k, b in enumerate(bns)]
+
+    def brute(x):
+        with torch.no_grad():
+            m.train()(x.float() / 255.0, whiten=False)
+        return [(seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1).mean(1).numpy(),
+                 seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1).var(1, unbiased=True).numpy())
+                for k in range(len(bns))]
+
+    assert real_images.dtype == torch.uint8
+    ref = {"real-unlabeled": brute(real_images), "all": brute(tr.images)}
+    for h in hooks:
+        h.remove()
+    names = [n for n, b in models["all"].named_modules() if isinstance(b, torch.nn.BatchNorm2d)]
+    assert len(names) == len(bns) >= 4
+    for name, r in ref.items():
+        sd = models[name].state_dict()
+        for k, n in enumerate(names):
+            np.testing.assert_allclose(sd[f"{n}.running_mean"].double().numpy(), r[k][0], rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(sd[f"{n}.running_var"].double().numpy(), r[k][1], rtol=1e-4, atol=1e-6)
+    assert not np.allclose(ref["real-unlabeled"][0][0], ref["all"][0][0], rtol=1e-3)  # the options differ here
+    # without a mix (placerec train) there are no real frames to take: refused before anything is
+    # read or written, naming the config file and the field
+    cfg_file = tmp_path / "adabn.yaml"
+    cfg_file.write_text(yaml.safe_dump({**base, "train": {**base["train"], "bn_stats": "real-unlabeled"}}))
+    with pytest.raises(ConfigError) as e:
+        train(tmp_path / "none", load_config(cfg_file), tmp_path / "plain", progress=False)
+    assert str(e.value).startswith(f"{cfg_file}: train.bn_stats: expected all or real: real-unlabeled")
+    assert "\n" not in str(e.value) and not (tmp_path / "plain").exists()

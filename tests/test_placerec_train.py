@@ -317,3 +317,137 @@ def test_real_ouster_frames_through_eval(shared_dir, tmp_path):
     np.testing.assert_allclose(e["recall"], want)
     assert geo.min() > 0.01 and e["recall"][-1].tolist() == [0.0, 0.0]   # not the query frame itself
     assert (tmp_path / "ev" / "ouster_top5.png").is_file()
+
+
+@pytest.mark.parametrize("name", ["tiny", "vgg16", "resnet18"])
+def test_backbone_input_size_check_against_real_forward_passes(name):
+    """check_input_size's smallest height / width (meta-device shapes) against real CPU forward
+    passes: the minimum runs and gives a non-empty map, one pixel less raises in torch."""
+    import re
+
+    from placerec.backbones import _network, check_input_size
+
+    net = _network(name, 1, 4).eval()
+
+    def real_ok(h, w):
+        try:
+            with torch.no_grad():
+                return min(net(torch.zeros(1, 1, h, w)).shape[-2:]) >= 1
+        except (RuntimeError, ValueError):
+            return False
+
+    for field, shape in (("height", lambda n: (n, 64)), ("width", lambda n: (64, n))):
+        try:
+            check_input_size(name, 1, *shape(1), tiny_width=4, source="c.yaml")
+            lo = 1
+        except ConfigError as e:
+            m = re.fullmatch(rf"c\.yaml: data\.{field}: expected >= (\d+) \w+ for the {name} backbone .*, got 1", str(e))
+            assert m, str(e)
+            lo = int(m.group(1))
+        assert real_ok(*shape(lo)) and (lo == 1 or not real_ok(*shape(lo - 1))), (field, lo)
+        check_input_size(name, 1, *shape(lo), tiny_width=4)  # the minimum itself passes
+    assert {"tiny": lo == 16, "vgg16": lo == 32, "resnet18": lo == 1}[name]
+
+
+def test_cli_refuses_a_panorama_too_small_for_the_backbone(pr_data, tmp_path):
+    """train (config height), train (stored size, height null) and embed (a checkpoint's config):
+    one line naming the file and field, exit 2, nothing written."""
+    import yaml
+
+    from placerec.config import config_from_dict
+    from placerec.model import build_model
+
+    cfg = {**CFG, "data": {**CFG["data"], "height": 8}}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    r = _cli("placerec", "train", "--data", pr_data, "--config", tmp_path / "c.yaml", "--out", tmp_path / "run",
+             "--device", "cpu", "--quiet")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (f"simgen: error: {tmp_path / 'c.yaml'}: data.height: expected >= 16 "
+                                                 "rows for the tiny backbone (its downsampling leaves no feature map "
+                                                 "of fewer), got 8")
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "v.yaml").write_text(yaml.safe_dump({"model": {"backbone": "vgg16"}}))  # 16 rows as scanned
+    r = _cli("placerec", "train", "--data", pr_data, "--config", tmp_path / "v.yaml", "--out", tmp_path / "run",
+             "--device", "cpu", "--quiet")
+    assert r.returncode == 2 and "data.height: expected >= 32 rows for the vgg16 backbone" in r.stderr
+    assert "got null (the panoramas' 16 rows as stored)" in r.stderr and not (tmp_path / "run").exists()
+    c = config_from_dict(cfg)
+    torch.save({"model": build_model(c.model, 1).state_dict(), "config": c.to_dict()}, tmp_path / "ck.pt")
+    r = _cli("placerec", "embed", "--checkpoint", tmp_path / "ck.pt", "--data", pr_data, "--out", tmp_path / "e.npy",
+             "--quiet", "--device", "cpu")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"{tmp_path / 'ck.pt'}: data.height: expected >= 16 rows for the tiny backbone" in r.stderr
+    assert not (tmp_path / "e.npy").exists()
+
+
+def test_cli_bad_flags_are_one_line_errors(pr_data, tmp_path):
+    """eval's --n / --thresholds / --loop-radius / --min-gap-s, train's --epochs 0 and an unreadable
+    --weights file: exit 2 and one 'simgen: error: FLAG: ...' line (were tracebacks, silently
+    accepted values, or a torch message over many lines)."""
+    from placerec.config import config_from_dict
+    from placerec.model import build_model
+
+    c = config_from_dict(CFG)
+    torch.save({"model": build_model(c.model, 1).state_dict(), "config": c.to_dict()}, tmp_path / "ck.pt")
+    ev = ["placerec", "eval", "--checkpoint", tmp_path / "ck.pt", "--gallery", f"{pr_data}:gallery",
+          "--query", f"{pr_data}:q1", "--quiet", "--device", "cpu", "--out", tmp_path / "ev"]
+    cases = {("--n", "a,b"): "--n: expected comma-separated integers >= 1, got 'a,b'",
+             ("--n", "0"): "--n: expected comma-separated integers >= 1, got '0'",
+             ("--thresholds", "x"): "--thresholds: expected comma-separated distances > 0 m, got 'x'",
+             ("--thresholds", "10,-5"): "--thresholds: expected comma-separated distances > 0 m, got '10,-5'",
+             ("--thresholds", "nan"): "--thresholds: expected comma-separated distances > 0 m, got 'nan'",
+             ("--loop-radius", "-1"): "--loop-radius: expected a distance > 0 m, got -1.0",
+             ("--min-gap-s", "-3"): "--min-gap-s: expected a time >= 0 s, got -3.0"}
+    for args, line in cases.items():
+        r = _cli(*ev, *args)
+        assert r.returncode == 2 and r.stderr.strip() == f"simgen: error: {line}", (args, r.stderr)
+        assert not (tmp_path / "ev").exists()
+    r = _cli(*ev, "--n", "1,2", "--thresholds", "10,5", "--loop-radius", "5", "--min-gap-s", "0")
+    assert r.returncode == 0, r.stderr
+    tr = ["placerec", "train", "--data", pr_data, "--out", tmp_path / "run", "--device", "cpu", "--quiet"]
+    r = _cli(*tr, "--epochs", "0")
+    assert r.returncode == 2 and r.stderr.strip() == "simgen: error: --epochs: expected an integer >= 1, got 0"
+    r = _cli("placerec", "sweep-mix", "--real", pr_data, "--sim", pr_data, "--epochs", "-2", "--out", tmp_path / "sw")
+    assert r.returncode == 2 and r.stderr.strip() == "simgen: error: --epochs: expected an integer >= 1, got -2"
+    assert not (tmp_path / "sw").exists()
+    (tmp_path / "t.yaml").write_text("data: {pos_threshold_m: 1.0e-6, width: 128}\nmodel: {backbone: tiny}\n")
+    r = _cli(*tr, "--config", tmp_path / "t.yaml")  # was '--data.pos-threshold-m: ...', a flag that does not exist
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == (
+        f"simgen: error: {tmp_path / 't.yaml'}: data.pos_threshold_m: no training frame has a positive within the threshold")
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    r = _cli(*tr, "--weights", tmp_path / "junk.pt")
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 2 and last.startswith(f"simgen: error: {tmp_path / 'junk.pt'}: cannot read weights ("), last
+    assert last.endswith(")") and "Traceback" not in r.stderr
+
+
+def test_config_values_that_crashed_training_are_refused(pr_data, pr_sets, tmp_path):
+    """Values the loader took and training then died on (a traceback): a panorama side of 10**12
+    (torch asked for 256 TB), tiny_width 10**6 (36 TB), GeM p / lr / weight decay 1e300 (float32
+    overflow), seeds numpy or torch refuse (-1, 2**70), more NetVLAD clusters than local
+    features for k-means (40 frames x a 1 x 8 tiny feature map = 320), a batch.K above the training
+    frames; refused naming the field, before the run folder is made."""
+    from placerec.config import config_from_dict
+    from placerec.train import train
+
+    for sec, f, v, want in (("data", "height", 10 ** 12, "expected an integer in 1..16384 (pixels) or null, got 1000000000000"),
+                            ("data", "width", 2 ** 63, "expected an integer in 1..16384 (pixels) or null"),
+                            ("model", "gem_p", 1e300, "expected a number in (0, 100], got 1e+300"),
+                            ("model", "tiny_width", 10 ** 6, "expected an integer in 1..256, got 1000000"),
+                            ("train", "lr", 1e300, "expected a number in (0, 1000], got 1e+300"),
+                            ("train", "weight_decay", 1e300, "expected a number in [0, 1000], got 1e+300"),
+                            ("train", "seed", -1, "expected an integer in 0..2**63-1, got -1"),
+                            ("train", "seed", 2 ** 70, "expected an integer in 0..2**63-1, got 1180591620717411303424")):
+        with pytest.raises(ConfigError) as e:
+            config_from_dict({sec: {f: v}})
+        assert str(e.value).startswith(f"<config>: {sec}.{f}: {want}"), str(e.value)
+    config_from_dict({"data": {"height": 16384}, "model": {"gem_p": 100, "tiny_width": 256},  # the bounds load
+                      "train": {"lr": 1000, "weight_decay": 1000, "seed": 2 ** 63 - 1}})
+    cfg = {**CFG, "model": {**CFG["model"], "pool": "netvlad", "netvlad_clusters": 321}}
+    with pytest.raises(ConfigError, match=r"^<config>: model\.netvlad_clusters: expected at most 320 \(the local "
+                       r"features of the 40 training images k-means starts from\), got 321$"):
+        train(pr_data, cfg, tmp_path / "run", device="cpu", progress=False, sets=pr_sets)
+    cfg = {**CFG, "batch": {"P": 6, "K": 41}}  # 40 training frames; 10**9 drew 10**9 positives per anchor
+    with pytest.raises(ConfigError, match=r"^<config>: batch\.K: expected at most 40 \(the training frames\), got 41$"):
+        train(pr_data, cfg, tmp_path / "run", device="cpu", progress=False, sets=pr_sets)
+    assert not (tmp_path / "run").exists()

@@ -283,3 +283,101 @@ def test_procedural_texture_mean_is_kept_only_for_the_same_texture(monkeypatch):
     other = np.full((16, 16, 3), 7, np.uint8)
     monkeypatch.setattr(mjcf, "procedural_texture", lambda n, v, s: other)
     assert mjcf._procedural_mean("brick", 1, 16) == 7.0
+
+
+def _prepare_mesh_reference(md, T, uv_scale):
+    """The MuJoCo mesh arrays as mjcf made them before the fused transform: MeshData.transformed,
+    np.linalg.norm / np.linalg.det, box UVs by fancy indexing."""
+    t = md.transformed(T)
+    tri = t.vertices[t.faces]
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    if 0.5 * np.linalg.norm(cr, axis=1).sum() < 1e-10:
+        return None, None, None, None, t.n_faces
+    v = t.vertices
+    if len(v) < 4:
+        v = np.vstack([v, v[0] + 1e-6 * np.eye(3)[: 4 - len(v)]])
+    tc = ftc = None
+    if uv_scale is not None:
+        if t.uv is not None:
+            tc, ftc = t.uv.astype(np.float32).ravel(), t.faces.astype(np.int32).ravel()
+        else:
+            axis = np.argmax(np.abs(cr), axis=1)
+            rows, cols = np.arange(len(t.faces))[:, None], np.arange(3)[None, :]
+            uu = tri[rows, cols, np.where(axis == 0, 1, 0)[:, None]]
+            vv = tri[rows, cols, np.where(axis == 2, 1, 2)[:, None]]
+            tc = (np.stack([uu, vv], axis=-1).reshape(-1, 2) * uv_scale).astype(np.float32).ravel()
+            ftc = np.arange(3 * t.n_faces, dtype=np.int32)
+    return v.astype(np.float32).ravel(), t.faces.astype(np.int32).ravel(), tc, ftc, t.n_faces
+
+
+def test_fused_mesh_preparation_equals_transform_then_prepare():
+    """mjcf._prepare_mesh with the transform fused in (cofactor determinant, no MeshData copy,
+    box UVs by masked copies) gives the arrays of the plain formulation byte for byte: rotations,
+    non-uniform and mirroring scales, a singular scale, a 3-vertex and a zero-area mesh, with
+    and without UVs."""
+    from sim.backends.mujoco_render import mjcf
+    from sim.scene import MeshData
+    from sim.transforms import rot_rpy
+
+    g = np.random.default_rng(11)
+    meshes = [MeshData(g.normal(size=(60, 3)) * 3, g.integers(0, 60, (120, 3))),
+              MeshData(g.normal(size=(40, 3)), g.integers(0, 40, (70, 3)), g.random((40, 2))),
+              MeshData(np.eye(3), [[0, 1, 2]]),
+              MeshData(np.zeros((4, 3)), [[0, 1, 2], [1, 2, 3]])]
+    scales = [(1, 1, 1), (0.7, 1.3, 2.0), (-1, 1, 1), (1.2, -0.8, -1.5), (1, 0, 1), (1e-4, 1e3, 1)]
+    n = 0
+    for md in meshes:
+        for s in scales:
+            for _ in range(3):
+                T = np.eye(4)
+                T[:3, :3] = rot_rpy(*g.uniform(-np.pi, np.pi, 3)) @ np.diag(s)
+                T[:3, 3] = g.normal(size=3) * 10
+                for uv in (None, 0.37):
+                    got, want = mjcf._prepare_mesh(md, uv, T), _prepare_mesh_reference(md, T, uv)
+                    assert got[4] == want[4]
+                    for a, b in zip(got[:4], want[:4]):
+                        assert (a is None) == (b is None)
+                        if a is not None:
+                            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+                    n += got[0] is not None
+    assert n > 100
+    R = g.normal(size=(2000, 3, 3)) * g.choice([1e-5, 1.0, 1e5], (2000, 1, 1))
+    R[:200, 2] = R[:200, 0] + R[:200, 1]  # singular: the sign comes from numpy's det
+    R[200:220] = 0
+    assert [mjcf._det3(r) < 0 for r in R] == [np.linalg.det(r) < 0 for r in R]
+
+
+def test_derive_takes_up_the_placement_check_and_gives_the_same_scene():
+    """ScenarioRun.derive starts from the scene check_placements made for that iteration (same
+    base scene, rig and draws): the derived scene and its records equal a fresh run's, the
+    placement hooks are not run again, and another base scene or iteration is not served it."""
+    town = make_town()
+    sc = load_scenario({"randomizers": {**PLACE, "refl": {"type": "reflectivity", "scope": "iteration"}}})
+    calls = []
+    for r in sc.randomizers:
+        if r.group == "placement":
+            f = r.scene
+            object.__setattr__(r, "scene", lambda *a, f=f, lab=r.label: (calls.append(lab), f(*a))[1])
+
+    def fingerprint(s):
+        return ([(i.name, i.prefab, i.pose.tobytes(), i.scale.tobytes(), i.layer, i.material,
+                  sorted(i.part_materials.items())) for i in s.instances],
+                sorted((k, m.reflectivity, m.color) for k, m in s.materials.items()), sorted(s.prefabs))
+
+    fresh_rec: dict = {}
+    fresh, _ = ScenarioRun(sc, 4).derive(town, None, (0, 2, 0), {}, fresh_rec)
+    n_fresh = len(calls)
+    run = ScenarioRun(sc, 4)
+    run.check_placements(town, None, [(48, 2, 0), (72, 3, 0)], {})
+    calls.clear()
+    rec: dict = {}
+    got, _ = run.derive(town, None, (0, 2, 0), {}, rec)
+    assert calls == [] and n_fresh == 2  # the placements came from the check
+    assert rec == fresh_rec and list(rec) == list(fresh_rec)
+    assert fingerprint(got) == fingerprint(fresh)
+    assert len(run._placed) == 1  # iteration 3's is still kept; iteration 2's was used once
+    run.derive(town, None, (0, 2, 0), {}, {})
+    assert calls == ["trees", "dis"]  # ... so a second derive of it runs the hooks
+    calls.clear()
+    run.derive(make_town(), None, (0, 3, 0), {}, {})  # another (equal) base scene: not served it
+    assert calls == ["trees", "dis"] and len(run._placed) == 1

@@ -506,3 +506,27 @@ def test_seg_eval_quiet_prints_only_the_result(data_root, tmp_path, capsys):
     assert main(["seg", "eval", "--run", str(tmp_path / "run"), "--quiet"]) == 0
     quiet = capsys.readouterr()
     assert quiet.err == "" and quiet.out == loud.out and quiet.out.count("\n") == 1
+
+
+def test_demo_refuses_bad_counts_before_making_data(tmp_path, capsys):
+    """seg demo --steps/--seeds/--workers 0: one line before the demo data is generated (--steps 0
+    ran the full 60-step demo; --seeds 0 and --workers 0 were refused only after the data)."""
+    from sim.cli import main
+
+    for flag in ("--steps", "--seeds", "--workers"):
+        out = tmp_path / flag.strip("-")
+        assert main(["seg", "demo", flag, "0", "--out", str(out)]) == 2
+        assert capsys.readouterr().err == f"simgen: error: {flag}: expected an integer >= 1, got 0\n"
+        assert not out.exists()
+
+
+def test_run_seed_out_of_range_is_refused():
+    """A seed torch cannot take (2**64: 'Overflow when unpacking long long' from the first
+    generator, a traceback) or a negative one is one ConfigError line; the bounds load."""
+    from segmentation.config import RunConfig
+
+    base = {"data": {"real": "r", "size": [64, 64]}, "mix": {"real": 4}}
+    for bad in (-1, 2 ** 63, 2 ** 70):
+        with pytest.raises(ConfigError, match=rf"^c\.yaml: seed: expected an integer in 0\.\.2\*\*63-1, got {bad}$"):
+            RunConfig.from_dict({**base, "seed": bad}, "c.yaml")
+    assert RunConfig.from_dict({**base, "seed": 2 ** 63 - 1}, "c.yaml").seed == 2 ** 63 - 1

@@ -18,12 +18,15 @@ otherwise Embree: on the CPU a full Embree cast is ~2.5x faster than Warp's CPU 
 thread count (measured on the 374k-triangle town, 2 cores: 8.4 vs 3.3 Mrays/s; see
 tests/benchmarks/README.md).
 
-Nothing here imports Warp or Embree until a caster is made.
+Nothing here imports Warp or Embree until a caster is made (or :func:`prepare_caster` builds an
+Embree BVH ahead of one).
 """
 from __future__ import annotations
 
 import threading
 import weakref
+
+import numpy as np
 
 from ..errors import ConfigError
 from ..scene import Scene
@@ -31,8 +34,8 @@ from ._common import RayHits, RaycasterBase
 
 BACKENDS = ("auto", "warp", "embree")
 
-__all__ = ["BACKENDS", "RayHits", "RaycasterBase", "get_raycaster", "cached_raycaster", "resolve_backend",
-           "cuda_available"]
+__all__ = ["BACKENDS", "RayHits", "RaycasterBase", "get_raycaster", "get_raycaster_staged", "prepare_caster",
+           "cached_raycaster", "concurrent_setup", "resolve_backend", "cuda_available"]
 
 
 def cuda_available() -> bool:
@@ -63,12 +66,14 @@ def resolve_backend(backend: str = "auto", device=None) -> tuple[str, str | None
     return "warp", dev
 
 
-def get_raycaster(scene: Scene, backend: str = "auto", device=None, **options) -> RaycasterBase:
+def get_raycaster(scene: Scene, backend: str = "auto", device=None, *, prepared=None, **options) -> RaycasterBase:
     """A new ray caster for ``scene`` (read once; later scene edits need a new caster).
 
     backend: ``"auto"`` | ``"warp"`` | ``"embree"`` (see the module docstring for auto);
     device: ``None``, ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (Warp only); ``options`` go to the
-    backend class (e.g. ``threads`` for Warp on the CPU, ``chunk_rays`` for Embree).
+    backend class (e.g. ``threads`` for Warp on the CPU, ``chunk_rays`` for Embree);
+    ``prepared``: :func:`prepare_caster`'s arrays and BVH for an Embree caster (adopted: one caster
+    per ``prepared``; ignored by Warp).
     """
     b, dev = resolve_backend(backend, device)
     if b == "warp":
@@ -77,7 +82,78 @@ def get_raycaster(scene: Scene, backend: str = "auto", device=None, **options) -
         return WarpRaycaster(scene, device=dev, **options)
     from .embree_raycast import EmbreeRaycaster
 
-    return EmbreeRaycaster(scene, **options)
+    return EmbreeRaycaster(scene, prepared=prepared, **options)
+
+
+def _no_gpu_node() -> bool:
+    """No NVIDIA device node: Warp can see no CUDA device, so ``auto`` will pick Embree."""
+    import os
+
+    return not any(os.path.exists(p) for p in ("/dev/nvidiactl", "/dev/nvidia0", "/dev/dxg"))
+
+
+def prepare_caster(scene: Scene, backend: str = "auto", device=None):
+    """What an Embree caster of ``scene`` computes first -- its vertex copy, face normals and BVH
+    (:func:`~sim.backends._common.prepare_geometry`, :func:`~sim.backends._embree_fast.build_scene`:
+    numpy and Embree, which release the GIL) -- made without importing Warp, for
+    :func:`get_raycaster` ``(prepared=)``; None where the caster will not be Embree's (a backend
+    other than ``embree``/``auto``, a device, or ``auto`` on a machine with an NVIDIA device node,
+    where Warp may pick CUDA). A set-up thread runs it while another imports Warp (~0.45 CPU s of
+    Python holding the GIL), so the two overlap."""
+    b = backend.lower() if isinstance(backend, str) else None
+    if device not in (None, "cpu") or not (b == "embree" or (b == "auto" and device is None and _no_gpu_node())):
+        return None
+    try:
+        from . import _embree_fast
+        from ._common import prepare_geometry
+    except ImportError:  # pragma: no cover  (no embreex: get_raycaster reports what is missing)
+        return None
+    pre = prepare_geometry(scene)
+    pre.escene = _embree_fast.build_scene(pre.vertices, np.ascontiguousarray(pre.world.faces, np.int32))
+    return pre
+
+
+def concurrent_setup() -> bool:
+    """Whether set-up work runs beside other set-up work (an Embree caster's BVH on a set-up thread
+    while Warp is imported: :func:`get_raycaster_staged`; in ``generate`` also while the camera
+    renderers are made, and a first run's GL probe while its scene is built).
+    ``SIMGEN_SETUP=concurrent`` or ``serial``, or ``auto`` (the default): concurrent when a second
+    usable CPU is idle (1-minute load average below the usable CPU count minus 0.5). On a busy
+    machine the second thread finds no free CPU and only adds GIL hand-offs (measured on 2 CPUs
+    at load average 4: serial reached the first frame ~0.5 s sooner). The results are the same
+    either way."""
+    import os
+
+    v = os.environ.get("SIMGEN_SETUP", "").strip().lower() or "auto"
+    if v not in ("auto", "serial", "concurrent"):
+        raise ConfigError(None, "SIMGEN_SETUP", f"expected auto, serial or concurrent, got '{v}'")
+    if v != "auto":
+        return v == "concurrent"
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if n < 2:
+        return False
+    try:
+        return os.getloadavg()[0] < n - 0.5
+    except OSError:  # pragma: no cover  (no load average on this platform)
+        return True
+
+
+def get_raycaster_staged(scene: Scene, backend: str = "auto", device=None) -> RaycasterBase:
+    """:func:`get_raycaster`; where Warp is not imported yet and set-up runs concurrently
+    (:func:`concurrent_setup`), :func:`prepare_caster` (the GIL-free BVH build) runs on a set-up
+    thread while this thread imports Warp. The same caster either way."""
+    import sys
+
+    if "warp" in sys.modules or not concurrent_setup():
+        return get_raycaster(scene, backend, device)
+    from concurrent.futures import ThreadPoolExecutor
+
+    scene.world_mesh()  # built (or read) here, before the set-up thread reads it
+    with ThreadPoolExecutor(1, thread_name_prefix="simgen-setup") as pool:
+        pre = pool.submit(prepare_caster, scene, backend, device)
+        resolve_backend(backend, device)  # imports Warp meanwhile (an error here waits for the thread)
+        prepared = pre.result()
+    return get_raycaster(scene, backend, device, prepared=prepared)
 
 
 _cache: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
@@ -87,7 +163,16 @@ _cache_lock = threading.Lock()
 def cached_raycaster(scene: Scene, backend: str = "auto", device=None) -> RaycasterBase:
     """The caster :meth:`LidarSpec.cast` uses: one per (scene object, backend, device), dropped
     with the scene, and rebuilt when the scene's world mesh changed (``Scene.invalidate`` or any
-    edit that resets it). Poses set with ``set_instance_pose`` on it persist between casts."""
+    edit that resets it). Poses set with ``set_instance_pose`` on it persist between casts. The
+    first caster of a process is built by :func:`get_raycaster_staged` (its BVH beside the Warp import)."""
+    import sys
+
+    if "warp" not in sys.modules:  # no caster made in this process yet: none cached
+        rc = get_raycaster_staged(scene, backend, device)
+        key = resolve_backend(backend, device)  # (Warp is imported now)
+        with _cache_lock:
+            _cache.setdefault(scene, {})[key] = rc
+        return rc
     key = resolve_backend(backend, device)
     wm = scene.world_mesh()
     with _cache_lock:

@@ -95,6 +95,26 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.where(ok, n / np.where(ok, ln, 1.0), 0.0).astype(np.float32)
 
 
+@dataclass
+class PreparedGeometry:
+    """A caster's own world-mesh arrays made ahead, with numpy alone (no backend imported):
+    ``world`` (the :class:`~sim.scene.WorldMesh` they were made from), ``vertices`` ((V, 3)
+    float32, the caster's copy), ``normals`` ((F, 3) float32 :func:`face_normals`), ``escene``
+    (a committed Embree BVH of them, or None). Handed to one caster, which adopts the arrays."""
+
+    world: object
+    vertices: np.ndarray
+    normals: np.ndarray
+    escene: object = None
+
+
+def prepare_geometry(scene: Scene) -> PreparedGeometry:
+    """:class:`PreparedGeometry` of ``scene``: what :class:`RaycasterBase` computes first."""
+    wm = scene.world_mesh()
+    v = np.ascontiguousarray(wm.vertices, np.float32).copy()
+    return PreparedGeometry(wm, v, face_normals(v, np.ascontiguousarray(wm.faces, np.int32)))
+
+
 class RaycasterBase:
     """Common state of a ray caster built from ``scene.world_mesh()`` (the scene is never
     mutated and not referenced afterwards, so a cache keyed weakly by scene can drop it).
@@ -108,10 +128,11 @@ class RaycasterBase:
     backend = "base"
     device = "cpu"
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, prepared: PreparedGeometry | None = None):
         wm = scene.world_mesh()
         self.world = wm
-        self.vertices = np.ascontiguousarray(wm.vertices, np.float32).copy()
+        pre = prepared if prepared is not None and prepared.world is wm else None  # same arrays, made ahead
+        self.vertices = pre.vertices if pre is not None else np.ascontiguousarray(wm.vertices, np.float32).copy()
         self.faces = np.ascontiguousarray(wm.faces, np.int32)
         self.face_layer = np.ascontiguousarray(wm.face_layer, np.uint16)
         self.face_instance = np.ascontiguousarray(wm.face_instance, np.uint32)
@@ -120,7 +141,7 @@ class RaycasterBase:
         self._inst_frange = np.asarray(wm.instance_faces, np.int64).copy()
         # (F, 4) float32: unit face normal (winding) and reflectivity, read by the post step
         self.face_normal_refl = np.empty((self.n_faces, 4), np.float32)
-        self.face_normal_refl[:, :3] = face_normals(self.vertices, self.faces)
+        self.face_normal_refl[:, :3] = pre.normals if pre is not None else face_normals(self.vertices, self.faces)
         self.face_normal_refl[:, 3] = self.face_reflectivity
         self._inst_pose = np.stack([i.pose for i in scene.instances]).astype(np.float64) if scene.instances \
             else np.zeros((0, 4, 4))
@@ -246,6 +267,10 @@ class RaycasterBase:
         """Distance (m, float32; inf if none within ``max_dist``) from each world point (M, 3)
         to the mesh, and the closest face (int32, -1 = none)."""
         raise NotImplementedError
+
+    def prepare_point_queries(self) -> None:
+        """Build now whatever :meth:`closest_point` builds on its first call (the same structure
+        it would build then; default: nothing), e.g. on a set-up thread while other set-up runs."""
 
     def __enter__(self):
         return self

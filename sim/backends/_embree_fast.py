@@ -8,7 +8,9 @@ ctypes) with the same buffer layout (float3 vertices at a 16-byte stride, uint3 
 the BVH and every hit are the same; ``tests/test_randomize_speed.py`` checks hits against
 ``TriangleMesh``. It reads the ``RTCScene`` handle out of the ``EmbreeScene`` object (its first C
 field, checked against the object size and the public ``is_committed`` field next to it); when any
-check fails it returns False and the caller uses ``TriangleMesh``.
+check fails it returns False and the caller uses ``TriangleMesh``. :func:`commit_scene` builds the
+BVH through ``rtcCommitScene`` the same way (the GIL released while Embree builds, where embreex
+commits inside its first ``run`` holding it), and :func:`build_scene` does both.
 """
 from __future__ import annotations
 
@@ -63,6 +65,7 @@ def _library() -> ctypes.CDLL | None:
             lib.rtcReleaseGeometry.restype, lib.rtcReleaseGeometry.argtypes = None, [vp]
             lib.rtcReleaseDevice.restype, lib.rtcReleaseDevice.argtypes = None, [vp]
             lib.rtcGetDeviceError.restype, lib.rtcGetDeviceError.argtypes = ctypes.c_int, [vp]
+            lib.rtcCommitScene.restype, lib.rtcCommitScene.argtypes = None, [vp]
             _lib = lib
         except Exception:
             _lib = None
@@ -134,3 +137,48 @@ def add_triangle_mesh(sc, vertices: np.ndarray, faces: np.ndarray) -> bool:
             lib.rtcReleaseGeometry(geom)  # the scene holds its own reference once attached
     finally:
         lib.rtcReleaseDevice(device)
+
+
+def commit_scene(sc) -> bool:
+    """Build the BVH of the uncommitted embreex scene ``sc`` now (``rtcCommitScene`` through
+    ctypes, which releases the GIL while Embree builds: other Python threads run meanwhile,
+    where embreex commits inside ``run`` holding it) and mark it committed, as its first ``run``
+    would. False (nothing done) when the fast path is off or unavailable: ``run`` commits then."""
+    if not enabled:
+        return False
+    lib = _library()
+    if lib is None:
+        return False
+    scene = _scene_handle(sc)
+    if scene is None:
+        return False
+    device = lib.rtcGetSceneDevice(scene)
+    if not device:
+        return False
+    try:
+        lib.rtcGetDeviceError(device)
+        lib.rtcCommitScene(scene)
+        if lib.rtcGetDeviceError(device) != 0:
+            raise RuntimeError("Embree could not build the scene's BVH")
+    finally:
+        lib.rtcReleaseDevice(device)
+    sc.is_committed = 1  # embreex's run commits only a scene not marked committed
+    return True
+
+
+def build_scene(vertices: np.ndarray, faces: np.ndarray):
+    """A committed embreex scene of one triangle geometry ((V, 3) float32 vertices, (F, 3) int32
+    faces; None without faces): :func:`add_triangle_mesh` and :func:`commit_scene`, else
+    embreex's ``TriangleMesh`` and its commit inside a first ``run``. Imports no Warp."""
+    if len(faces) == 0:
+        return None
+    from embreex import rtcore_scene as rtcs
+
+    sc = rtcs.EmbreeScene()
+    if not add_triangle_mesh(sc, vertices, faces):  # same geometry as TriangleMesh, numpy copies
+        from embreex.mesh_construction import TriangleMesh
+        TriangleMesh(sc, vertices, faces)
+    if not commit_scene(sc):
+        z = np.zeros((1, 3), np.float32)
+        sc.run(z, z + np.float32([0, 0, 1]))  # embreex commits on its first run
+    return sc

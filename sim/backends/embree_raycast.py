@@ -33,14 +33,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import warp as wp
-from embreex import rtcore_scene as rtcs
-from embreex.mesh_construction import TriangleMesh
+from embreex import rtcore_scene as rtcs  # noqa: F401  (without embreex this module fails to import)
 
 from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _embree_fast, _post
-from ._common import FLOAT32_MAX, RaycasterBase, check_poses
+from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses
 
 
 def _usable_cpus() -> int:
@@ -79,8 +78,8 @@ class EmbreeRaycaster(RaycasterBase):
     device = "cpu"
 
     def __init__(self, scene: Scene, threads: int | None = None, chunk_rays: int = 65536,
-                 min_parallel_rays: int = 65536):
-        super().__init__(scene)
+                 min_parallel_rays: int = 65536, prepared: PreparedGeometry | None = None):
+        super().__init__(scene, prepared)
         self.threads = _usable_cpus() if threads is None else max(1, int(threads))
         self.chunk_rays = max(1024, int(chunk_rays))
         self.min_parallel_rays = int(min_parallel_rays)
@@ -101,6 +100,9 @@ class EmbreeRaycaster(RaycasterBase):
         self._indices = wp.array(self.faces.reshape(-1), dtype=wp.int32, device=self._cpu, copy=False)
         # packed per-face records for the post step (refreshed by _geometry_changed)
         self._rec, self._recs = _post.face_records(self.face_normal_refl, self.face_layer, self.face_instance)
+        if prepared is not None and prepared.world is self.world and prepared.vertices is self.vertices:
+            self._escene = prepared.escene  # built ahead from these very arrays (prepare_geometry)
+            self._built_version = self._version
         self._build()
 
     # -- BVH ---------------------------------------------------------------------------
@@ -108,15 +110,8 @@ class EmbreeRaycaster(RaycasterBase):
         with self._lock:
             if self._built_version == self._version:
                 return
-            if self.n_faces == 0:
-                self._escene = None
-            else:
-                sc = rtcs.EmbreeScene()
-                if not _embree_fast.add_triangle_mesh(sc, self.vertices, self.faces):  # same geometry, numpy copies
-                    TriangleMesh(sc, self.vertices, self.faces)
-                z = np.zeros((1, 3), np.float32)
-                sc.run(z, z + np.float32([0, 0, 1]))  # commit (build) now, not inside the first cast
-                self._escene = sc
+            # built now (through ctypes: the GIL is released meanwhile), not inside the first cast
+            self._escene = _embree_fast.build_scene(self.vertices, self.faces)
             self._built_version = self._version
 
     def set_instance_pose(self, instance_id: int, pose: np.ndarray) -> None:
@@ -230,6 +225,22 @@ class EmbreeRaycaster(RaycasterBase):
             self.last_stats = stats
         return out.to_scan_batch(spec, P, seed)
 
+    def _point_mesh(self) -> None:
+        """The Warp CPU mesh (BVH) of :meth:`closest_point`: built on first use, refit after a
+        geometry change (caller holds the lock)."""
+        if self._wmesh is None:
+            self._wmesh = wp.Mesh(points=self._points, indices=self._indices)
+        elif self._wmesh_version != self._version:
+            self._wmesh.refit()
+        self._wmesh_version = self._version
+
+    def prepare_point_queries(self) -> None:
+        """Build the Warp mesh of :meth:`closest_point` now (~0.2 CPU s for the town; Warp
+        releases the GIL while it builds), not inside the first query."""
+        if self.n_faces:
+            with self._lock:
+                self._point_mesh()
+
     def closest_point(self, points, max_dist: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """Point-to-mesh distance via a Warp CPU BVH over the same vertices (embreex has no
         point query); see :meth:`RaycasterBase.closest_point`."""
@@ -240,11 +251,7 @@ class EmbreeRaycaster(RaycasterBase):
         if M == 0 or self.n_faces == 0:
             return np.full(M, np.inf, np.float32), np.full(M, -1, np.int32)
         with self._lock:
-            if self._wmesh is None:
-                self._wmesh = wp.Mesh(points=self._points, indices=self._indices)
-            elif self._wmesh_version != self._version:
-                self._wmesh.refit()
-            self._wmesh_version = self._version
+            self._point_mesh()
             dist = wp.empty(M, dtype=wp.float32, device=self._cpu)
             face = wp.empty(M, dtype=wp.int32, device=self._cpu)
             wp.launch(closest_kernel, dim=M, device=self._cpu,

@@ -13,6 +13,10 @@ happens in this process. :func:`gl_backend` does that once:
    by the boot id, the interpreter and the GL-related environment variables), so later processes
    of the same boot skip the probe (a context that then fails to start clears that entry).
 
+Before any of that, :func:`load_own_llvm_first` loads the installed libraries that carry their
+own LLVM (Triton, which torch imports with its first optimizer): loaded after Mesa's software GL
+(llvmpipe, whose libLLVM is global), Triton crashed the process (SIGSEGV) in its static initialisers.
+
 If nothing works, :class:`sim.errors.SimgenError` says in one line which Debian packages to
 install. :func:`create_context` makes a GL context of the chosen kind (current on return).
 """
@@ -61,21 +65,113 @@ def _last_line(text: str) -> str:
     return lines[-1][:200] if lines else "no output"
 
 
-def probe(backend: str, timeout: float = 60.0) -> tuple[bool, str]:
-    """Try ``backend`` in a subprocess: (works, GL renderer string or why it failed)."""
+def _spawn_probe(backend: str) -> subprocess.Popen:
     env = dict(os.environ)
     env.pop("PYOPENGL_PLATFORM", None)
+    return subprocess.Popen([sys.executable, "-c", _PROBE, backend], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, stdin=subprocess.DEVNULL)
+
+
+def probe(backend: str, timeout: float = 60.0) -> tuple[bool, str]:
+    """Try ``backend`` in a subprocess: (works, GL renderer string or why it failed); the
+    subprocess :func:`start_probe` started for it, if any."""
     try:
-        r = subprocess.run([sys.executable, "-c", _PROBE, backend], capture_output=True, text=True,
-                           timeout=timeout, env=env, stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        return False, f"timed out after {timeout:.0f} s"
+        p = _early.pop(backend, None) or _spawn_probe(backend)
     except OSError as e:
         return False, str(e)
-    out = r.stdout.strip().splitlines()
-    if r.returncode == 0 and out and out[-1].startswith("OK"):
+    try:
+        stdout, stderr = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        return False, f"timed out after {timeout:.0f} s"
+    out = stdout.strip().splitlines()
+    if p.returncode == 0 and out and out[-1].startswith("OK"):
         return True, out[-1][3:].strip()
-    return False, _last_line(r.stderr or r.stdout)
+    return False, _last_line(stderr or stdout)
+
+
+_early: dict[str, subprocess.Popen] = {}  # probes started ahead by start_probe, by backend
+
+
+def start_probe() -> bool:
+    """Start the first candidate's probe now, in the background, where :func:`gl_backend` will
+    have to probe (no ``MUJOCO_GL``, no answer in the set-up cache): a first run builds its scene
+    meanwhile (the probe is a separate process: ~1 CPU s on the other core), and ``gl_backend``
+    takes its answer. A probe never collected is ended at exit. True if one was started."""
+    if _chosen is not None or _early or os.environ.get("MUJOCO_GL", "").strip():
+        return False
+    if "OpenGL.platform" in sys.modules and os.environ.get("PYOPENGL_PLATFORM"):
+        return False
+    if _cached_probe() is not None:
+        return False
+    try:
+        _early[CANDIDATES[0]] = _spawn_probe(CANDIDATES[0])
+    except OSError:
+        return False
+    import atexit
+    atexit.register(_end_early_probes)
+    return True
+
+
+def _end_early_probes() -> None:
+    for p in _early.values():
+        try:
+            p.kill()
+            p.communicate()
+        except Exception:
+            pass
+    _early.clear()
+
+
+# Native libraries that carry their own LLVM with exported symbols, as (package, path in it).
+# Mesa's software GL (llvmpipe behind EGL, OSMesa) is dlopen()ed RTLD_GLOBAL and puts its
+# libLLVM-NN.so into the process's global symbol scope; a library with its own LLVM that is loaded
+# after that binds its LLVM symbols to Mesa's copy (another LLVM version) and crashes in its static
+# initialisers: Triton, which torch imports with its first optimizer, segfaults in
+# llvm::DebugCounter (torch training after rendering in one process). Loaded before Mesa with
+# RTLD_NOW | RTLD_LOCAL it binds to itself, and Python's later import reuses that handle.
+_OWN_LLVM = (("triton", ("_C", "libtriton.so")),)
+_own_llvm_done = False
+
+
+def _llvm_loaded() -> bool:
+    """Whether a shared libLLVM (Mesa's) is already mapped into this process."""
+    try:
+        with open("/proc/self/maps") as f:
+            return any("/libLLVM" in line for line in f)
+    except OSError:
+        return False
+
+
+def load_own_llvm_first() -> list[str]:
+    """Load the libraries of ``_OWN_LLVM`` that are installed, before Mesa can be (once per
+    process; nothing when a libLLVM is already loaded: too late). Returns the paths loaded."""
+    global _own_llvm_done
+    if _own_llvm_done or not sys.platform.startswith("linux"):
+        return []
+    _own_llvm_done = True
+    import ctypes
+    import importlib.util
+
+    paths = []
+    for pkg, rel in _OWN_LLVM:
+        try:
+            spec = importlib.util.find_spec(pkg)  # finds, does not import
+        except (ImportError, ValueError):
+            continue
+        roots = list(spec.submodule_search_locations or []) if spec else []
+        paths += [p for p in (os.path.join(r, *rel) for r in roots[:1]) if os.path.isfile(p)]
+    if not paths or _llvm_loaded():
+        return []
+    loaded = []
+    for path in paths:
+        try:
+            ctypes.CDLL(path, mode=os.RTLD_NOW | os.RTLD_LOCAL)
+            loaded.append(path)
+        except OSError:
+            pass
+    return loaded
 
 
 def gl_backend() -> str:
@@ -83,6 +179,7 @@ def gl_backend() -> str:
     global _chosen
     if _chosen is not None:
         return _chosen
+    load_own_llvm_first()  # before mujoco / PyOpenGL can load Mesa (see _OWN_LLVM)
     user = os.environ.get("MUJOCO_GL", "").strip().lower()
     if user:
         if user not in ("egl", "osmesa", "glfw"):

@@ -150,15 +150,65 @@ def run_chunk(plan: Plan, chunk: list[int], submit: Callable | None = None) -> l
 
 
 
+def concurrent_setup() -> bool:
+    """:func:`sim.backends.concurrent_setup` (``SIMGEN_SETUP``): whether :func:`_prepare` builds a
+    context's caster on a set-up thread while its camera renderers are made."""
+    from ..backends import concurrent_setup as _concurrent
+
+    return _concurrent()
+
+
 def _prepare(ctx: _Context, backend: str) -> None:
     if ctx.dr is not None:
         ctx.dr.prepare(ctx)  # the context's randomized scene and rig
     raycast_cams = any(getattr(s.spec, "labels", "render") == "raycast" for s in ctx.rig.cameras)
-    if ctx.caster is None and (ctx.rig.lidars or ctx.needs_caster or raycast_cams):
-        from ..backends import get_raycaster
-        ctx.caster = get_raycaster(ctx.scene, backend)
+    need_caster = ctx.caster is None and bool(ctx.rig.lidars or ctx.needs_caster or raycast_cams)
+    cams = [s for s in ctx.rig.cameras if s.name not in ctx.renderers]
+    if need_caster and cams and not raycast_cams and concurrent_setup():
+        _prepare_concurrent(ctx, backend, cams)
+        return
+    if need_caster:  # (staged: the BVH beside the Warp import, where set-up runs concurrently)
+        from ..backends import get_raycaster_staged
+        ctx.caster = get_raycaster_staged(ctx.scene, backend)
     for s in ctx.rig.cameras:
         if s.name not in ctx.renderers:  # labels: raycast cameras share the LiDAR's caster (same BVH and tables)
             from ..backends.cameras import get_camera_renderer
             ctx.renderers[s.name] = get_camera_renderer(ctx.scene, s.spec, ctx.appearance, caster=ctx.caster)
 
+
+def _prepare_concurrent(ctx: _Context, backend: str, cams: list) -> None:
+    """:func:`_prepare` on two threads: a set-up thread builds the caster's GIL-free part first
+    (:func:`~sim.backends.prepare_caster`: vertex copy, face normals, Embree BVH) while this
+    thread imports Warp (:func:`~sim.backends.resolve_backend`: Python, holding the GIL), then
+    makes the caster around them and its closest-point BVH (when the capture rules query it:
+    ``ctx.needs_point_queries``; Warp builds it with the GIL released) while this thread makes
+    the camera renderers (MuJoCo model, GL context: it stays current on, and pooled by, this
+    thread). The caster and renderers are the serial ones, so are the frames
+    (``tests/test_ttff.py``). A caster error wins over a renderer error, as in the serial order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..backends import get_raycaster, prepare_caster, resolve_backend
+    from ..backends.cameras import get_camera_renderer
+
+    scene = ctx.scene
+    scene.world_mesh()  # built (or read) here once, before two threads read it
+
+    def build_caster(pre, b, dev):
+        rc = get_raycaster(scene, b, dev, prepared=pre.result())
+        if ctx.needs_point_queries:
+            rc.prepare_point_queries()
+        return rc
+
+    err = None
+    with ThreadPoolExecutor(1, thread_name_prefix="simgen-setup") as pool:  # one worker: its tasks run in turn
+        pre = pool.submit(prepare_caster, scene, backend)
+        b, dev = resolve_backend(backend)  # imports Warp here meanwhile; a bad backend fails before any renderer
+        fut = pool.submit(build_caster, pre, b, dev)
+        try:
+            for s in cams:  # render-label cameras: they take no caster
+                ctx.renderers[s.name] = get_camera_renderer(scene, s.spec, ctx.appearance)
+        except BaseException as e:  # re-raised once the caster thread is done
+            err = e
+        ctx.caster = fut.result()
+    if err is not None:
+        raise err

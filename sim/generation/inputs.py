@@ -25,6 +25,25 @@ def _scene(scene, scene_seed: int):
 
 
 
+def early_gl_probe(rig, mode: str) -> None:
+    """For a rig with cameras, start the OpenGL backend probe in the background now
+    (:func:`sim.backends.gl.start_probe`: only where this boot has no cached answer), so that a
+    first run's scene build and the probe overlap -- when set-up runs concurrently
+    (:func:`sim.generation.frames.concurrent_setup`, whose ``SIMGEN_SETUP`` is checked here, before
+    anything is written). The rig is read again, and any error in it reported, in its usual place."""
+    from .frames import concurrent_setup
+
+    if not concurrent_setup():
+        return
+    try:
+        r = _rig(rig, mode)
+    except Exception:
+        return
+    if r.cameras:
+        from ..backends import gl
+        gl.start_probe()
+
+
 def _rig(rig, mode: str) -> Rig:
     if rig is None:
         return default_rig(mode)

@@ -23,6 +23,7 @@ class _Context:
     sensor_seeds: dict = field(default_factory=dict)
     appearance_for: Callable | None = None  # frame index -> Appearance (per-frame variation)
     needs_caster: bool = False  # random mode: the rules ray-cast even for a camera-only rig
+    needs_point_queries: bool = False  # the rules measure clearance (the caster's closest_point)
     caster: Any = None
     renderers: dict = field(default_factory=dict)
     dr: Any = None  # a scenario's per-context state (sim.randomize.frames.ContextDR) or None

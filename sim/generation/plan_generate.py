@@ -8,7 +8,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import _check_frames, _portable_scene, _rig, _scene, _scene_json, default_rules, load_rules, sensor_seed
+from .inputs import (_check_frames, _portable_scene, _rig, _scene, _scene_json, default_rules, early_gl_probe,
+                     load_rules, sensor_seed)
 from .plan import Plan, _Context, _Job
 
 
@@ -35,6 +36,7 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         scenario = _load_scenario(scenario, disable)
         if scene is None:  # the scenario's scene (the scene argument / --scene wins)
             scene_arg = scene = scenario.scene or "town"
+    early_gl_probe(rig, mode)  # a first run: the GL probe runs while the scene is built
     scene = _scene(scene, scene_seed)
     rig = _rig(rig, mode)
     vary = isinstance(appearance, str) and appearance == "random"
@@ -106,6 +108,7 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
     from ..labelers import parse_labelers
     header["labelers"] = parse_labelers(labelers)  # recorded (and in the fingerprint: no mixed resume)
     ctx.needs_caster = mode == "random"
+    ctx.needs_point_queries = mode == "random" and bool(rules.clearance_min)
     recipe = ("generate", dict(scene=_portable_scene(scene_arg, scene), mode=mode, rig=rig, frames=frames, seed=seed,
                                scene_seed=scene_seed, rules=rules if mode == "random" else None,
                                route=r if mode == "drive" else None, vehicle=vehicle,

@@ -10,7 +10,7 @@ import numpy as np
 from ..capture.rig import Rig, RigSensor
 from ..errors import ConfigError
 from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import _check_frames, _portable_scene, _rig, _scene, _scene_json, sensor_seed
+from .inputs import _check_frames, _portable_scene, _rig, _scene, _scene_json, early_gl_probe, sensor_seed
 from .plan import Plan, _Context, _Job
 
 
@@ -50,6 +50,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
         scenario = _load_scenario(scenario, disable)
         if scene is None:
             scene_arg = scene = scenario.scene or "town"
+    early_gl_probe(rig, "drive")  # a first run: the GL probe runs while the scene is built
     scene = _scene(scene, scene_seed)
     if scenario is not None:
         scenario.check_scene(scene)

@@ -30,18 +30,32 @@ from ._geometry import instance_geometry
 def visible_boxes(mask: np.ndarray, counts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ids (n,), boxes (n, 4) ``[u_min, v_min, u_max + 1, v_max + 1]``, pixel counts (n,)) of
     the instances of an (H, W) id image (id 0 left out), ids ascending (``counts``: its
-    ``np.bincount`` when known)."""
-    from scipy import ndimage
-
+    ``np.bincount`` when known). The extremes come from the image's horizontal runs of one id
+    (``np.minimum/maximum.at`` over their rows and end columns): the boxes of
+    ``scipy.ndimage.find_objects`` (``tests/test_ttff.py`` compares them), as fast on a rendered
+    image, without importing ``scipy.ndimage`` (~0.35 CPU s in every process's first frame)."""
     m = np.asarray(mask)
     top = int(m.max()) if m.size else 0
     if top == 0:
         return np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
     counts = np.bincount(m.ravel(), minlength=top + 1) if counts is None else counts
     ids = np.flatnonzero(counts[1:]) + 1
-    slices = ndimage.find_objects(m.astype(np.int32, copy=False), max_label=top)
-    boxes = np.array([[slices[i - 1][1].start, slices[i - 1][0].start, slices[i - 1][1].stop, slices[i - 1][0].stop]
-                      for i in ids], np.int64).reshape(-1, 4)
+    H, W = m.shape
+    first = np.ones((H, W), bool)  # a run starts at every row's first pixel and wherever the id changes
+    np.not_equal(m[:, 1:], m[:, :-1], out=first[:, 1:])
+    s = np.flatnonzero(first)
+    last = np.append(s[1:] - 1, H * W - 1)  # a run ends before the next starts (never in another row)
+    lab = m.ravel()[s].astype(np.intp)
+    keep = lab > 0
+    lab, s, last = lab[keep], s[keep], last[keep]
+    row = s // W
+    lo = np.full((2, top + 1), max(H, W), np.int64)  # (row, column) minima and maxima per id
+    hi = np.full((2, top + 1), -1, np.int64)
+    np.minimum.at(lo[0], lab, row)
+    np.maximum.at(hi[0], lab, row)
+    np.minimum.at(lo[1], lab, s - row * W)
+    np.maximum.at(hi[1], lab, last - row * W)
+    boxes = np.stack([lo[1, ids], lo[0, ids], hi[1, ids] + 1, hi[0, ids] + 1], axis=1).reshape(-1, 4)
     return ids, boxes, counts[ids]
 
 

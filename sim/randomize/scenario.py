@@ -208,6 +208,7 @@ class ScenarioRun:
                                                 0x64720001]).generate_state(2, np.uint64)[0])
         self.rs = scenario.randomizers
         self.released: list = []  # finished contexts whose derived scenes are still held (sim.randomize.frames)
+        self._placed: dict = {}  # check_placements' results that derive takes up (a few, see there)
 
     def has(self, hook: str, kinds=None) -> bool:
         return bool(self._each(hook, kinds))
@@ -232,7 +233,13 @@ class ScenarioRun:
         """The scene and rig of one iteration/traversal: every scene hook, then every rig hook
         (of the randomizers acting on the rig's sensor kinds)."""
         kinds = None if rig is None else {s.kind for s in rig.sensors}
-        for r in self._each("scene", kinds):
+        hooks = self._each("scene", kinds)
+        done = self._placed_prefix(scene, rig, hooks, where, env)
+        if done is not None:  # check_placements ran these hooks on the same input with the same draws
+            scene, recs = done
+            record.update(recs)
+            hooks = hooks[len(recs):]
+        for r in hooks:
             vals, rng = self.draws(r, where)
             scene, rep = r.scene(scene, vals, rng, {**env, "rig": rig})
             record[r.label] = {**vals, **({"report": rep} if rep else {})}
@@ -246,19 +253,40 @@ class ScenarioRun:
         """Run the scene hooks up to the last placement randomizer for every ``where`` (frame,
         iteration, traversal) and drop the result: a placement that cannot fit in any of them
         raises (saying how many fitted, and in which iteration) before anything is written.
-        No MuJoCo model or BVH is built; the draws are the ones :meth:`derive` makes later."""
+        No MuJoCo model or BVH is built; the draws are the ones :meth:`derive` makes later.
+        The first ``_PLACED_MAX`` results (scene, records) are kept for :meth:`derive`, which
+        would run the same hooks on the same input with the same draws."""
         from ..errors import ConfigError
 
         hooks = self._each("scene", None if rig is None else {s.kind for s in rig.sensors})
         last = max((k for k, r in enumerate(hooks) if r.group == "placement"), default=-1)
         for where in wheres:
             sc = scene
+            recs: dict = {}
             for r in hooks[:last + 1]:
                 vals, rng = self.draws(r, where)
                 try:
-                    sc, _ = r.scene(sc, vals, rng, {**env, "rig": rig})
+                    sc, rep = r.scene(sc, vals, rng, {**env, "rig": rig})
                 except ConfigError as e:
                     raise ConfigError(e.source, e.field, f"iteration {where[1]} (frames {where[0]}...): {e.problem}") from None
+                recs[r.label] = {**vals, **({"report": rep} if rep else {})}
+            if last >= 0 and not env and len(self._placed) < self._PLACED_MAX:
+                key = tuple((r.label, self.index(r, *where)) for r in hooks[:last + 1])
+                self._placed[key] = (scene, rig, sc, recs)
+
+    _PLACED_MAX = 4  # each kept result holds a scene (its instances; the prefabs are shared)
+
+    def _placed_prefix(self, scene, rig, hooks, where, env):
+        """(scene, records) that :meth:`check_placements` kept for the first of ``hooks`` at the
+        stream indices of ``where``, from this scene and rig, taken out (used once); else None."""
+        if not self._placed or env:
+            return None
+        for key in list(self._placed):
+            if tuple((r.label, self.index(r, *where)) for r in hooks[:len(key)]) == key:
+                hit = self._placed.get(key)
+                if hit is not None and hit[0] is scene and hit[1] is rig and self._placed.pop(key, None):
+                    return hit[2], hit[3]  # (pop: taken once, also when two threads derive it)
+        return None
 
     def drive(self, trav, where, env: dict, record: dict):
         for r in self._each("drive"):

@@ -9,7 +9,9 @@ and one PNG::
         --randomized /tmp/placerec/sweep_dr-town --out tests/benchmarks/results/placerec_dr_mix
 
 The test query is ``q1``; ``v1`` / ``v2`` (validation) are in the CSV too and the best share of
-each curve is chosen on them (``--select-on``), never on ``q1``.
+each curve is chosen on them (``--select-on``), never on ``q1``. ``--extra LABEL=FOLDER`` (repeatable)
+adds a further sweep's cells (e.g. sim-only runs with ``train.bn_stats: real-unlabeled``) as their
+own curve, drawn slightly to the side of its shares so that the points stay visible.
 """
 from __future__ import annotations
 
@@ -59,6 +61,8 @@ def main(argv=None) -> int:
     ap.add_argument("--select-on", default="v1,v2", help="queries the best share is chosen on")
     ap.add_argument("--label", default="dr-town")
     ap.add_argument("--note", default="", help="appended to the plot title (e.g. the code state)")
+    ap.add_argument("--extra", action="append", default=[], metavar="LABEL=FOLDER",
+                    help="a further sweep folder drawn as its own curve (repeatable)")
     a = ap.parse_args(argv)
     neutral = read(a.neutral / "results.csv", "neutral")
     randomized = read(a.randomized / "results.csv", a.label)
@@ -67,6 +71,11 @@ def main(argv=None) -> int:
         # config and seed), so the randomized curve starts at the neutral sweep's real-only cells
         randomized = [{**r, "curve": a.label} for r in neutral if float(r["sim_share"]) == 0.0] + randomized
     curves = {"neutral sim": neutral, f"randomized sim ({a.label})": randomized}
+    for e in a.extra:
+        label, _, folder = e.partition("=")
+        if not label or not folder:
+            ap.error(f"--extra: expected LABEL=FOLDER, got {e!r}")
+        curves[label] = read(Path(folder) / "results.csv", label)
     rows = [r for v in curves.values() for r in v]
     atomic_write_csv(a.out.with_suffix(".csv"), rows)
     sel = [q.strip() for q in a.select_on.split(",") if q.strip()]
@@ -81,15 +90,20 @@ def main(argv=None) -> int:
             v = per_run(rs, ["q1"], f"r@1_{t}m")
             s = np.array(sorted(v))
             mean = np.array([np.mean(v[x]) for x in s])
-            ax.plot(s, mean, "-o", color=f"C{c}", label=name)
-            ax.fill_between(s, [min(v[x]) for x in s], [max(v[x]) for x in s], color=f"C{c}", alpha=0.2, lw=0)
+            dx = 0.0 if c < 2 else 0.025 * (c - 1)  # extras beside the main curves' points
+            if len(s) > 1:
+                ax.plot(s + dx, mean, "-o", color=f"C{c}", label=name)
+                ax.fill_between(s + dx, [min(v[x]) for x in s], [max(v[x]) for x in s], color=f"C{c}", alpha=0.2, lw=0)
+            else:  # a single share: mean with a min-max bar
+                ax.errorbar(s + dx, mean, yerr=[mean - [min(v[x]) for x in s], [max(v[x]) for x in s] - mean],
+                            fmt="D", color=f"C{c}", capsize=3, label=name)
             for x in s:
-                ax.plot([x] * len(v[x]), v[x], ".", color=f"C{c}", alpha=0.6, ms=4)
+                ax.plot([x + dx] * len(v[x]), v[x], ".", color=f"C{c}", alpha=0.6, ms=4)
         ax.set_xlabel("simulated share of the training frames (0 = real only, 1 = sim only)")
         ax.set_ylabel(f"recall@1 at {t} m, stand-in real test query q1")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower left")
+        ax.legend(fontsize=8 if len(curves) <= 2 else 6.5, loc="lower left")
     n = len({r["seed"] for r in rows})
     fig.suptitle(f"Place recognition, stand-in real domain (simulated town, other seed, noisy OS1-64; not real data):"
                  f"\nneutral vs randomized sim, mean of {n} seeds, band min-max" + (f"; {a.note}" if a.note else ""),

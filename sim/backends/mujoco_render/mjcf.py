@@ -64,13 +64,14 @@ def _box_uv(v: np.ndarray, f: np.ndarray, scale: float, *, tri: np.ndarray | Non
     ``tri`` = ``v[f]`` and ``cross`` = its edge cross products, if already computed."""
     tri = v[f] if tri is None else tri  # (F, 3, 3)
     n = np.abs(_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) if cross is None else cross)
-    axis = np.argmax(n, axis=1)
-    u_idx = np.where(axis == 0, 1, 0)
-    v_idx = np.where(axis == 2, 1, 2)
-    rows = np.arange(len(f))[:, None]
-    uu = tri[rows, np.arange(3)[None, :], u_idx[:, None]]
-    vv = tri[rows, np.arange(3)[None, :], v_idx[:, None]]
-    return (np.stack([uu, vv], axis=-1).reshape(-1, 2) * scale).astype(np.float32)
+    axis = np.argmax(n, axis=1)[:, None]
+    uv = np.empty((len(f), 3, 2))  # (u, v) = the face's corners' (y, z) / (x, z) / (x, y)
+    np.copyto(uv[:, :, 0], tri[:, :, 1], where=axis == 0)
+    np.copyto(uv[:, :, 0], tri[:, :, 0], where=axis != 0)
+    np.copyto(uv[:, :, 1], tri[:, :, 1], where=axis == 2)
+    np.copyto(uv[:, :, 1], tri[:, :, 2], where=axis != 2)
+    uv *= scale
+    return uv.reshape(-1, 2).astype(np.float32)
 
 
 def _mat2quat_batch(R: np.ndarray) -> np.ndarray:
@@ -98,25 +99,40 @@ def _mat2quat_batch(R: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def _prepare_mesh(md: MeshData, uv_scale: float | None) -> tuple:
+def _det3(R: np.ndarray) -> float:
+    """``np.linalg.det`` of a 3x3 where its sign is not in doubt (cofactor expansion), else numpy's."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det) > 1e-9 * max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(h), abs(i)) ** 3:
+        return det
+    return float(np.linalg.det(R))
+
+
+def _prepare_mesh(md: MeshData, uv_scale: float | None, T: np.ndarray | None = None) -> tuple:
     """(float32 vertices, int32 faces, texcoords, face texcoords, n_faces) as MuJoCo takes them
-    (vertices None for a mesh without area)."""
-    tri = md.vertices[md.faces]
+    (vertices None for a mesh without area) of ``md`` (transformed by ``T`` first, as
+    :meth:`MeshData.transformed` does, if given)."""
+    if T is not None:
+        R = T[:3, :3]
+        v = md.vertices @ R.T + T[:3, 3]
+        f = md.faces[:, ::-1] if _det3(R) < 0 else md.faces  # a mirroring transform flips winding
+    else:
+        v, f = md.vertices, md.faces
+    tri = v[f]
     cr = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    if 0.5 * np.linalg.norm(cr, axis=1).sum() < 1e-10:
-        return None, None, None, None, md.n_faces
-    v = md.vertices
+    if 0.5 * np.sqrt(np.add.reduce(cr * cr, axis=1)).sum() < 1e-10:  # (np.linalg.norm's sum)
+        return None, None, None, None, len(f)
     if len(v) < 4:  # MuJoCo wants >= 4 vertices: pad with unreferenced ones next to the first
         v = np.vstack([v, v[0] + 1e-6 * np.eye(3)[: 4 - len(v)]])
     tc = ftc = None
     if uv_scale is not None:
         if md.uv is not None:
             tc = md.uv.astype(np.float32).ravel()
-            ftc = md.faces.astype(np.int32).ravel()
+            ftc = f.astype(np.int32).ravel()
         else:
-            tc = _box_uv(md.vertices, md.faces, uv_scale, tri=tri, cross=cr).ravel()
-            ftc = np.arange(3 * md.n_faces, dtype=np.int32)
-    return v.astype(np.float32).ravel(), md.faces.astype(np.int32).ravel(), tc, ftc, md.n_faces
+            tc = _box_uv(v, f, uv_scale, tri=tri, cross=cr).ravel()
+            ftc = np.arange(3 * len(f), dtype=np.int32)
+    return v.astype(np.float32).ravel(), f.astype(np.int32).ravel(), tc, ftc, len(f)
 
 
 # (id(mesh), transform bytes, uv scale) -> (weakref to the mesh, prepared arrays): derived
@@ -131,7 +147,7 @@ def _prepared_mesh(mesh: MeshData, T: np.ndarray, uv_scale: float | None) -> tup
     hit = _PREP.get(key)
     if hit is not None and hit[0]() is mesh:
         return hit[1]
-    prep = _prepare_mesh(mesh.transformed(T), uv_scale)
+    prep = _prepare_mesh(mesh, uv_scale, T)
     if len(_PREP) >= _PREP_MAX:
         _PREP.clear()
     _PREP[key] = (weakref.ref(mesh), prep)
@@ -283,7 +299,7 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
     reuse = bool(scene.meta.get("one_off"))  # derived scenes share most prefab meshes: reuse their arrays
 
     def add_mesh(mesh: MeshData, T: np.ndarray, uv_scale: float | None) -> tuple[str | None, int]:
-        prep = _prepared_mesh(mesh, T, uv_scale) if reuse else _prepare_mesh(mesh.transformed(T), uv_scale)
+        prep = _prepared_mesh(mesh, T, uv_scale) if reuse else _prepare_mesh(mesh, uv_scale, T)
         if prep[0] is None:
             return None, prep[4]  # no area (MuJoCo refuses it; no camera or LiDAR ray can hit it either)
         me = spec.add_mesh()
@@ -337,9 +353,10 @@ def _compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene
                 bk = (id(part.mesh), inst.scale.tobytes())
                 cr = sphere_of.get(bk)
                 if cr is None:
-                    wb = part.mesh.bounds()
-                    cr = sphere_of[bk] = ((wb[0] + wb[1]) / 2 * inst.scale,
-                                          np.linalg.norm((wb[1] - wb[0]) / 2 * inst.scale))
+                    pv = part.mesh.vertices  # (MeshData.bounds without its stack)
+                    b0, b1 = (pv.min(0), pv.max(0)) if len(pv) else (np.zeros(3), np.zeros(3))
+                    cr = sphere_of[bk] = ((b0 + b1) / 2 * inst.scale,
+                                          np.linalg.norm((b1 - b0) / 2 * inst.scale))
                 c, r = cr
                 wc = inst.pose[:3, :3] @ c + inst.pose[:3, 3]
                 lo = np.minimum(lo, wc - r)

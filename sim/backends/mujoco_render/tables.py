@@ -36,6 +36,17 @@ class CompiledScene:
     center: np.ndarray
     extent: float
 
+    def __getstate__(self) -> dict:
+        # the model as MuJoCo's binary model file (MJB): unpickling an MjModel takes ~3x as long as
+        # loading the same bytes with :func:`model_from_bytes` (the set-up cache's mjmodel entries)
+        return {**self.__dict__, "model": ("mjb", model_bytes(self.model))}
+
+    def __setstate__(self, state: dict) -> None:
+        m = state.get("model")
+        if isinstance(m, tuple) and len(m) == 2 and m[0] == "mjb":
+            state = {**state, "model": model_from_bytes(m[1])}
+        self.__dict__.update(state)
+
     @property
     def ngeom(self) -> int:
         return int(self.model.ngeom)
@@ -55,6 +66,38 @@ class CompiledScene:
         R = np.zeros(9)
         mj.mju_quat2Mat(R, np.asarray(m.geom_quat[geom], np.float64))
         return v @ R.reshape(3, 3).T + np.asarray(m.geom_pos[geom], np.float64)
+
+
+def model_bytes(model) -> bytes:
+    """MuJoCo's binary model file (MJB) of ``model`` (``mj_saveModel``: every model array, so
+    :func:`model_from_bytes` gives back an identical model)."""
+    mj = _mujoco()
+    buf = np.empty(mj.mj_sizeModel(model), np.uint8)
+    mj.mj_saveModel(model, None, buf)
+    return buf.tobytes()
+
+
+def model_from_bytes(data: bytes):
+    """The ``MjModel`` of MJB bytes (:func:`model_bytes`): loaded by MuJoCo from an in-memory file
+    (a Linux ``memfd``: ~0.05 CPU s for the town's 29 MB) or, where there is none, from MuJoCo's
+    virtual file system (~0.11 s; unpickling an ``MjModel`` takes ~0.13-0.15 s)."""
+    import os
+
+    mj = _mujoco()
+    fd = None
+    try:
+        fd = os.memfd_create("simgen-model.mjb", getattr(os, "MFD_CLOEXEC", 0))
+        with os.fdopen(os.dup(fd), "wb") as f:
+            f.write(data)
+        path = f"/proc/self/fd/{fd}"
+        if os.path.exists(path):
+            return mj.MjModel.from_binary_path(path)
+    except (AttributeError, OSError):
+        pass
+    finally:
+        if fd is not None:
+            os.close(fd)
+    return mj.MjModel.from_binary_path("model.mjb", {"model.mjb": bytes(data)})
 
 
 def _geom_buffer_view(scn) -> np.ndarray | None:
