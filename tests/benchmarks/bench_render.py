@@ -248,7 +248,7 @@ def main(argv=None) -> int:
                   "pool4": dict(workers=4)}[var]
             cls = RendererPool if "workers" in kw else MujocoRenderer
             with cls(scene, spec, **kw) as r:
-                for mode in ("rgb", "rgb+seg"):
+                for mode in [m for m in a.modes if m in ("rgb", "rgb+seg", "rgb+seg+depth")]:
                     fps = time_mode(r, poses, MODES[mode], a.warmup, a.repeats)
                     rows.append({"size": size, "mode": mode, "variant": var, "fps": statistics.median(fps),
                                  "fps_all": [round(v, 2) for v in fps]})
