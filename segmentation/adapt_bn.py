@@ -22,7 +22,6 @@ and ``metrics.json`` with the validation (and test) scores of the adapted model.
 """
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.errors import ConfigError
+from sim.io.dataset_index import sha256_file
 
 from .data import IMAGE_EXTS, MEAN, STD, _read_rgb
 
@@ -199,14 +199,6 @@ def adapt_bn_stats(model, images: np.ndarray, *, chunk: int = 64, device="cpu", 
     return done
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def own_adapt_folder(p: Path) -> bool:
     """An ``adapt-bn`` output (its ``adapt_bn.json`` is there)."""
     return (p / ADAPT_FILE).is_file()
@@ -246,9 +238,9 @@ def adapt_run(run: str | os.PathLike, images: str | os.PathLike, out: str | os.P
     which = "every batch-norm layer" if scope == "all" else "the encoder's batch-norm layers"
     record = {"method": f"AdaBN (Li et al. 2016): the statistics of {which} from the images below, "
                         "no labels read, all weights kept",
-              "source_run": str(run), "source_checkpoint_sha256": _sha256(ck),
+              "source_run": str(run), "source_checkpoint_sha256": sha256_file(ck),
               "images_spec": str(images), "count": len(paths), "size": list(cfg.data.size), "layers_scope": scope,
-              "images": [{"path": str(p), "sha256": _sha256(p)} for p in paths]}
+              "images": [{"path": str(p), "sha256": sha256_file(p)} for p in paths]}
     state = check_out(out, command="seg adapt-bn", own=own_adapt_folder, overwrite=overwrite)
     if state == "own":
         old = json.loads((out / ADAPT_FILE).read_text(encoding="utf-8"))

@@ -369,7 +369,7 @@ def _as_flag(e: SimgenError, args) -> str:
     is a config field even where its section shares a flag's name (``--data``, ``--sim``)."""
     if (isinstance(e, ConfigError) and e.source is None and e.field and not str(e.field).startswith("-")
             and "." not in str(e.field)):
-        head = str(e.field).split(".")[0].split("[")[0]
+        head = str(e.field).split("[")[0]
         if head and head != "fn" and getattr(args, head, None) is not None:
             return f"--{str(e.field).replace('_', '-')}: {e.problem}"
         if head == "scene" and getattr(args, "name", None) is not None:  # scene show|export NAME

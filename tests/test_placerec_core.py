@@ -654,7 +654,7 @@ def test_recompute_bn_stats_averages_the_statistics_of_chunks_covering_every_fra
     unbiased variance of the layer's input (hooks on a train-mode forward of each chunk; train mode
     normalises by batch statistics, so those inputs do not depend on the running ones). The old
     rule (3 full batches, 2 frames dropped) gives other statistics."""
-    import copy
+    from _bn import assert_bn_stats, bn_input_stats
 
     from placerec.config import ModelConfig
     from placerec.data import from_arrays
@@ -664,34 +664,18 @@ def test_recompute_bn_stats_averages_the_statistics_of_chunks_covering_every_fra
     rng = np.random.default_rng(5)
     ps = from_arrays(rng.uniform(1, 60, (14, 16, 64)).astype(np.float32), np.zeros((14, 3)), max_range=80.0)
     m = build_model(ModelConfig(backbone="tiny", tiny_width=4), 1, seed=0).eval()
-    ref_m = copy.deepcopy(m)
-    bns = [b for b in ref_m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    seen = {}
-    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
-             for k, b in enumerate(bns)]
 
     def chunk_stats(idx):
-        with torch.no_grad():
-            ref_m.train()(ps.batch(idx), whiten=False)
-        out = []
-        for k in range(len(bns)):
-            x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
-            out.append((x.mean(1).numpy(), x.var(1, unbiased=True).numpy()))
-        return out
+        return bn_input_stats(m, lambda net: net(ps.batch(idx), whiten=False))
 
     order = np.random.default_rng(7).permutation(14)
     bounds = np.cumsum([0, 4, 4, 3, 3])
     per_chunk = [chunk_stats(order[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
     old_rule = [chunk_stats(order[a:a + 4]) for a in (0, 4, 8)]
-    for h in hooks:
-        h.remove()
     assert recompute_bn_stats(m, ps, 4, "cpu", seed=7) == 4
     got = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    assert len(got) == len(bns) >= 4 and all(int(b.num_batches_tracked) == 4 for b in got)
-    for k, b in enumerate(got):
-        mean = np.mean([c[k][0] for c in per_chunk], 0)
-        var = np.mean([c[k][1] for c in per_chunk], 0)
-        np.testing.assert_allclose(b.running_mean.double().numpy(), mean, rtol=1e-4, atol=1e-6)
-        np.testing.assert_allclose(b.running_var.double().numpy(), var, rtol=1e-4, atol=1e-6)
+    assert all(int(b.num_batches_tracked) == 4 for b in got)
+    assert_bn_stats(m, [(np.mean([c[k][0] for c in per_chunk], 0), np.mean([c[k][1] for c in per_chunk], 0))
+                        for k in range(len(per_chunk[0]))])
     old_mean = np.mean([c[0][0] for c in old_rule], 0)
     assert not np.allclose(got[0].running_mean.double().numpy(), old_mean, rtol=1e-3, atol=1e-5)

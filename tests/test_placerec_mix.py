@@ -10,13 +10,21 @@ from sim.errors import ConfigError
 from sim.io.mixing import REAL, SIM, MixSpec
 
 
-def _set(n, seq, offset=0.0, seed=0):
+def _set(n, seq, offset=0.0, seed=0, shape=(4, 16), scale=50.0):
     from placerec.data import from_arrays
 
     rng = np.random.default_rng(seed)
     pos = np.stack([np.arange(n) * 1.5 + offset, np.zeros(n), np.zeros(n)], 1)  # a line, 1.5 m apart
-    return from_arrays(rng.uniform(1, 50, (n, 4, 16)).astype(np.float32), pos, max_range=80.0,
+    return from_arrays(rng.uniform(1, scale, (n, *shape)).astype(np.float32), pos, max_range=80.0,
                        sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
+
+
+def _big(n, seq, seed, scale):  # 16 x 64 panoramas (the tiny backbone's pooling needs > 4 rows)
+    return _set(n, seq, seed=seed, shape=(16, 64), scale=scale)
+
+
+_BN_BASE = {"model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 8, "K": 3},  # the bn_stats tests
+            "train": {"epochs": 1, "steps_per_epoch": 2, "lr": 3e-2}, "eval": {"recall_n": [1]}}
 
 
 def _pools(n_real=40, n_sim=120):
@@ -410,29 +418,20 @@ def test_bn_stats_real_uses_only_the_real_frames_and_sim_only_is_refused(tmp_pat
     forward of just those frames through the same weights; one batch, P x K = every frame), while
     ``all`` equals the same over every training frame; the weights are identical; a sim-only cell and
     a bad value are one-line errors before anything is written; ``all`` leaves the config as before."""
-    import copy
     from dataclasses import replace
 
+    from _bn import assert_bn_stats, assert_same_weights_but_bn_stats, bn_input_stats
+
     from placerec.config import config_from_dict
-    from placerec.mix import mixed_train_set, train_mixed
+    from placerec.mix import MixPools, mixed_train_set, train_mixed
     from placerec.sweep import cell_spec
     from placerec.train import load_model
     from sim.cli import main
 
-    from placerec.data import from_arrays
-    from placerec.mix import MixPools
-
-    def big(n, seq, seed, scale):  # 16 x 64 panoramas (the tiny backbone's pooling needs > 4 rows)
-        rng = np.random.default_rng(seed)
-        pos = np.stack([np.arange(n) * 1.5, np.zeros(n), np.zeros(n)], 1)
-        return from_arrays(rng.uniform(1, scale, (n, 16, 64)).astype(np.float32), pos, max_range=80.0,
-                           sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
-
     # sim ranges drawn from another interval than the real ones: their BN statistics differ
-    pools = MixPools(big(20, "train", 0, 60), big(30, "sim_a", 1, 20), big(6, "gallery", 2, 60),
-                     {"q1": big(6, "q1", 3, 60)}, "real", "sim")
-    base = {"model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 8, "K": 3},
-            "train": {"epochs": 1, "steps_per_epoch": 2, "lr": 3e-2}, "eval": {"recall_n": [1]}}
+    pools = MixPools(_big(20, "train", 0, 60), _big(30, "sim_a", 1, 20), _big(6, "gallery", 2, 60),
+                     {"q1": _big(6, "q1", 3, 60)}, "real", "sim")
+    base = _BN_BASE
     cfg_all = config_from_dict(base)
     assert "bn_stats" not in cfg_all.to_dict()["train"]  # the default: configs / checkpoints as before
     cfg_real = config_from_dict({**base, "train": {**base["train"], "bn_stats": "real"}})
@@ -442,36 +441,11 @@ def test_bn_stats_real_uses_only_the_real_frames_and_sim_only_is_refused(tmp_pat
     for name, cfg in (("all", cfg_all), ("real", cfg_real)):
         train_mixed(pools, cfg, spec, 0, tmp_path / name, progress=False)
         models[name] = load_model(tmp_path / name / "model.pt")[0]
-    sa, sr = models["all"].state_dict(), models["real"].state_dict()
-    stats = ("running_mean", "running_var", "num_batches_tracked")
-    assert sa.keys() == sr.keys() and all(torch.equal(sa[k], sr[k]) if torch.is_tensor(sa[k]) else sa[k] == sr[k]
-                                          for k in sa if not k.endswith(stats))  # same training
-    m = copy.deepcopy(models["all"])  # a train-mode forward moves the running statistics: a copy
-    bns = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    seen = {}
-    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
-             for k, b in enumerate(bns)]
-
-    def brute(idx):
-        with torch.no_grad():
-            m.train()(tr.batch(np.asarray(idx)), whiten=False)
-        out = []
-        for k in range(len(bns)):
-            x = seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1)
-            out.append((x.mean(1).numpy(), x.var(1, unbiased=True).numpy()))
-        return out
-
-    ref_real, ref_all = brute(np.flatnonzero(doms == 0)), brute(np.arange(len(tr)))
-    for h in hooks:
-        h.remove()
-    names = [n for n, b in models["real"].named_modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    assert len(names) == len(bns) >= 4
-    for k, n in enumerate(names):
-        for name, ref in (("real", ref_real), ("all", ref_all)):
-            np.testing.assert_allclose(models[name].state_dict()[f"{n}.running_mean"].double().numpy(), ref[k][0],
-                                       rtol=1e-4, atol=1e-6)
-            np.testing.assert_allclose(models[name].state_dict()[f"{n}.running_var"].double().numpy(), ref[k][1],
-                                       rtol=1e-4, atol=1e-6)
+    assert_same_weights_but_bn_stats(models["all"], models["real"])  # same training
+    ref_real = bn_input_stats(models["all"], lambda net: net(tr.batch(np.flatnonzero(doms == 0)), whiten=False))
+    ref_all = bn_input_stats(models["all"], lambda net: net(tr.batch(np.arange(len(tr))), whiten=False))
+    assert_bn_stats(models["real"], ref_real)
+    assert_bn_stats(models["all"], ref_all)
     assert not np.allclose(ref_real[0][0], ref_all[0][0], rtol=1e-3)  # the two options do differ here
     # sim-only: no real training frame -> refused before the run folder exists
     with pytest.raises(ConfigError, match=r"train\.bn_stats: expected all or real-unlabeled for a sim-only run"):
@@ -507,30 +481,22 @@ def test_bn_stats_real_unlabeled_takes_the_real_images_and_never_their_poses(tmp
     train-mode forward of those images through the same weights, one batch since P x K = 24), while
     ``all`` gives those of the 24 sim training frames; the weights are identical to the ``all`` run;
     training without a mix refuses the option (one line naming the file and field, nothing written)."""
-    import copy
-
     import yaml
 
+    from _bn import assert_bn_stats, assert_same_weights_but_bn_stats, bn_input_stats
+
     from placerec.config import config_from_dict
-    from placerec.data import from_arrays
     from placerec.mix import MixPools, mixed_train_set, train_mixed
     from placerec.sweep import cell_spec
     from placerec.config import load_config
     from placerec.train import load_model, train
 
-    def big(n, seq, seed, scale):  # 16 x 64 panoramas (the tiny backbone's pooling needs > 4 rows)
-        rng = np.random.default_rng(seed)
-        pos = np.stack([np.arange(n) * 1.5, np.zeros(n), np.zeros(n)], 1)
-        return from_arrays(rng.uniform(1, scale, (n, 16, 64)).astype(np.float32), pos, max_range=80.0,
-                           sequences=[seq] * n, ids=[f"{k:06d}" for k in range(n)])
-
-    real = big(20, "train", 0, 60)
+    real = _big(20, "train", 0, 60)
     real_images = real.images.clone()
     real.positions, real.timestamps = _NoPoses(), _NoPoses()  # the labels: never to be read
-    pools = MixPools(real, big(30, "sim_a", 1, 20), big(6, "gallery", 2, 60), {"q1": big(6, "q1", 3, 60)},
+    pools = MixPools(real, _big(30, "sim_a", 1, 20), _big(6, "gallery", 2, 60), {"q1": _big(6, "q1", 3, 60)},
                      "real", "sim")
-    base = {"model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 8, "K": 3},
-            "train": {"epochs": 1, "steps_per_epoch": 2, "lr": 3e-2}, "eval": {"recall_n": [1]}}
+    base = _BN_BASE
     spec = cell_spec(1.0, real=12, sim_only=24)  # sim only: 24 sim frames, no real one
     tr, doms, _ = mixed_train_set(pools, spec, 0)
     assert len(tr) == 24 and (doms == 1).all()
@@ -540,34 +506,12 @@ def test_bn_stats_real_unlabeled_takes_the_real_images_and_never_their_poses(tmp
         m = train_mixed(pools, cfg, spec, 0, tmp_path / name, progress=False)
         assert m["train"] == {REAL: 0, SIM: 24}
         models[name] = load_model(tmp_path / name / "model.pt")[0]
-    sa, su = models["all"].state_dict(), models["real-unlabeled"].state_dict()
-    stats = ("running_mean", "running_var", "num_batches_tracked")
-    assert sa.keys() == su.keys() and all(torch.equal(sa[k], su[k]) if torch.is_tensor(sa[k]) else sa[k] == su[k]
-                                          for k in sa if not k.endswith(stats))  # same training
-    m = copy.deepcopy(models["all"])
-    bns = [b for b in m.modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    seen = {}
-    hooks = [b.register_forward_hook(lambda mod, inp, out, k=k: seen.__setitem__(k, inp[0].detach().double()))
-             for k, b in enumerate(bns)]
-
-    def brute(x):
-        with torch.no_grad():
-            m.train()(x.float() / 255.0, whiten=False)
-        return [(seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1).mean(1).numpy(),
-                 seen[k].transpose(0, 1).reshape(seen[k].shape[1], -1).var(1, unbiased=True).numpy())
-                for k in range(len(bns))]
-
+    assert_same_weights_but_bn_stats(models["all"], models["real-unlabeled"])  # same training
     assert real_images.dtype == torch.uint8
-    ref = {"real-unlabeled": brute(real_images), "all": brute(tr.images)}
-    for h in hooks:
-        h.remove()
-    names = [n for n, b in models["all"].named_modules() if isinstance(b, torch.nn.BatchNorm2d)]
-    assert len(names) == len(bns) >= 4
+    ref = {name: bn_input_stats(models["all"], lambda net, x=x: net(x.float() / 255.0, whiten=False))
+           for name, x in (("real-unlabeled", real_images), ("all", tr.images))}
     for name, r in ref.items():
-        sd = models[name].state_dict()
-        for k, n in enumerate(names):
-            np.testing.assert_allclose(sd[f"{n}.running_mean"].double().numpy(), r[k][0], rtol=1e-4, atol=1e-6)
-            np.testing.assert_allclose(sd[f"{n}.running_var"].double().numpy(), r[k][1], rtol=1e-4, atol=1e-6)
+        assert_bn_stats(models[name], r)
     assert not np.allclose(ref["real-unlabeled"][0][0], ref["all"][0][0], rtol=1e-3)  # the options differ here
     # without a mix (placerec train) there are no real frames to take: refused before anything is
     # read or written, naming the config file and the field

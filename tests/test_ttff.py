@@ -281,7 +281,7 @@ def test_setup_mode_switch(monkeypatch):
     import os
 
     from sim.errors import ConfigError
-    from sim.generation.frames import concurrent_setup
+    from sim.backends import concurrent_setup
 
     monkeypatch.setenv("SIMGEN_SETUP", "serial")
     assert concurrent_setup() is False

@@ -163,24 +163,19 @@ _cache_lock = threading.Lock()
 def cached_raycaster(scene: Scene, backend: str = "auto", device=None) -> RaycasterBase:
     """The caster :meth:`LidarSpec.cast` uses: one per (scene object, backend, device), dropped
     with the scene, and rebuilt when the scene's world mesh changed (``Scene.invalidate`` or any
-    edit that resets it). Poses set with ``set_instance_pose`` on it persist between casts. The
-    first caster of a process is built by :func:`get_raycaster_staged` (its BVH beside the Warp import)."""
+    edit that resets it). Poses set with ``set_instance_pose`` on it persist between casts. Made by
+    :func:`get_raycaster_staged` (a process's first one: its BVH beside the Warp import)."""
     import sys
 
-    if "warp" not in sys.modules:  # no caster made in this process yet: none cached
-        rc = get_raycaster_staged(scene, backend, device)
-        key = resolve_backend(backend, device)  # (Warp is imported now)
+    if "warp" in sys.modules:  # else no caster was made in this process yet: none is cached
+        key = resolve_backend(backend, device)
+        wm = scene.world_mesh()
         with _cache_lock:
-            _cache.setdefault(scene, {})[key] = rc
-        return rc
-    key = resolve_backend(backend, device)
-    wm = scene.world_mesh()
-    with _cache_lock:
-        per_scene = _cache.setdefault(scene, {})
-        rc = per_scene.get(key)
+            rc = _cache.get(scene, {}).get(key)
         if rc is not None and rc.world is wm:
             return rc
-    rc = get_raycaster(scene, key[0], key[1])
+    rc = get_raycaster_staged(scene, backend, device)
+    key = resolve_backend(backend, device)  # (Warp is imported now)
     with _cache_lock:
         _cache.setdefault(scene, {})[key] = rc
     return rc

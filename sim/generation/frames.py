@@ -150,25 +150,18 @@ def run_chunk(plan: Plan, chunk: list[int], submit: Callable | None = None) -> l
 
 
 
-def concurrent_setup() -> bool:
-    """:func:`sim.backends.concurrent_setup` (``SIMGEN_SETUP``): whether :func:`_prepare` builds a
-    context's caster on a set-up thread while its camera renderers are made."""
-    from ..backends import concurrent_setup as _concurrent
-
-    return _concurrent()
-
-
 def _prepare(ctx: _Context, backend: str) -> None:
     if ctx.dr is not None:
         ctx.dr.prepare(ctx)  # the context's randomized scene and rig
     raycast_cams = any(getattr(s.spec, "labels", "render") == "raycast" for s in ctx.rig.cameras)
     need_caster = ctx.caster is None and bool(ctx.rig.lidars or ctx.needs_caster or raycast_cams)
     cams = [s for s in ctx.rig.cameras if s.name not in ctx.renderers]
+    from ..backends import concurrent_setup, get_raycaster_staged  # (SIMGEN_SETUP)
+
     if need_caster and cams and not raycast_cams and concurrent_setup():
         _prepare_concurrent(ctx, backend, cams)
         return
     if need_caster:  # (staged: the BVH beside the Warp import, where set-up runs concurrently)
-        from ..backends import get_raycaster_staged
         ctx.caster = get_raycaster_staged(ctx.scene, backend)
     for s in ctx.rig.cameras:
         if s.name not in ctx.renderers:  # labels: raycast cameras share the LiDAR's caster (same BVH and tables)

@@ -29,9 +29,9 @@ def early_gl_probe(rig, mode: str) -> None:
     """For a rig with cameras, start the OpenGL backend probe in the background now
     (:func:`sim.backends.gl.start_probe`: only where this boot has no cached answer), so that a
     first run's scene build and the probe overlap -- when set-up runs concurrently
-    (:func:`sim.generation.frames.concurrent_setup`, whose ``SIMGEN_SETUP`` is checked here, before
+    (:func:`sim.backends.concurrent_setup`, whose ``SIMGEN_SETUP`` is checked here, before
     anything is written). The rig is read again, and any error in it reported, in its usual place."""
-    from .frames import concurrent_setup
+    from ..backends import concurrent_setup
 
     if not concurrent_setup():
         return

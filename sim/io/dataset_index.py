@@ -62,7 +62,8 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def _sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """The sha256 hex digest of the file at ``path``, read in ``chunk``-byte blocks."""
     h = hashlib.sha256()
     with builtins.open(path, "rb") as f:
         while True:
@@ -71,6 +72,9 @@ def _sha256_file(path: Path, chunk: int = 1 << 20) -> str:
                 break
             h.update(b)
     return h.hexdigest()
+
+
+_sha256_file = sha256_file  # the name sim.io.dataset and its writer / verifier import
 
 
 def frame_id(index: int) -> str:

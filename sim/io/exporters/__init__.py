@@ -19,7 +19,6 @@ everything is written into a temp folder beside ``--out`` and swapped in at the 
 """
 from __future__ import annotations
 
-import hashlib
 import importlib
 import json
 import os
@@ -27,6 +26,7 @@ from pathlib import Path
 from types import ModuleType
 
 from ...errors import ConfigError
+from ..dataset_index import sha256_file
 
 __all__ = ["export", "exporter", "names", "EXTRA"]
 
@@ -51,14 +51,6 @@ def require(modules) -> None:
         importlib.import_module(m)
 
 
-def _sha256_file(p: Path) -> str:
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        for b in iter(lambda: f.read(1 << 20), b""):
-            h.update(b)
-    return h.hexdigest()
-
-
 def _manifest(root: Path, fmt: str, source: str) -> dict:
     files = {}
     for dirpath, _dirs, fs in os.walk(root):
@@ -66,7 +58,7 @@ def _manifest(root: Path, fmt: str, source: str) -> dict:
             p = Path(dirpath, f)
             rel = p.relative_to(root).as_posix()
             if rel != "manifest.json":
-                files[rel] = {"bytes": p.stat().st_size, "sha256": _sha256_file(p)}
+                files[rel] = {"bytes": p.stat().st_size, "sha256": sha256_file(p)}
     return {"format": fmt, "source": source, "files": dict(sorted(files.items()))}
 
 
