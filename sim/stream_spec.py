@@ -3,7 +3,7 @@
 Pure data (no numpy-heavy work, no backend, no torch): :func:`stream_spec` validates the mapping
 against :data:`sim.schemas.STREAM` and resolves the scenario and file paths *before* anything is
 made, so a bad name is one line (``simgen: error: cfg.yaml: sim.stream: expected a scenario file
-or a built-in scenario (dr-town, neutral-town), got 'dr-twn'``). The fields are generate's
+or a built-in scenario (dr-town, dr-town-v1, neutral-town), got 'dr-twn'``). The fields are generate's
 arguments (``simgen generate --scenario S --mode M --rig R --frames F --seed N ...``), plus how
 the stream is cut and made:
 

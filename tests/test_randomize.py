@@ -105,6 +105,25 @@ def test_builtin_scenarios_and_show():
     assert "lighting" not in dr.without(["lighting"]).groups()
 
 
+def test_builtin_dr_town_is_v1_plus_the_two_validated_ranges():
+    """dr-town = dr-town-v1 with night in sun_sky and LiDAR dropout 0.1-0.35 (issue 15's validation
+    choices, RESULTS.md), every other randomizer, scope and sampler unchanged."""
+    def table(s):
+        return {r.label: (type(r).__name__, r.scope, {k: v.to_json() for k, v in r.samplers.items()})
+                for r in s.randomizers}
+    v2, v1 = table(load_scenario("dr-town")), table(load_scenario("dr-town-v1"))
+    assert v2.keys() == v1.keys()
+    changed = {(label, k) for label in v1 for k in v1[label][2] if v1[label][2][k] != v2[label][2][k]}
+    assert changed == {("sun_sky", "time_of_day"), ("lidar_noise", "dropout")}
+    assert all(v1[label][:2] == v2[label][:2] for label in v1)
+    assert v2["sun_sky"][2]["time_of_day"] == {"categorical": ["dawn", "noon", "dusk", "night"],
+                                               "weights": [1.0, 3.0, 1.0, 1.6667]}
+    assert v2["lidar_noise"][2]["dropout"] == {"uniform": [0.1, 0.35]}
+    assert "night" not in json.dumps(v1["sun_sky"][2]["time_of_day"])
+    lo, hi = v1["lidar_noise"][2]["dropout"]["uniform"]
+    assert hi < 0.1  # v1's dropout range is below the validated one
+
+
 def test_extends_override_and_disable(tmp_path):
     f = tmp_path / "s.yaml"
     f.write_text("extends: dr-town\nframes_per_iteration: 5\ndisable: [camera]\nrandomizers:\n"

@@ -123,7 +123,7 @@ def test_groups_are_consecutive_drive_frames():
 
 
 @pytest.mark.parametrize("d, frag", [
-    ({"stream": "dr-twn"}, "cfg.yaml: sim.stream: expected a scenario file or a built-in scenario (dr-town, neutral-town), got 'dr-twn'"),
+    ({"stream": "dr-twn"}, "cfg.yaml: sim.stream: expected a scenario file or a built-in scenario (dr-town, dr-town-v1, neutral-town), got 'dr-twn'"),
     ({"stream": "dr-town", "mode": "fly"}, "cfg.yaml: sim.mode: expected one of random, drive, got 'fly'"),
     ({"stream": "dr-town", "disable": ["nope"]}, "cfg.yaml: sim.disable: expected a group"),
     ({"stream": "dr-town", "rig": "no-such-rig.yaml"}, "cfg.yaml: sim.rig: expected a rig file"),
@@ -256,7 +256,7 @@ def test_cli_bad_scenario_in_the_training_config_is_one_line_and_writes_nothing(
                         "--config", str(cfg), "--out", str(tmp_path / "run")], capture_output=True, text=True)
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr == (f"simgen: error: {cfg}: sim.stream: expected a scenario file or a built-in scenario "
-                        "(dr-town, neutral-town), got 'dr-twn'\n")
+                        "(dr-town, dr-town-v1, neutral-town), got 'dr-twn'\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.yaml"]
 
 

@@ -1,4 +1,8 @@
 # Domain-randomized town: every randomizer group on, ranges around the town's own look.
+# Two ranges were chosen on the stand-in real domains' validation splits only (issue 15,
+# tests/benchmarks/RESULTS.md): night in a quarter of the frames (sim-only segmentation models had
+# called the night sky "tree") and LiDAR dropout 0.1-0.35 (the real training traversal has 56 %
+# no-return pixels, dr-town-v1's sim 37 %). `dr-town-v1` is the scenario without them.
 # `simgen scenario show dr-town` lists every parameter with its sampler and sample draws.
 name: dr-town
 description: town with randomized placement, tree/building/car shapes, colours and textures, lighting and fog, camera effects, LiDAR noise and per-traversal changes
@@ -29,12 +33,18 @@ randomizers:
   reflectivity: {scope: iteration}
   material_color: {scope: frame}
   instance_color: {scope: frame}
-  sun_sky: {scope: frame}
+  sun_sky:
+    scope: frame
+    params:
+      time_of_day: {categorical: [dawn, noon, dusk, night], weights: [1.0, 3.0, 1.0, 1.6667]}
   fog: {scope: frame}
   camera_fov: {scope: iteration}
   camera_pose: {scope: frame}
   camera_effects: {scope: frame}
   lidar_mount: {scope: traversal}
-  lidar_noise: {scope: frame}
+  lidar_noise:
+    scope: frame
+    params:
+      dropout: {uniform: [0.1, 0.35]}
   object_changes: {scope: traversal}
   traversal_drive: {scope: traversal}

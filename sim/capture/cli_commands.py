@@ -314,7 +314,7 @@ def cmd_preview(args) -> int:
 def _common(p, mode_default: str | None) -> None:
     p.add_argument("--scene", default=None, help="built-in scene name or scene YAML (default: the scenario's, else town)")
     p.add_argument("--scenario", default=None,
-                   help="domain randomization: a scenario YAML or a built-in name (dr-town, neutral-town)")
+                   help="domain randomization: a scenario YAML or a built-in name (dr-town, dr-town-v1, neutral-town)")
     p.add_argument("--disable", default=None, help="comma-separated randomizer groups or names of the scenario to leave out")
     p.add_argument("--scene-seed", type=int, default=0, help="seed of the scene's procedural content")
     p.add_argument("--rig", default=None, help="rig YAML (default: OS1-64 + 640x480 camera)")

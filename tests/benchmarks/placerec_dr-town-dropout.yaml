@@ -3,7 +3,7 @@
 # pixels, the clean sim 35 %, dr-town's lidar_noise (dropout <= 0.08) 37 %; base dropout 0.1-0.35
 # brings the sim to 50 %. Chosen against dr-town on the validation queries v1+v2 only (sim-only,
 # recall@1 at 5 m: 0.890 vs 0.822, 5 seeds). Written last session as /tmp/placerec/scen/dr-town-dropout.yaml.
-extends: dr-town
+extends: dr-town-v1
 name: dr-town-dropout
 randomizers:
   lidar_noise:

@@ -11,7 +11,9 @@ and one PNG::
 The test query is ``q1``; ``v1`` / ``v2`` (validation) are in the CSV too and the best share of
 each curve is chosen on them (``--select-on``), never on ``q1``. ``--extra LABEL=FOLDER`` (repeatable)
 adds a further sweep's cells (e.g. sim-only runs with ``train.bn_stats: real-unlabeled``) as their
-own curve, drawn slightly to the side of its shares so that the points stay visible.
+own curve, drawn slightly to the side of its shares so that the points stay visible. ``--bars``
+draws every curve's spread as min-max bars, each curve beside the others, instead of
+overlapping bands (readable with three or more curves).
 """
 from __future__ import annotations
 
@@ -63,6 +65,8 @@ def main(argv=None) -> int:
     ap.add_argument("--note", default="", help="appended to the plot title (e.g. the code state)")
     ap.add_argument("--extra", action="append", default=[], metavar="LABEL=FOLDER",
                     help="a further sweep folder drawn as its own curve (repeatable)")
+    ap.add_argument("--bars", action="store_true",
+                    help="min-max bars side by side per curve instead of bands (for three or more curves)")
     a = ap.parse_args(argv)
     neutral = read(a.neutral / "results.csv", "neutral")
     randomized = read(a.randomized / "results.csv", a.label)
@@ -91,7 +95,12 @@ def main(argv=None) -> int:
             s = np.array(sorted(v))
             mean = np.array([np.mean(v[x]) for x in s])
             dx = 0.0 if c < 2 else 0.025 * (c - 1)  # extras beside the main curves' points
-            if len(s) > 1:
+            if a.bars:
+                dx = 0.022 * (c - (len(curves) - 1) / 2)  # every curve beside the others
+                lo, hi = [min(v[x]) for x in s], [max(v[x]) for x in s]
+                ax.errorbar(s + dx, mean, yerr=[mean - lo, hi - mean], fmt="-o", color=f"C{c}", capsize=3,
+                            label=name)
+            elif len(s) > 1:
                 ax.plot(s + dx, mean, "-o", color=f"C{c}", label=name)
                 ax.fill_between(s + dx, [min(v[x]) for x in s], [max(v[x]) for x in s], color=f"C{c}", alpha=0.2, lw=0)
             else:  # a single share: mean with a min-max bar
@@ -106,7 +115,8 @@ def main(argv=None) -> int:
         ax.legend(fontsize=8 if len(curves) <= 2 else 6.5, loc="lower left")
     n = len({r["seed"] for r in rows})
     fig.suptitle(f"Place recognition, stand-in real domain (simulated town, other seed, noisy OS1-64; not real data):"
-                 f"\nneutral vs randomized sim, mean of {n} seeds, band min-max" + (f"; {a.note}" if a.note else ""),
+                 f"\nneutral vs randomized sim, mean of {n} seeds, {'bars' if a.bars else 'band'} min-max"
+                 + (f"; {a.note}" if a.note else ""),
                  fontsize=9)
     fig.tight_layout()
     atomic_save_figure(a.out.with_suffix(".png"), fig)

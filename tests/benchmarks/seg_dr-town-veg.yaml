@@ -1,6 +1,6 @@
 # dr-town with wider vegetation placement and tree-shape ranges: the candidate kept on validation
 # (issue 15 segmentation, tests/benchmarks/RESULTS.md "Vegetation ranges tuned on validation")
-extends: dr-town
+extends: dr-town-v1
 name: dr-town-veg
 randomizers:
   extra_trees:

@@ -1,5 +1,5 @@
 # dr-town with still wider vegetation ranges: a candidate rejected on validation (see seg_dr-town-veg.yaml)
-extends: dr-town
+extends: dr-town-v1
 name: dr-town-veg2
 randomizers:
   extra_trees:
