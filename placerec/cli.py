@@ -55,9 +55,12 @@ def cmd_train(a):
 
     rank0 = world_from_env()[0] == 0
     check_out(a.out, command="placerec train", own=_own_run, overwrite=a.overwrite)  # the cheap check first
-    _check_size(a.data, cfg)  # before the run folder is made
+    if cfg.train.init is not None and not (Path(a.out) / "checkpoint_last.pt").is_file():  # resuming never reads it
+        from .init_weights import validate_init
+        validate_init(cfg, cfg.data.in_chans)  # train.init: the file, its backbone and tensor shapes
+    size = _check_size(a.data, cfg)  # sequences and panorama size, before the run folder is made
     with run_folder(a.out, "placerec train", own=_own_run, overwrite=a.overwrite, lock=rank0) as where:
-        s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True)
+        s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True, size_checked=size)
     if s.get("rank", 0) != 0:  # torchrun: rank 0 reports
         return 0
     if "table" in s:
@@ -78,15 +81,22 @@ def _numbers(text: str, flag: str, conv, ok, expected: str) -> list:
     return vals
 
 
-def _check_size(data, cfg) -> None:
-    """Refuse, from the first training frame, a panorama size the backbone cannot take."""
+def _check_size(data, cfg) -> tuple:
+    """Refuse sequence names the dataset does not hold and, from the first training frame, a
+    panorama size the backbone cannot take; returns the checked (C, H, W) (``train`` skips it)."""
+    import sim.dataset
+
     from .data import load_panoramas
     from .model import check_panoramas
+    from .train import check_sequences
 
+    ds = sim.dataset.open(data)
+    check_sequences(ds, cfg)
     c = cfg.data
-    one = load_panoramas(data, c.train, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height,
+    one = load_panoramas(ds, c.train, sensor=c.sensor, channels=c.channels, bits=c.bits, height=c.height,
                          width=c.width, progress=False, limit=1)
     check_panoramas(cfg, one.images.shape)
+    return tuple(one.images.shape[1:])
 
 
 def _own_run(p: Path) -> bool:

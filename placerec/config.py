@@ -26,6 +26,9 @@ Example (every section and field optional; these are the defaults)::
     # train.bn_stats: all  (the frames the final batch-norm statistics are recomputed on: all | real |
     #   real-unlabeled; real = the real training frames of a sim:real mix, refused for sim-only runs;
     #   real-unlabeled = the real pool's images without poses (AdaBN, sim-only too); see placerec.train)
+    # train.init: null  (a local model.pt / checkpoint_*.pt of a placerec run to start from: its weights and
+    #   batch-norm statistics, optimizer / step / sampler fresh, whitening not taken; relative to this file;
+    #   train.init_sha256: filled in by the run (the file's sha256), given: the file must match; placerec.init_weights)
     eval: {recall_n: [1, 5, 10], thresholds_m: null, approximate: false}
     sim: null   # streamed sim mixed into every batch, e.g. {stream: dr-town, share: 0.5, rig: RIG.yaml,
                 #   capture: {mode: distance, interval: 1.0}, laps: 20, workers: 2} (sim.stream_spec, placerec.stream_mix)
@@ -46,6 +49,7 @@ __all__ = ["DataConfig", "ModelConfig", "LossConfig", "BatchConfig", "AugmentCon
            "EvalConfig", "Config", "load_config", "config_from_dict", "DEFAULT_THRESHOLDS"]
 
 BN_STATS = ("all", "real", "real-unlabeled")  # train.bn_stats choices
+MAX_MARGIN = 4.0  # loss.margin bound: the largest squared distance between unit descriptors
 MAX_SIDE = 16384  # data.height / width bound: larger asked torch for terabytes (a traceback)
 DEFAULT_THRESHOLDS = {"outdoor": {"train": 5.0, "test": (25.0, 10.0, 5.0, 2.0)},
                       "indoor": {"train": 1.0, "test": (1.0, 0.5, 0.25, 0.1)}}
@@ -130,8 +134,12 @@ class LossConfig:
     def check(self, src):
         from .losses import LOSSES
         _choice(src, "loss.name", self.name, LOSSES)
-        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 0):
-            raise ConfigError(src, "loss.margin", f"expected a number >= 0, got {self.margin!r}")
+        # distances between the unit descriptors lie in [0, 2] (the triplet loss's squared ones in
+        # [0, 4]): a larger margin makes every tuple active, and 1e300 trained to an inf loss
+        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
+                and 0 <= self.margin <= MAX_MARGIN):
+            raise ConfigError(src, "loss.margin", f"expected a number in [0, {MAX_MARGIN:g}] (descriptor distances "
+                              f"are in [0, 2], squared in [0, 4]), got {self.margin!r}")
 
 
 @dataclass
@@ -172,10 +180,22 @@ class TrainConfig:
     batch_size_eval: int = 32
     optimizer: str = "adam"
     bn_stats: str = "all"  # all | real | real-unlabeled: the frames precise BN recomputes the statistics on
+    init: str | None = None  # a placerec model.pt / checkpoint to start from (placerec.init_weights)
+    init_sha256: str | None = None  # the init file's sha256: recorded by the run; given, it pins the file
 
     def check(self, src):
         _choice(src, "train.optimizer", self.optimizer, ("adam", "sgd"))
         _choice(src, "train.bn_stats", self.bn_stats, BN_STATS)
+        if self.init is not None:
+            if not self.init.strip():
+                raise ConfigError(src, "train.init", f"expected a model.pt or checkpoint path or null, "
+                                  f"got {self.init!r}")
+            if src and not os.path.isabs(self.init):  # relative to the config file, like model.weights
+                self.init = str(Path(src).parent / self.init)
+        if self.init_sha256 is not None and (self.init is None or len(self.init_sha256) != 64
+                                             or any(c not in "0123456789abcdef" for c in self.init_sha256)):
+            raise ConfigError(src, "train.init_sha256", "expected 64 lowercase hex digits (the sha256 of train.init) "
+                              f"with train.init set, or null, got {self.init_sha256!r}")
         for n in ("epochs", "steps_per_epoch", "batch_size_eval"):
             v = getattr(self, n)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -228,6 +248,9 @@ class Config:
             d.pop("sim")
         if d["train"]["bn_stats"] == "all":  # the default: configs and checkpoints as before the option existed
             d["train"].pop("bn_stats")
+        for k in ("init", "init_sha256"):  # unset: configs and checkpoints as before the option existed
+            if d["train"][k] is None:
+                d["train"].pop(k)
         return d
 
 

@@ -10,7 +10,7 @@ DOCS: dict[str, str] = {
     "data.width": "resize panoramas to this many columns (pixels; null: as stored)",
     "data.environment": "outdoor: 5 m train / 25,10,5,2 m test thresholds; indoor: 1 m / 1,0.5,0.25,0.1 m",
     "data.train": "sequences (traversals) to train on",
-    "data.gallery": "the gallery sequence (the map queries are matched against)",
+    "data.gallery": "the gallery sequence (the map queries are matched against; null: train without evaluation)",
     "data.queries": "query sequences (empty: every other sequence)",
     "data.pos_threshold_m": "training positives: frames within this distance (m; null: the environment's default)",
     "data.neg_threshold_m": "training negatives: frames farther than this (m; null: = pos_threshold_m)",
@@ -25,7 +25,7 @@ DOCS: dict[str, str] = {
     "model.weights": "local pretrained backbone weights file (nothing is downloaded; null: random init)",
     "model.tiny_width": "channels of the tiny backbone's first stage",
     "loss.name": "contrastive | triplet | hermans | hermans_lg | lifted",
-    "loss.margin": "loss margin (in descriptor distance, descriptors are L2-normalised)",
+    "loss.margin": "loss margin in [0, 4] (in descriptor distance, descriptors are L2-normalised)",
     "loss.cross_domain_negatives": "sim:real mixing: make every real-sim pair a negative (harmful when the domains share a layout)",
     "batch.P": "places per batch",
     "batch.K": "frames per place (batch size = P x K)",
@@ -48,6 +48,10 @@ DOCS: dict[str, str] = {
     "train.bn_stats": "frames the final batch-norm statistics are recomputed on: all (the training set) | real "
                       "(a sim:real mix's real training frames only; refused for sim-only runs) | real-unlabeled "
                       "(a mix's real pool, images only, poses never used: AdaBN, sim-only runs too)",
+    "train.init": "start from another placerec run's weights: a local model.pt or checkpoint_*.pt (relative to "
+                  "the config; its batch-norm statistics too, optimizer / step / sampler fresh, whitening not taken; "
+                  "resuming uses the run's own checkpoint; null: the backbone's init)",
+    "train.init_sha256": "sha256 of the train.init file: recorded by the run in its config; given, the file must match",
     "eval.recall_n": "N of recall@N",
     "eval.thresholds_m": "test distances (m) a retrieved frame must be within (null: the environment's)",
     "eval.approximate": "approximate nearest neighbours (faiss HNSW) instead of exact search",
@@ -62,5 +66,7 @@ def default_config_yaml() -> str:
 
     d = Config().to_dict()
     d["train"].setdefault("bn_stats", Config().train.bn_stats)  # to_dict leaves the default out (old bytes)
+    d["train"].setdefault("init", None)
+    d["train"].setdefault("init_sha256", None)
     return commented_yaml(d, DOCS, header="simgen placerec train: the default config "
                           "(every section and field optional; --config FILE overrides any of them)")

@@ -26,7 +26,8 @@ import torch.nn.functional as F
 
 from sim.errors import ConfigError
 
-__all__ = ["PanoramaSet", "load_panoramas", "panorama_channels", "positive_lists", "PKSampler", "from_arrays"]
+__all__ = ["PanoramaSet", "load_panoramas", "panorama_channels", "positive_lists", "PKSampler", "from_arrays",
+           "check_sequence"]
 
 
 @dataclass
@@ -100,6 +101,16 @@ def from_arrays(ranges, positions, *, max_range: float, intensity=None, timestam
                        np.zeros(n) if timestamps is None else np.asarray(timestamps, np.float64),
                        list(sequences) if sequences is not None else [""] * n,
                        list(ids) if ids is not None else [str(k) for k in range(n)], channels)
+
+
+def check_sequence(ds, name: str, field: str, source: str | None = None, *, or_else: str = "") -> None:
+    """Refuse a sequence (traversal) name that the dataset ``ds`` (a :class:`sim.dataset.Dataset`)
+    does not hold: one line naming ``field`` of ``source``, the name and the sequences there
+    (``or_else``: the other accepted value, e.g. ``null (no evaluation)``)."""
+    if name not in ds.sequences:
+        alt = f" or {or_else}" if or_else else ""
+        raise ConfigError(source, field, f"expected a sequence of {ds.root} ({', '.join(ds.sequences)}){alt}, "
+                          f"got {name!r}")
 
 
 def load_panoramas(dataset, sequences: Sequence[str] | str | None = None, *, sensor: str | None = None,

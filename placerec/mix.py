@@ -8,7 +8,9 @@ contains every smaller one; changing the sim amount never changes which real fra
 - Pools: the real dataset's training traversals (``data.train``) and the simulated dataset's
   traversals (``sim_sequences``; default all of them). Evaluation is on the real dataset's
   gallery and queries only (``data.gallery``, ``data.queries``), which must be other traversals
-  than the real training ones: the mix never draws from what it is scored on (checked).
+  than the real training ones and not in the sim pool (a ``--sim`` folder that is the one evaluated
+  on, with those traversals among its sequences): the mix never draws from what it is scored on
+  (checked by :func:`load_pools`, before anything is loaded or written).
 - Positives and negatives are mined within each domain's own poses: the two domains are
   different worlds, so a real frame is never a positive of a simulated one, and by default a
   cross-domain pair is not a negative either: no loss term pairs a real with a simulated frame
@@ -41,10 +43,10 @@ import numpy as np
 from sim.errors import ConfigError
 from sim.io.mixing import REAL, SIM, MixSpec, Selection, select, sim_in_prefix
 
-from .data import PanoramaSet, load_panoramas, positive_lists
+from .data import PanoramaSet, check_sequence, load_panoramas, positive_lists
 
 __all__ = ["MixPools", "load_pools", "mixed_train_set", "MixedPKSampler", "train_mixed", "frame_keys",
-           "DOMAIN_IDS"]
+           "evaluated_in_training", "DOMAIN_IDS"]
 
 DOMAIN_IDS = {REAL: 0, SIM: 1}
 
@@ -72,6 +74,7 @@ class MixPools:
     queries: dict[str, PanoramaSet]        # real
     real_dir: str
     sim_dir: str
+    eval_dir: str = ""                     # the dataset of gallery and queries ("": real_dir)
 
     def keys(self, domain: str) -> list[str]:
         return frame_keys(self.real if domain == REAL else self.sim)
@@ -95,6 +98,10 @@ def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = 
     if not d.gallery or d.gallery not in eds.sequences:
         raise ConfigError(str(edir), "data.gallery", f"the real dataset has no gallery sequence {d.gallery!r} "
                           f"(sequences: {', '.join(eds.sequences)})")
+    for k, q in enumerate(d.queries):
+        check_sequence(eds, q, f"data.queries[{k}]", cfg.source)
+    for k, s in enumerate(d.train):
+        check_sequence(rds, s, f"data.train[{k}]", cfg.source)
     queries = d.queries or [s for s in eds.sequences if s not in ((*d.train, d.gallery) if eds is rds else (d.gallery,))]
     held = {d.gallery, *queries}
     clash = sorted(held & set(d.train)) if eds is rds else []
@@ -104,15 +111,52 @@ def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = 
     if not queries:
         raise ConfigError(str(edir), "data.queries", "the real dataset has no query traversal besides "
                           "the training and gallery ones")
-    real = load_panoramas(rds, d.train, **kw)
     sims = list(sim_sequences) if sim_sequences else list(sds.sequences)
+    for s in sims:
+        check_sequence(sds, s, "--sim-sequences")
+    _check_sim_not_evaluated(sds, eds, sims, held, sim_sequences is not None)
+    real = load_panoramas(rds, d.train, **kw)
     simset = load_panoramas(sds, sims, **kw)
     if simset.images.shape[1:] != real.images.shape[1:]:
         raise ConfigError(str(sim_dir), "data.height/width", f"simulated panoramas are {tuple(simset.images.shape[2:])}"
                           f", real ones {tuple(real.images.shape[2:])}: set data.height and data.width")
     gal = load_panoramas(eds, d.gallery, **kw)
     qs = {q: load_panoramas(eds, q, **kw) for q in queries}
-    return MixPools(real, simset, gal, qs, str(real_dir), str(sim_dir))
+    return MixPools(real, simset, gal, qs, str(real_dir), str(sim_dir), str(edir))
+
+
+def evaluated_in_training(pools: MixPools, train_keys: Sequence[str], domains) -> list[str]:
+    """The training keys (``"sequence/frame id"`` with their domain ids) that are gallery or query
+    frames: only keys of a domain whose dataset is the one evaluated on count (another dataset
+    may have traversals of the same names, e.g. a sim set made with ``train, gallery, q1``)."""
+    held = set(frame_keys(pools.gallery)) | {k for q in pools.queries.values() for k in frame_keys(q)}
+    ev = pools.eval_dir or pools.real_dir
+    same = {DOMAIN_IDS[REAL]: _same_folder(pools.real_dir, ev), DOMAIN_IDS[SIM]: _same_folder(pools.sim_dir, ev)}
+    return [k for k, d in zip(train_keys, np.asarray(domains).tolist()) if same.get(int(d)) and k in held]
+
+
+def _same_folder(a, b) -> bool:
+    """``a`` and ``b`` name one folder (the same inode; paths that do not exist: the same path)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
+
+
+def _check_sim_not_evaluated(sds, eds, sims: list[str], held: set[str], picked: bool) -> None:
+    """Refuse a sim pool that holds the real gallery or a query: ``--sim`` the same folder as the
+    dataset the evaluation reads (``--real``, or ``--real-eval``) with those traversals among the
+    sim sequences. Checked before anything is loaded or written (it used to train a cell first)."""
+    if not _same_folder(sds.root, eds.root):
+        return
+    leak = [s for s in sims if s in held]
+    if leak:
+        if picked:
+            raise ConfigError(None, "--sim-sequences", f"expected sequences the evaluation does not read, got "
+                              f"{', '.join(leak)} (the real gallery / queries of {sds.root})")
+        raise ConfigError(None, "--sim", f"expected a dataset other than the one evaluated on (or --sim-sequences "
+                          f"without its gallery and queries), got {sds.root}, whose {', '.join(leak)} "
+                          f"{'is' if len(leak) == 1 else 'are'} the real gallery / queries")
 
 
 def mixed_train_set(pools: MixPools, spec: MixSpec, seed: int) -> tuple[PanoramaSet, np.ndarray, Selection]:
@@ -221,10 +265,12 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
             raise ConfigError(str(sel_file), None, "this folder holds a run with another selection; use another --out")
     from .train import bn_stats_frames
     bn_stats_frames(cfg, doms)  # train.bn_stats: real refuses a sim-only cell before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    held = set(frame_keys(pools.gallery)) | {k for q in pools.queries.values() for k in frame_keys(q)}
-    if held & set(frame_keys(tr)):  # cannot happen with the traversal check; kept as the invariant
+    if cfg.train.init is not None and not (out / "checkpoint_last.pt").is_file():  # a resumed run never reads it
+        from .init_weights import validate_init
+        validate_init(cfg, tr.in_chans)  # train.init: file, backbone and tensor shapes, before the folder is made
+    if evaluated_in_training(pools, frame_keys(tr), doms):  # cannot happen after load_pools' checks: the invariant
         raise ConfigError(pools.real_dir, "data", "an evaluation frame is in the training selection")
+    out.mkdir(parents=True, exist_ok=True)
     from sim.ddp import world_from_env
     if world_from_env()[0] == 0:
         sel.save(out)

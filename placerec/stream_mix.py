@@ -91,8 +91,14 @@ class StreamMixSampler:
         self.domains = np.concatenate([np.zeros(self.n_real, np.int64), np.ones(n_slots, np.int64)])
         self.rng = np.random.default_rng(seed)
         self.batch_index = 0
-        self.consumed = 0  # stream items used so far
-        self._it = None
+        from sim.stream_ranks import StreamCursor
+        self.cursor = StreamCursor(stream, ctx, field="sim.frames",
+                                   unit=f"items of {self.K} frame{'s' * (self.K != 1)}")
+
+    @property
+    def consumed(self) -> int:
+        """Stream items used so far."""
+        return self.cursor.consumed
 
     def n_sim_anchors(self, b: int) -> int:
         """Simulated anchors (stream items) in batch ``b``: the on-disk mixer's prefix rule."""
@@ -102,18 +108,6 @@ class StreamMixSampler:
     def items_for(steps: int, P: int, share: float) -> int:
         """Stream items ``steps`` batches consume."""
         return sim_in_prefix(int(steps) * int(P), float(share))
-
-    def _next_items(self, n: int) -> list:
-        """The next ``n`` stream items (a collective under torch.distributed)."""
-        if self._it is None:
-            from sim.stream_ranks import SharedItems
-            self._it = SharedItems(self.stream, self.consumed, self.ctx)
-        items = self._it.take(n)
-        self.consumed += len(items)
-        if len(items) < n:
-            raise ConfigError(None, "sim.frames", f"the sim stream ended after {self.consumed} items of "
-                              f"{self.K} frames: give more frames (or laps) for this many steps")
-        return items
 
     def __call__(self) -> tuple[np.ndarray, np.ndarray]:
         ns = self.n_sim_anchors(self.batch_index)
@@ -126,7 +120,7 @@ class StreamMixSampler:
             out.extend(self.rng.choice(v, size=self.K - 1, replace=len(v) < self.K - 1).tolist())
         ts = self.train_set
         slot = self.n_real
-        for item in self._next_items(ns):
+        for item in self.cursor.take(ns):  # a collective under torch.distributed
             for f in item:
                 if tuple(f["image"].shape) != tuple(ts.images.shape[1:]):
                     raise ConfigError(None, "data.height/width", f"streamed panoramas are {tuple(f['image'].shape[1:])}, "
@@ -145,8 +139,7 @@ class StreamMixSampler:
     def load_state_dict(self, s: dict) -> None:
         self.rng.bit_generator.state = s["rng"]
         self.batch_index = int(s["batch_index"])
-        self.consumed = int(s["stream_items"])
-        self._it = None  # reopened at the saved position
+        self.cursor.seek(s["stream_items"])  # reopened at the saved position
 
 
 def streaming_sampler(real: PanoramaSet, cfg, ctx=None) -> tuple[PanoramaSet, StreamMixSampler]:
@@ -169,4 +162,5 @@ def streaming_sampler(real: PanoramaSet, cfg, ctx=None) -> tuple[PanoramaSet, St
                               f"the stream has {have} items of {b.K} frames, the run consumes {need}: "
                               "drive more laps, give more frames or lower the share")
     smp = StreamMixSampler(real, stream, cfg.data.pos_threshold_m, b.P, b.K, spec.share, seed=tc.seed, ctx=ctx)
+    smp.cursor.source = cfg.source  # a short stream's refusal names the config file
     return smp.train_set, smp

@@ -37,14 +37,14 @@ from sim.io.atomic import atomic_write_csv
 
 from .augment import Augment
 from .config import Config, config_from_dict
-from .data import PanoramaSet, PKSampler, load_panoramas, positive_lists
+from .data import PanoramaSet, PKSampler, check_sequence, load_panoramas, positive_lists
 from .evaluate import embed, evaluate_sets, recall_table
 from .losses import make_loss
 from .mining import HardNegativeCache
 from .model import PlaceRecNet, build_model, check_panoramas, learn_pca, learn_whitening
 
-__all__ = ["train", "load_model", "pick_device", "load_sets", "fit_whitening", "recompute_bn_stats",
-           "bn_chunks", "bn_stats_frames", "unlabeled_frames"]
+__all__ = ["train", "load_model", "pick_device", "load_sets", "check_sequences", "fit_whitening",
+           "recompute_bn_stats", "bn_chunks", "bn_stats_frames", "unlabeled_frames"]
 
 log = logging.getLogger("placerec")
 
@@ -64,17 +64,33 @@ def _data_kw(cfg: Config) -> dict:
     return {"sensor": d.sensor, "channels": d.channels, "bits": d.bits, "height": d.height, "width": d.width}
 
 
+def check_sequences(ds, cfg: Config) -> list[str]:
+    """Refuse a ``data.train`` / ``data.gallery`` / ``data.queries`` name that the dataset ``ds``
+    does not hold, before anything is trained (a misspelt gallery used to train a whole run and
+    then skip evaluation); ``data.gallery: null`` (or "") trains without evaluation. Returns the
+    query names (default: every sequence neither trained on nor the gallery; none without one)."""
+    d = cfg.data
+    for k, s in enumerate(d.train):
+        check_sequence(ds, s, f"data.train[{k}]", cfg.source)
+    for k, q in enumerate(d.queries):
+        check_sequence(ds, q, f"data.queries[{k}]", cfg.source)
+    if not d.gallery:
+        return []
+    check_sequence(ds, d.gallery, "data.gallery", cfg.source, or_else="null (train without evaluation)")
+    return list(d.queries) or [s for s in ds.sequences if s not in (*d.train, d.gallery)]
+
+
 def load_sets(data_dir, cfg: Config, progress: bool = True):
     """(train set, gallery set or None, {query name: set}) of a traversal dataset."""
     import sim.dataset
 
     ds = sim.dataset.open(data_dir)
+    names = check_sequences(ds, cfg)
     kw = _data_kw(cfg)
     tr = load_panoramas(ds, cfg.data.train, progress=progress, **kw)
     gal, qs = None, {}
-    if cfg.data.gallery and cfg.data.gallery in ds.sequences:
+    if cfg.data.gallery:
         gal = load_panoramas(ds, cfg.data.gallery, progress=progress, **kw)
-        names = cfg.data.queries or [s for s in ds.sequences if s not in (*cfg.data.train, cfg.data.gallery)]
         for n in names:
             qs[n] = load_panoramas(ds, n, progress=progress, **kw)
     return tr, gal, qs
@@ -108,14 +124,20 @@ def fit_whitening(model: PlaceRecNet, desc: np.ndarray, positions: np.ndarray, k
     model.whiten.set(mu, P, kind)
 
 
+def _timeless(history: list[dict]) -> list[dict]:
+    """The history as stored in checkpoints and ``model.pt``: without the wall-clock ``seconds``
+    (they live in ``log.csv``), so the same seed and config give the same file bytes."""
+    from sim.torch_io import untimed
+
+    return untimed(history, ("seconds",))
+
+
 def _save_atomic(obj, path: Path) -> None:
-    import io
-
     from sim.io.atomic import atomic_write_bytes
+    from sim.torch_io import torch_bytes
 
-    buf = io.BytesIO()  # the whole file in memory, then temp file + rename: a full disk leaves no half file
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    # the whole file in memory, then temp file + rename: a full disk leaves no half file
+    atomic_write_bytes(path, torch_bytes(obj))
 
 
 def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
@@ -240,7 +262,7 @@ def unlabeled_frames(ps: PanoramaSet) -> PanoramaSet:
 
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
           stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None,
-          unlabeled: PanoramaSet | None = None) -> dict:
+          unlabeled: PanoramaSet | None = None, size_checked: tuple | None = None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
 
     ``stop_after_epoch`` stops after that epoch (as if interrupted; a re-run resumes).
@@ -249,7 +271,10 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     instead of the P x K sampler (sim:real mixing, :mod:`placerec.mix`); it must have
     ``state_dict`` / ``load_state_dict``. ``unlabeled``: real frames whose images alone give the
     final BN statistics (``train.bn_stats: real-unlabeled``; :func:`unlabeled_frames`), required
-    by that option and used by no other. Under torchrun the run is distributed (module docstring).
+    by that option and used by no other. ``size_checked``: the (C, H, W) panorama size the caller
+    has already checked against the backbone (:func:`placerec.model.check_panoramas`, e.g. the
+    CLI before making the run folder): not built again for that size. Under torchrun the run is
+    distributed (module docstring).
     """
     from sim.ddp import init_distributed, wrap_model
 
@@ -273,12 +298,13 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         raise ConfigError(cfg.source, "train.bn_stats", f"expected all: this batch sampler gives no domain ids, "
                           f"got {cfg.train.bn_stats!r}")
     bn_idx = bn_stats_frames(cfg, domains)  # checked before anything is written
-    check_panoramas(cfg, tr.images.shape)  # a size the backbone can take (one line, not a pooling traceback)
+    if size_checked is None or tuple(size_checked) != tuple(tr.images.shape[1:]):
+        check_panoramas(cfg, tr.images.shape)  # a size the backbone can take (one line, not a pooling traceback)
     if batch_fn is None and cfg.batch.K > len(tr):  # K frames per place: 10**9 drew 10**9 positives per anchor
         raise ConfigError(cfg.source, "batch.K", f"expected at most {len(tr)} (the training frames), got {cfg.batch.K}")
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
     model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
-    if cfg.model.weights is None:
+    if cfg.model.weights is None and cfg.train.init is None:
         log.info("training from random initialisation")
     if tc.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=tc.lr, momentum=0.9, weight_decay=tc.weight_decay)
@@ -306,6 +332,9 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
 
         ck = load_checkpoint(ck_path, required="config", restart="restart the run from its start",
                              not_ours="not a placerec checkpoint; delete it or use another --out")
+        if cfg.train.init is not None and cfg.train.init_sha256 is None:  # the init file's sha256 this run recorded
+            from .init_weights import with_init_sha
+            cfg = with_init_sha(cfg, (ck["config"].get("train") or {}).get("init_sha256"))
         if ck["config"] != cfg.to_dict():
             raise ConfigError(str(ck_path), None, "this folder holds a run with another config; use another --out")
         model.load_state_dict(ck["model"])
@@ -315,8 +344,17 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         aug.g.set_state(ck["augment_rng"])
         if cache is not None and ck.get("cache"):
             cache.load_state_dict(ck["cache"])
-        start_epoch, step, history = ck["epoch"], ck["step"], ck["history"]
+        from sim.torch_io import with_logged
+
+        start_epoch, step = ck["epoch"], ck["step"]
+        history = with_logged(ck["history"], out / "log.csv", "epoch", ("seconds",))  # times live in the log
         log.info("resumed from %s at epoch %d", ck_path, start_epoch)
+    elif cfg.train.init is not None:  # another run's weights (train.init); optimizer, step, sampler start fresh
+        from .init_weights import apply_init, check_init, read_init, with_init_sha
+        init = read_init(cfg)
+        check_init(init, model, cfg)  # before the run folder is made
+        apply_init(init, model)
+        cfg = with_init_sha(cfg, init.sha256)  # recorded in every checkpoint and model.pt
     elif cfg.model.pool == "netvlad":
         _init_netvlad(model, tr, dev, tc.seed, source=cfg.source)
     if main:
@@ -372,7 +410,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
                       "sampler": sampler.state_dict(), "augment_rng": aug.g.get_state(),
                       "cache": cache.state_dict() if cache is not None else None, "epoch": epoch + 1, "step": step,
-                      "history": history, "config": cfg.to_dict()}, ck_path)
+                      "history": _timeless(history), "config": cfg.to_dict()}, ck_path)
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}
@@ -387,7 +425,8 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     if cfg.model.whitening != "none":
         desc = embed(model, tr, tc.batch_size_eval, dev, amp=amp)
         fit_whitening(model, desc, tr.positions, cfg.model.whitening, cfg.model.whitening_dim, pos_thr, neg_thr, tc.seed)
-    _save_atomic({"model": model.state_dict(), "config": cfg.to_dict(), "history": history}, out / "model.pt")
+    _save_atomic({"model": model.state_dict(), "config": cfg.to_dict(), "history": _timeless(history)},
+                 out / "model.pt")
     summary = {"history": history, "out": out, "model": model}
     ctx.barrier()
     if gal is not None and qs:

@@ -111,6 +111,7 @@ def _buildings(scene, rng, block, zone, footprints, fences: bool):
     x0, y0, x1, y1 = block
     corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
     inner = Polygon(corners).buffer(-0.5)
+    fbounds = [f.bounds for f in footprints]  # (xmin, ymin, xmax, ymax) of each, read once
     for side, (along, inward, yaw) in _SIDES.items():
         start = np.array({"S": (x0, y0), "E": (x1, y0), "N": (x1, y1), "W": (x0, y1)}[side])
         L = (x1 - x0) if side in "SN" else (y1 - y0)
@@ -124,13 +125,13 @@ def _buildings(scene, rng, block, zone, footprints, fences: bool):
             fp = _rect(c[0], c[1], w, d, along, inward)
             lo, hi = np.min(fp.exterior.coords, 0) - 0.6, np.max(fp.exterior.coords, 0) + 0.6
             if not inner.contains(fp) or any(
-                    lo[0] < f.bounds[2] and f.bounds[0] < hi[0] and lo[1] < f.bounds[3] and f.bounds[1] < hi[1]
-                    for f in footprints):
+                    lo[0] < b[2] and b[0] < hi[0] and lo[1] < b[3] and b[1] < hi[1] for b in fbounds):
                 t += 3.0
                 continue
             name = variant(scene, tpl, **params)
             place(scene, name, c[0], c[1], CURB, yaw)
             footprints.append(fp)
+            fbounds.append(fp.bounds)
             if fences:
                 a, n = np.asarray(along), np.asarray(inward)
                 f0 = start + a * max(t - 0.5, fence_from) + n * 0.8

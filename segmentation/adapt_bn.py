@@ -235,6 +235,10 @@ def adapt_run(run: str | os.PathLike, images: str | os.PathLike, out: str | os.P
         raise ConfigError(None, "--layers", f"expected one of {', '.join(SCOPES)}, got {scope!r}")
     cfg = RunConfig.from_dict(json.loads(cj.read_text(encoding="utf-8")), str(cj))
     paths = image_paths(images)
+    from sim.budget import check_memory  # load_images holds them all as float32: estimated before
+    h, w = (int(v) for v in cfg.data.size)
+    check_memory(4.0 * len(paths) * 3 * h * w, None, FLAG, "images (float32 at the run's data.size)",
+                 f"{len(paths)} images of {h} x {w} px")
     which = "every batch-norm layer" if scope == "all" else "the encoder's batch-norm layers"
     record = {"method": f"AdaBN (Li et al. 2016): the statistics of {which} from the images below, "
                         "no labels read, all weights kept",

@@ -72,8 +72,14 @@ class StreamSegBatches:
         self.batch, self.share, self.seed, self.flip = int(batch), float(share), int(seed), bool(flip)
         if self.share < 1.0 and len(real_ds) == 0:
             raise ConfigError(None, "mix.real", "a sim share below 1 needs real training items")
-        self.step, self.consumed = 0, 0
-        self._it = None
+        self.step = 0
+        from sim.stream_ranks import StreamCursor
+        self.cursor = StreamCursor(stream, ctx, field="data.sim.frames", unit="frames")
+
+    @property
+    def consumed(self) -> int:
+        """Streamed frames used so far."""
+        return self.cursor.consumed
 
     @classmethod
     def for_run(cls, real_ds, cfg, total_steps: int, opener, ctx=None) -> "StreamSegBatches":
@@ -86,7 +92,9 @@ class StreamSegBatches:
         if fs.frames is None:
             fs = fs.with_frames(max(1, sim_in_prefix(int(total_steps) * cfg.train.batch, fs.share)))
         stream = opener(fs, cfg.data.target, cfg.data.size, cfg.source)
-        return cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip, ctx)
+        out = cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip, ctx)
+        out.cursor.source = cfg.source  # a short stream's refusal names the config file
+        return out
 
     def n_sim(self, step: int) -> int:
         B = self.batch
@@ -111,15 +119,7 @@ class StreamSegBatches:
 
     def _next_pairs(self, n: int) -> list:
         """The next ``n`` streamed pairs (a collective under torch.distributed)."""
-        if self._it is None:
-            from sim.stream_ranks import SharedItems
-            self._it = SharedItems(self.stream, self.consumed, self.ctx)
-        items = self._it.take(n)
-        self.consumed += len(items)
-        if len(items) < n:
-            raise ConfigError(None, "data.sim.frames", f"the sim stream ended after {self.consumed} frames: "
-                              "give more frames for this many steps")
-        return [pair for (pair,) in items]  # one frame per item
+        return [pair for (pair,) in self.cursor.take(n)]  # one frame per item
 
     def __iter__(self):
         return self
@@ -148,5 +148,5 @@ class StreamSegBatches:
         return {"step": self.step, "stream_items": self.consumed}
 
     def load_state_dict(self, s: dict) -> None:
-        self.step, self.consumed = int(s["step"]), int(s["stream_items"])
-        self._it = None
+        self.step = int(s["step"])
+        self.cursor.seek(s["stream_items"])

@@ -44,7 +44,6 @@ weights of one process (to float tolerance). Rank 0 writes every file and evalua
 """
 from __future__ import annotations
 
-import io
 import json
 import os
 import time
@@ -56,6 +55,7 @@ import numpy as np
 from sim.errors import ConfigError
 from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
 from sim.io.mixing import REAL, SIM, Selection, mixed_batches
+from sim.torch_io import torch_bytes, untimed, with_logged
 
 from .config import DataConfig, ModelConfig, RunConfig, TrainConfig, load_config
 from .data import IGNORE, ClassMap, SegDataset
@@ -226,6 +226,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         step, rows, eval_rows = state["step"], state["rows"], state["eval_rows"]
+        rows = with_logged(rows, out / "train_log.csv", "step", ("images_per_s",))  # times live in the log
         if sim_batches is not None:
             sim_batches.load_state_dict(state["stream"])
         log(f"resumed from {ck} at step {step}")
@@ -241,11 +242,10 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     def save_checkpoint():
         if not main:
             return
-        buf = io.BytesIO()
-        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                    "step": step, "rows": rows, "eval_rows": eval_rows,
-                    **({"stream": sim_batches.state_dict()} if sim_batches is not None else {})}, buf)
-        atomic_write_bytes(ck, buf.getvalue())
+        atomic_write_bytes(ck, torch_bytes({  # contents-only bytes: the wall-clock rate stays in the CSV log
+            "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "step": step, "rows": untimed(rows, ("images_per_s",)), "eval_rows": eval_rows,
+            **({"stream": sim_batches.state_dict()} if sim_batches is not None else {})}))
         atomic_write_csv(out / "train_log.csv", rows, ["step", "epoch", "loss", "lr", "images_per_s"])
         cols = ["step", "split", "images", "miou"] + [f"iou_{n}" for n in names]
         atomic_write_csv(out / "eval.csv", eval_rows, cols)

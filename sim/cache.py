@@ -25,14 +25,15 @@ import hashlib
 import os
 import pickle
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
 _MAGIC = b"SIMGENCACHE1\n"
 _HEADER = 64  # magic + 32-byte sha256 + padding
 
-__all__ = ["enabled", "cache_dir", "entry_path", "load", "store", "get_or_build", "manifest", "module_files",
-           "tree_files", "dist_files"]
+__all__ = ["enabled", "cache_dir", "entry_path", "load", "store", "flush", "get_or_build", "manifest",
+           "module_files", "tree_files", "dist_files"]
 
 
 def enabled() -> bool:
@@ -139,6 +140,8 @@ def load(kind: str, name: str, key: dict) -> Any | None:
     import json
 
     p = entry_path(kind, name, key)
+    if _WRITERS:
+        flush(p)  # this process is still writing it
     try:
         data = p.read_bytes()
     except OSError:
@@ -159,21 +162,44 @@ def load(kind: str, name: str, key: dict) -> Any | None:
         return None
 
 
-def store(kind: str, name: str, key: dict, obj: Any, depends=()) -> Path | None:
+def store(kind: str, name: str, key: dict, obj: Any, depends=(), *, background: bool = False) -> Path | None:
     """Write ``obj`` as the entry (atomically), with the sha256 of every file in ``depends``
     (checked by :func:`load`); returns its path, or None when disabled or the folder cannot be
-    written (the cache is an optimisation: failing to write it is not an error)."""
+    written (the cache is an optimisation: failing to write it is not an error).
+
+    ``background``: ``obj`` is pickled (and the manifest hashed) now, so later changes to it do
+    not reach the entry; the payload's sha256 and the file write run on a writer thread (both
+    release the GIL) that the interpreter joins before it exits (:func:`flush` waits for it
+    sooner; a :func:`load` of that entry waits for it first). Returns the path it will have."""
     if not enabled():
         return None
     import json
 
+    man = json.dumps(manifest(depends), sort_keys=True).encode("utf-8")
+    payload = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    p = entry_path(kind, name, key)
+    if not background:
+        return _write(p, man, payload)
+    t = threading.Thread(target=_write_quietly, args=(p, man, payload), name="simgen-cache-write", daemon=False)
+    with _WRITERS_LOCK:
+        _WRITERS.setdefault(p, []).append(t)
+    t.start()
+    return p
+
+
+def _write_quietly(p: Path, man: bytes, payload: bytes) -> None:
+    try:
+        _write(p, man, payload)
+    except Exception:  # a background write that fails leaves no entry (a later run rebuilds it), no traceback
+        pass
+
+
+def _write(p: Path, man: bytes, payload: bytes) -> Path | None:
     from .io.atomic import atomic_write_bytes
 
-    man = json.dumps(manifest(depends), sort_keys=True).encode("utf-8")
-    body = len(man).to_bytes(8, "little") + man + pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    body = len(man).to_bytes(8, "little") + man + payload
     head = _MAGIC + hashlib.sha256(body).digest()
     head += b"\0" * (_HEADER - len(head))
-    p = entry_path(kind, name, key)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(p, head + body)
@@ -181,6 +207,24 @@ def store(kind: str, name: str, key: dict, obj: Any, depends=()) -> Path | None:
     except OSError:
         return None
     return p
+
+
+_WRITERS: dict[Path, list] = {}  # entry path -> its writer threads (store(background=True))
+_WRITERS_LOCK = threading.Lock()
+
+
+def flush(path: Path | None = None) -> None:
+    """Wait for the background writes of :func:`store` (of ``path`` only, if given) to end."""
+    with _WRITERS_LOCK:
+        items = [(q, t) for q, ts in _WRITERS.items() if path is None or q == path for t in ts]
+    for q, t in items:
+        t.join()
+        with _WRITERS_LOCK:
+            ts = _WRITERS.get(q, [])
+            if t in ts:
+                ts.remove(t)
+            if not ts:
+                _WRITERS.pop(q, None)
 
 
 MAX_ENTRIES = 24

@@ -57,6 +57,19 @@ def list_scenes() -> dict[str, str]:
     return {k: v.description for k, v in sorted(_discover().items())}
 
 
+def start_prebuild(name: str, seed: int) -> bool:
+    """Fork the build of built-in scene ``name`` (``seed``) into the set-up cache while this
+    process does other set-up (:func:`sim.prebuild.start`; :func:`load_scene` joins it). True if
+    a child was started."""
+    from . import prebuild
+
+    def builtin() -> bool:
+        entry = _SCENES.get(name) or _discover().get(name)
+        return entry is not None and _is_builtin(entry)
+
+    return prebuild.start(name, seed, build=lambda: load_scene(name, seed), builtin=builtin)
+
+
 def load_scene(name_or_path: str | Path, seed: int = 0) -> Scene:
     """A built-in scene by name (``town``, ``office``, ``factory``, ``park``, ...) or a scene YAML path."""
     if not isinstance(seed, int) or isinstance(seed, bool):
@@ -70,7 +83,11 @@ def load_scene(name_or_path: str | Path, seed: int = 0) -> Scene:
     entry = _SCENES.get(s)
     if entry is None or _is_builtin(entry):
         # a built-in scene is a pure function of (name, seed, code): read it from the cache
-        # (sim.cache; the key includes the hash of simgen's and the scenes' source files)
+        # (sim.cache; the key includes the hash of simgen's and the scenes' source files), once
+        # a child building it there (sim.prebuild, a first run's concurrent set-up) has ended
+        from . import prebuild
+
+        prebuild.wait(s, seed)
         hit = cache.load("scene", s, {"scene": s, "seed": seed})
         if isinstance(hit, Scene):
             return hit

@@ -46,6 +46,8 @@ def show(v) -> str:
 
 
 def _fmt(x: float) -> str:
+    if isinstance(x, int) and not isinstance(x, bool):
+        return str(x)  # an integer bound as written (2**32 - 1, not 4.29497e+09)
     return f"{x:g}"
 
 

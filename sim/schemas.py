@@ -138,7 +138,7 @@ STREAM = Map({
     "stream": OneOf((Str(nonempty=True), Map(values=AnyValue())),
                     what="a scenario: a built-in name, a scenario file or a mapping"),
     "share": Num(0.0, 1.0), "mode": Str(choices=("random", "drive")), "scene": Nullable(Str(nonempty=True)),
-    "rig": Nullable(Str(nonempty=True)), "frames": Nullable(Int(1, 1e9)), "seed": Int(), "scene_seed": Int(),
+    "rig": Nullable(Str(nonempty=True)), "frames": Nullable(Int(1, 1e9)), "seed": Int(0, 2 ** 32 - 1), "scene_seed": Int(),
     "rules": Nullable(Str(nonempty=True)), "route": Nullable(Str(nonempty=True)),
     "capture": Nullable(Map({"mode": Str(choices=("time", "distance")), "interval": Num(0.0, 1e6, lo_open=True),
                              "offset": Num(0.0, 1e6)})),

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["SharedItems"]
+__all__ = ["SharedItems", "StreamCursor"]
 
 _END = object()
 
@@ -78,6 +78,39 @@ class SharedItems:
                 used[r] += 1
         self.next = lo + len(out)
         return out
+
+
+class StreamCursor:
+    """A trainer sampler's position in its stream: :meth:`take` hands out exactly ``n`` more items
+    (through :class:`SharedItems`, opened lazily at :attr:`consumed`) or refuses with one line when
+    the stream ended; :meth:`seek` (a resumed run) reopens it at a checkpoint's count. ``field``:
+    the config field that sizes the stream (``sim.frames``, ``data.sim.frames``), ``unit``: what an
+    item is (e.g. ``items of 4 frames``, ``frames``), ``source``: the config file the refusal names
+    (None: ``<config>``). The one helper of both trainers' stream mixers."""
+
+    def __init__(self, stream, ctx: Any = None, *, field: str, unit: str = "items", consumed: int = 0,
+                 source: str | None = None):
+        self.stream, self.ctx, self.field, self.unit, self.source = stream, ctx, field, unit, source
+        self.consumed = int(consumed)  # items handed out so far (checkpointed by the sampler)
+        self._it: SharedItems | None = None
+
+    def take(self, n: int) -> list:
+        """The next ``n`` items (a collective under torch.distributed: every rank the same ``n``)."""
+        if self._it is None:
+            self._it = SharedItems(self.stream, self.consumed, self.ctx)
+        items = self._it.take(n)
+        self.consumed += len(items)
+        if len(items) < n:
+            from .errors import ConfigError
+            need = self.consumed - len(items) + n
+            raise ConfigError(self.source, self.field, f"expected a stream of at least {need} {self.unit} for this "
+                              f"many steps, got one that ended after {self.consumed}: give more frames (or laps), "
+                              "fewer steps or a lower share")
+        return items
+
+    def seek(self, consumed: int) -> None:
+        """Continue at item ``consumed`` (the stream is reopened there on the next :meth:`take`)."""
+        self.consumed, self._it = int(consumed), None
 
 
 def _portable(e: BaseException) -> tuple:

@@ -87,6 +87,19 @@ SEG = {
               "amp": False, "workers": 0, "device": "cpu"},
     "seed": 0,
 }
+SCENARIO = {  # every sampler kind, each scope; loaded and drawn from (scenario show's draws)
+    "name": "fuzz", "description": "d", "scene": "town", "seed": 3, "frames_per_iteration": 8,
+    "randomizers": {
+        "extra_trees": {"type": "scatter", "scope": "iteration", "params": {
+            "prefab": {"categorical": ["tree_oak", "bush"], "weights": [2, 1]}, "count": {"int_range": [2, 6]},
+            "min_spacing_m": 1.5, "scale": {"uniform": [0.7, 1.3]}, "route_clearance_m": 3.0}},
+        "distractors": {"scope": "iteration", "params": {"size_m": {"log_uniform": [0.3, 1.5]}}},
+        "sun_sky": {"scope": "frame", "params": {"sun_elevation_frac": {"uniform": [0.1, 0.9]}}},
+        "camera_pose": {"scope": "frame", "params": {"roll_deg": {"truncated_normal": [0, 1, -2, 2]}}},
+        "fog": {"scope": "frame"}, "lidar_noise": {"scope": "frame", "params": {"dropout": {"uniform": [0, 0.1]}}},
+        "object_changes": {"scope": "traversal"},
+    },
+}
 
 
 def _load_scene(p: Path):
@@ -119,10 +132,15 @@ def _load_seg(p: Path):
     return load_config(p)
 
 
+def _load_scenario(p: Path):
+    from sim.randomize.scenario import load_scenario, show
+    return show(load_scenario(p), samples=2, seed=1)  # the samplers draw, too
+
+
 LOADERS = {
     "scene": (SCENE, _load_scene), "lidar": (LIDAR, _load_lidar), "lidar-list": (LIDAR_LIST, _load_lidar),
     "rig": (RIG, _load_rig), "rules": (RULES, _load_rules), "placerec": (PLACEREC, _load_placerec),
-    "seg": (SEG, _load_seg),
+    "seg": (SEG, _load_seg), "scenario": (SCENARIO, _load_scenario),
 }
 
 # -- mutations ---------------------------------------------------------------------------------

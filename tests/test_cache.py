@@ -129,7 +129,8 @@ def test_cached_mujoco_model_equals_fresh_compile(cache_dir, monkeypatch):
     monkeypatch.setenv("SIMGEN_NO_CACHE", "1")
     fresh = compile_scene(sim.load_scene(SCENE, 3), texture_size=16)
     monkeypatch.delenv("SIMGEN_NO_CACHE")
-    compile_scene(sim.load_scene(SCENE, 3), texture_size=16)  # stores
+    compile_scene(sim.load_scene(SCENE, 3), texture_size=16)  # stores (written in the background)
+    cache.flush()
     assert list((cache_dir / "mjmodel").glob("*.bin"))
     cached = compile_scene(sim.load_scene(SCENE, 3), texture_size=16)  # another scene object: from disk
     assert cached is not fresh and cached.fingerprint == fresh.fingerprint

@@ -1,5 +1,5 @@
 """Property-based fuzzing of every config loader (issue 14): damaged scene, LiDAR, rig,
-capture-rules and training configs either load or raise the one ConfigError -- nothing else
+capture-rules, training and scenario configs either load or raise the one ConfigError -- nothing else
 escapes. A bounded number of examples runs here; tests/benchmarks/fuzz_configs.py runs many more.
 """
 from __future__ import annotations
@@ -10,7 +10,8 @@ from hypothesis import HealthCheck, given, settings
 
 from _config_fuzz import LOADERS, damaged, run_one
 
-EXAMPLES = {"scene": 30, "lidar": 30, "lidar-list": 20, "rig": 30, "rules": 30, "placerec": 25, "seg": 25}
+EXAMPLES = {"scene": 30, "lidar": 30, "lidar-list": 20, "rig": 30, "rules": 30, "placerec": 25, "seg": 25,
+            "scenario": 30}
 
 
 @pytest.mark.parametrize("loader", list(LOADERS))

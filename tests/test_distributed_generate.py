@@ -215,3 +215,19 @@ def test_scenario_two_workers_same_bytes_as_serial(ray_local, tmp_path):
     from test_randomize import _gen
 
     assert tree_bytes(_gen(tmp_path / "dist", workers=2)) == tree_bytes(_gen(tmp_path / "serial"))
+
+
+@needs_ray
+def test_scenario_two_workers_same_bytes_as_a_prefetched_serial_run(ray_local, tmp_path, monkeypatch):
+    """The serial run with the next iterations' scenes set up on a background thread
+    (sim.generation.prefetch, SIMGEN_SETUP=concurrent) equals 2 workers."""
+    import sim.generation.prefetch as P
+    from test_randomize import _gen
+
+    calls = []
+    real = P.setup_off_main
+    monkeypatch.setattr(P, "setup_off_main", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setenv("SIMGEN_SETUP", "concurrent")
+    serial = _gen(tmp_path / "serial", frames=6)
+    assert len(calls) == 2
+    assert tree_bytes(_gen(tmp_path / "dist", frames=6, workers=2)) == tree_bytes(serial)

@@ -238,6 +238,47 @@ def test_eval_never_sees_training_frames(tmp_path):
     assert set(other.queries) == {"train", "q1"}  # every other sequence of the evaluation dataset
 
 
+def test_a_sim_pool_holding_the_evaluated_traversals_is_refused_before_anything_is_written(tmp_path):
+    """--sim the same folder as the real (or --real-eval) dataset: its gallery and queries would be
+    sim training frames. Refused up front (it used to write sweep.json, train a cell, then refuse)."""
+    from placerec.config import config_from_dict
+    from placerec.mix import load_pools
+    from placerec.sweep import run_sweep
+
+    ds = _tiny_datasets(tmp_path)
+    cfg = config_from_dict({"data": {"train": ["train"], "gallery": "gallery", "width": 64},
+                            "model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 4, "K": 3},
+                            "train": {"epochs": 1, "steps_per_epoch": 1}, "eval": {"recall_n": [1]}})
+    with pytest.raises(ConfigError, match=r"^--sim: expected a dataset other than the one evaluated on .*whose "
+                       r"gallery, q1 are the real gallery / queries$"):
+        run_sweep(ds["real"], ds["real"], cfg, tmp_path / "sw", [0.0, 0.5], 1, progress=False, log=lambda s: None)
+    assert not (tmp_path / "sw").exists()
+    with pytest.raises(ConfigError, match=r"^--sim-sequences: expected sequences the evaluation does not read, got "
+                       r"q1 \(the real gallery"):
+        load_pools(ds["real"], ds["real"], cfg, sim_sequences=["train", "q1"], progress=False)
+    # --real-eval is the folder evaluated on: --sim the same folder, --real another one
+    cfg2 = config_from_dict({"data": {"train": ["sim_a"], "gallery": "gallery", "queries": ["train"], "width": 64}})
+    with pytest.raises(ConfigError, match=r"^--sim: .*whose train, gallery are the real gallery / queries$"):
+        load_pools(ds["sim"], ds["real"], cfg2, eval_dir=ds["real"], progress=False)
+    assert set(load_pools(ds["sim"], ds["real"], cfg2, sim_sequences=["q1"], eval_dir=ds["real"],
+                          progress=False).sim.sequences) == {"q1"}  # a traversal nothing evaluates on is fine
+
+
+def test_same_named_traversals_of_another_dataset_are_not_evaluation_frames():
+    """The evaluation-frame invariant compares keys only within the dataset evaluated on: a sim
+    set made with the real one's traversal names ('q1/000003' in both) is not a leak."""
+    from placerec.mix import MixPools, evaluated_in_training, frame_keys
+
+    sim_q1 = _set(10, "q1", seed=1)
+    keys = frame_keys(_set(5, "train")) + frame_keys(sim_q1)
+    doms = [0] * 5 + [1] * 10
+    for sim_dir, leaks in (("sim", []), ("real", frame_keys(sim_q1))):
+        pools = MixPools(_set(5, "train"), sim_q1, _set(10, "gallery"), {"q1": _set(10, "q1")}, "real", sim_dir)
+        assert evaluated_in_training(pools, keys, doms) == leaks
+    pools = MixPools(_set(5, "gallery"), sim_q1, _set(10, "gallery"), {"q1": _set(10, "q1")}, "real", "sim")
+    assert evaluated_in_training(pools, frame_keys(pools.real), [0] * 5) == frame_keys(pools.real)
+
+
 _DS = {}
 
 

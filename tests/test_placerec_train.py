@@ -1,5 +1,6 @@
 """placerec end to end: a tiny generated traversal dataset, training, resume, CLI, real Ouster frames."""
 
+import csv
 import numpy as np
 import pytest
 import torch
@@ -93,6 +94,15 @@ def test_training_loss_decreases_and_resume_equals_uninterrupted(pr_data, pr_set
     for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
         if torch.is_tensor(v):
             assert torch.equal(v, w), k
+    # the same bytes: a second run, and the resumed one (wall-clock seconds only in log.csv)
+    again = train(pr_data, CFG, tmp_path / "again", device="cpu", progress=False, sets=pr_sets)
+    assert [r["loss"] for r in again["history"]] == h
+    for name in ("model.pt", "checkpoint_last.pt"):
+        ref = (tmp_path / "full" / name).read_bytes()
+        assert (tmp_path / "again" / name).read_bytes() == ref, name
+        assert (tmp_path / "res" / name).read_bytes() == ref, name
+    logged = [r["seconds"] for r in csv.DictReader(open(tmp_path / "res" / "log.csv"))]
+    assert len(logged) == 3 and all(float(x) >= 0 for x in logged)  # epoch 1's time read back on resume
     # trained beats the untrained network (same seed) on frames it never saw: how well the gallery
     # traversal's descriptors order places -- the share of (anchor, positive within 5 m, negative
     # beyond 10 m) triples whose positive is nearer in descriptor space. Measured over training
@@ -437,12 +447,22 @@ def test_config_values_that_crashed_training_are_refused(pr_data, pr_sets, tmp_p
                             ("train", "lr", 1e300, "expected a number in (0, 1000], got 1e+300"),
                             ("train", "weight_decay", 1e300, "expected a number in [0, 1000], got 1e+300"),
                             ("train", "seed", -1, "expected an integer in 0..2**63-1, got -1"),
-                            ("train", "seed", 2 ** 70, "expected an integer in 0..2**63-1, got 1180591620717411303424")):
+                            ("train", "seed", 2 ** 70, "expected an integer in 0..2**63-1, got 1180591620717411303424"),
+                            ("loss", "margin", 1e300, "expected a number in [0, 4] (descriptor distances are in "
+                             "[0, 2], squared in [0, 4]), got 1e+300"),
+                            ("loss", "margin", 4.5, "expected a number in [0, 4]")):
         with pytest.raises(ConfigError) as e:
             config_from_dict({sec: {f: v}})
         assert str(e.value).startswith(f"<config>: {sec}.{f}: {want}"), str(e.value)
     config_from_dict({"data": {"height": 16384}, "model": {"gem_p": 100, "tiny_width": 256},  # the bounds load
-                      "train": {"lr": 1000, "weight_decay": 1000, "seed": 2 ** 63 - 1}})
+                      "train": {"lr": 1000, "weight_decay": 1000, "seed": 2 ** 63 - 1}, "loss": {"margin": 4}})
+    from placerec.losses import LOSSES, PlaceRecLoss  # every loss is finite, with gradients, at the margin bound
+    emb = torch.randn(12, 8, generator=torch.Generator().manual_seed(0), requires_grad=True)
+    pos = torch.tensor([[3.0 * (i // 3), 0.0, 0.0] for i in range(12)])  # 4 places of 3 frames
+    for name in LOSSES:
+        loss = PlaceRecLoss(name, 4.0, 1.0, 1.0)(emb, pos)
+        (g,) = torch.autograd.grad(loss, emb)
+        assert torch.isfinite(loss) and float(loss.detach()) > 0 and torch.isfinite(g).all(), name
     cfg = {**CFG, "model": {**CFG["model"], "pool": "netvlad", "netvlad_clusters": 321}}
     with pytest.raises(ConfigError, match=r"^<config>: model\.netvlad_clusters: expected at most 320 \(the local "
                        r"features of the 40 training images k-means starts from\), got 321$"):
@@ -451,3 +471,65 @@ def test_config_values_that_crashed_training_are_refused(pr_data, pr_sets, tmp_p
     with pytest.raises(ConfigError, match=r"^<config>: batch\.K: expected at most 40 \(the training frames\), got 41$"):
         train(pr_data, cfg, tmp_path / "run", device="cpu", progress=False, sets=pr_sets)
     assert not (tmp_path / "run").exists()
+
+
+def test_cli_train_builds_the_size_check_network_once_and_the_api_still_checks(pr_data, tmp_path, monkeypatch):
+    """The panorama size is checked against the backbone (a meta-device network build) once per
+    ``placerec train``: the CLI's check before the run folder is made, which ``train`` then skips
+    for that size (it was built twice); ``train`` called from Python still checks (once)."""
+    import yaml
+
+    import placerec.backbones as bb
+    import placerec.train as pt
+    from placerec.config import config_from_dict
+
+    class Stop(Exception):
+        pass
+
+    meta, real_network = [], bb._network
+
+    def counting(*a, **k):
+        if torch.get_default_device().type == "meta":
+            meta.append(a)
+        return real_network(*a, **k)
+
+    def stop(*a, **k):  # the real model comes after every check: stop there, nothing trained
+        raise Stop
+
+    monkeypatch.setattr(bb, "_network", counting)
+    monkeypatch.setattr(pt, "build_model", stop)
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(CFG))
+    with pytest.raises(Stop):
+        _cli("placerec", "train", "--data", pr_data, "--config", tmp_path / "c.yaml", "--out", tmp_path / "run",
+             "--device", "cpu", "--quiet")
+    assert meta == [("tiny", 1, 4)] and not (tmp_path / "run").exists()
+    meta.clear()
+    with pytest.raises(Stop):
+        pt.train(pr_data, config_from_dict(CFG), tmp_path / "api", device="cpu", progress=False)
+    assert meta == [("tiny", 1, 4)] and not (tmp_path / "api").exists()
+    # a size other than the one the caller checked is checked again (the too-small one refused)
+    meta.clear()
+    small = config_from_dict({**CFG, "data": {**CFG["data"], "height": 8}})
+    with pytest.raises(ConfigError, match="data.height: expected >= 16 rows for the tiny backbone"):
+        pt.train(pr_data, small, tmp_path / "api", device="cpu", progress=False, size_checked=(1, 16, 128))
+    assert len(meta) >= 1 and not (tmp_path / "api").exists()
+
+
+def test_unknown_gallery_query_or_train_sequence_is_refused_before_training(pr_data, tmp_path):
+    """A data.gallery / queries / train name the dataset does not hold: one line naming the field,
+    the name and the sequences there, before anything is trained or written (a misspelt gallery
+    trained a whole run and then skipped evaluation). gallery null still trains without one."""
+    from placerec.config import config_from_dict
+    from placerec.train import load_sets, train
+
+    seqs = f"expected a sequence of {pr_data} (train, gallery, q1)"
+    for data, line in (({"gallery": "galery"}, f"data.gallery: {seqs} or null (train without evaluation), got 'galery'"),
+                       ({"queries": ["q1", "q2"]}, f"data.queries[1]: {seqs}, got 'q2'"),
+                       ({"train": ["train", "trian"]}, f"data.train[1]: {seqs}, got 'trian'")):
+        cfg = config_from_dict({**CFG, "data": {**CFG["data"], **data}}, "c.yaml")
+        with pytest.raises(ConfigError) as e:
+            train(pr_data, cfg, tmp_path / "run", device="cpu", progress=False)
+        assert str(e.value) == f"c.yaml: {line}" and not (tmp_path / "run").exists()
+    tr, gal, qs = load_sets(pr_data, config_from_dict({**CFG, "data": {**CFG["data"], "gallery": None,
+                                                                       "queries": ["q1"]}}), progress=False)
+    assert len(tr) == 40 and gal is None and qs == {}

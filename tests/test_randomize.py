@@ -30,6 +30,8 @@ def _rng():
     ({"normal": [1.5, 0.7]}, stats.norm(1.5, 0.7)),
     ({"truncated_normal": [1.0, 2.0, 0.0, 2.5]}, stats.truncnorm((0.0 - 1.0) / 2.0, (2.5 - 1.0) / 2.0, 1.0, 2.0)),
     ({"truncated_normal": [0.0, 1.0, 1.0, 3.0]}, stats.truncnorm(1.0, 3.0, 0.0, 1.0)),  # tail-only truncation
+    ({"truncated_normal": [2.0, 0.5, 0.0, 1.2]}, stats.truncnorm(-4.0, -1.6, 2.0, 0.5)),  # below the mean only
+    ({"truncated_normal": [0.0, 1.0, 7.0, 9.0]}, stats.truncnorm(7.0, 9.0, 0.0, 1.0)),  # far upper tail (mirrored)
     ({"log_uniform": [0.1, 20.0]}, stats.loguniform(0.1, 20.0)),
 ])
 def test_continuous_samplers_match_scipy(spec, dist):

@@ -188,7 +188,7 @@ def test_simgen_dataset_images_without_labels(tmp_path):
         f"frames/{k:06d}/camera/rgb.png" for k in range(3)]
 
 
-def test_cli_errors_are_one_line(trained, tmp_path, capsys):
+def test_cli_errors_are_one_line(trained, tmp_path, capsys, monkeypatch):
     from sim.cli import main
 
     lst = tmp_path / "l.txt"
@@ -209,6 +209,18 @@ def test_cli_errors_are_one_line(trained, tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and err.startswith("simgen: error: ") and msg in err, err
     assert not (tmp_path / "o").exists() and sorted(p.name for p in other.iterdir()) == ["x.txt"]
+    # every image is held in memory (float32 at data.size): estimated against the limit before
+    n = len(list((trained / "real" / "images").glob("*.png")))
+    h, w = json.loads((trained / "run" / "config.json").read_text())["data"]["size"]
+    monkeypatch.setenv("SIMGEN_MEMORY_LIMIT", str(4 * n * 3 * h * w - 1))  # one byte short
+    assert main(["seg", "adapt-bn", "--run", str(trained / "run"), "--images", str(trained / "real"),
+                 "--out", str(tmp_path / "o")]) == 2
+    monkeypatch.delenv("SIMGEN_MEMORY_LIMIT")
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("simgen: error: --images: expected images (float32 at the run's "
+                                                   "data.size) within the memory limit of "), err
+    assert f"(SIMGEN_MEMORY_LIMIT={4 * n * 3 * h * w - 1}), got {n} images of {h} x {w} px: about" in err, err
+    assert not (tmp_path / "o").exists()
     with pytest.raises(SimgenError):  # the library call raises the same error
         from segmentation.adapt_bn import adapt_run
         adapt_run(tmp_path, lst, tmp_path / "o")

@@ -265,6 +265,9 @@ def test_resume_equals_uninterrupted(data_root, tmp_path):
     la, lb = _rows(tmp_path / "a" / "train_log.csv"), _rows(tmp_path / "b" / "train_log.csv")
     assert [r["loss"] for r in la] == [r["loss"] for r in lb]
     assert (tmp_path / "a" / "selection.json").read_bytes() == (tmp_path / "b" / "selection.json").read_bytes()
+    # the same checkpoint bytes (the wall-clock images/s only in train_log.csv, read back on resume)
+    assert (tmp_path / "a" / "checkpoint.pt").read_bytes() == (tmp_path / "b" / "checkpoint.pt").read_bytes()
+    assert all(r["images_per_s"] not in ("", None) for r in lb)
 
 
 def test_local_weights_only(data_root, tmp_path):

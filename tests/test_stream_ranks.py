@@ -226,3 +226,35 @@ def test_two_gloo_ranks_each_make_their_shard_and_exchange_them():
     got = dict(spawn_two(_gloo_worker, 2, timeout=120))
     for r in (0, 1):
         _check_takes(*got[r])
+
+
+def test_both_stream_mixers_end_through_the_one_cursor_with_one_message():
+    """The place-recognition and segmentation samplers take their streamed items through
+    sim.stream_ranks.StreamCursor: the same count, the same one-line refusal when the stream is
+    short (their twin copies had two wordings), and a resumed sampler continues at the item count."""
+    from placerec.stream_mix import StreamMixSampler
+    from segmentation.stream_mix import StreamSegBatches
+    from sim.errors import ConfigError
+    from sim.stream_ranks import StreamCursor
+
+    smp = StreamMixSampler(_real_pr(), _counted(n=3), threshold=1.5, P=4, K=1, share=0.5, seed=3)
+    seg = StreamSegBatches(_RealSeg(), _counted(n=3, transform=_seg_pair), batch=4, share=0.5, seed=1)
+    assert isinstance(smp.cursor, StreamCursor) and isinstance(seg.cursor, StreamCursor)
+    smp()  # 2 sim anchors of the 3 items
+    next(seg)  # 2 sim pairs of the 3 frames
+    assert smp.consumed == seg.consumed == 2
+    msgs = []
+    for draw in (smp, lambda: next(seg)):
+        with pytest.raises(ConfigError) as e:
+            draw()
+        msgs.append(str(e.value))
+    assert msgs == ["<config>: sim.frames: expected a stream of at least 4 items of 1 frame for this many steps, "
+                    "got one that ended after 3: give more frames (or laps), fewer steps or a lower share",
+                    "<config>: data.sim.frames: expected a stream of at least 4 frames for this many steps, got one that "
+                    "ended after 3: give more frames (or laps), fewer steps or a lower share"]
+    # a checkpoint's count reopens the stream there: item 2 is the next one
+    again = StreamMixSampler(_real_pr(), _counted(n=3), threshold=1.5, P=4, K=1, share=0.5, seed=3)
+    st = smp.state_dict()
+    st["stream_items"] = 2
+    again.load_state_dict(st)
+    assert again.cursor.take(1)[0][0]["index"] == 2 and again.consumed == 3

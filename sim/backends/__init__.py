@@ -116,7 +116,8 @@ def prepare_caster(scene: Scene, backend: str = "auto", device=None):
 def concurrent_setup() -> bool:
     """Whether set-up work runs beside other set-up work (an Embree caster's BVH on a set-up thread
     while Warp is imported: :func:`get_raycaster_staged`; in ``generate`` also while the camera
-    renderers are made, and a first run's GL probe while its scene is built).
+    renderers are made, a first run's GL probe while its scene is built, and a first run's
+    built-in scene in a forked child while Warp and MuJoCo are imported: :mod:`sim.prebuild`).
     ``SIMGEN_SETUP=concurrent`` or ``serial``, or ``auto`` (the default): concurrent when a second
     usable CPU is idle (1-minute load average below the usable CPU count minus 0.5). On a busy
     machine the second thread finds no free CPU and only adds GIL hand-offs (measured on 2 CPUs

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from .frames import encode_workers, run_chunk
+from .frames import _prepare, encode_workers, run_chunk
 from .plan import Plan
 from .plan_generate import _plan_generate
 from .plan_placerec import _plan_placerec
@@ -37,6 +37,10 @@ def _run_serial(plan: Plan, chunks: list[list[int]], write: Callable[[int, dict,
     limit = 2 * max(workers, plan.batch)
     pool = ThreadPoolExecutor(workers, thread_name_prefix="simgen-write")  # encoding + writing overlap the next batch
     pending: list = []
+    from .prefetch import Prefetch
+    ahead = Prefetch(plan, chunks)  # the next randomized scene's set-up beside these frames (SIMGEN_SETUP)
+    from .pose_prefetch import PosePrefetch
+    poses = PosePrefetch(plan, chunks, _prepare)  # random mode: the next chunk's poses sampled beside this chunk
 
     def encode_write(fn, plan: Plan, n: int, j: int, raw: dict) -> None:
         write(n, *fn(plan, n, j, raw))
@@ -52,6 +56,8 @@ def _run_serial(plan: Plan, chunks: list[list[int]], write: Callable[[int, dict,
     try:
         for chunk in chunks:
             ctx = jobs[chunk[0]].ctx
+            ahead.start(ctx)
+            poses.start(chunk)
             run_chunk(plan, chunk, submit)
             left[id(ctx)] -= len(chunk)
             if left[id(ctx)] == 0 and ctx is not jobs[-1].ctx:
@@ -59,6 +65,8 @@ def _run_serial(plan: Plan, chunks: list[list[int]], write: Callable[[int, dict,
         for f in pending:
             f.result()
     finally:
+        poses.close()
+        ahead.close()
         for f in pending:
             f.cancel()
         pool.shutdown(wait=True)

@@ -48,23 +48,37 @@ def encode_workers() -> int:
 
 
 
+_EFFECTS: list = []
+
+
+def _effects_pool():
+    """One thread for a scenario's image effects (numpy, PIL: mostly GIL-free) beside the next
+    frame's render (OpenGL, GIL released); used where set-up runs concurrently (:meth:`Plan.concurrent`)."""
+    if not _EFFECTS:
+        import os
+        from concurrent.futures import ThreadPoolExecutor
+        _EFFECTS.append(ThreadPoolExecutor(1, thread_name_prefix="simgen-effects"))
+        if hasattr(os, "register_at_fork") and len(_EFFECTS) == 1:
+            os.register_at_fork(after_in_child=_EFFECTS.clear)  # a forked child has no such thread
+    return _EFFECTS[0]
+
+
 def _cast_chunk(plan: Plan, chunk: list[int]) -> dict[str, list]:
     """Cast/render the frames of ``chunk`` (job indices: consecutive frames of one context):
-    sensor name -> one scan/frame per job. Random mode samples the poses first."""
+    sensor name -> one scan/frame per job. Random mode samples the poses first (those not
+    already sampled ahead: :mod:`sim.generation.pose_prefetch`)."""
     jobs = plan.jobs
     ctx = jobs[chunk[0]].ctx
     _prepare(ctx, plan.backend)
+    from .pose_prefetch import sample_job  # (random mode; poses sampled ahead are kept)
     for n in chunk:
-        job = jobs[n]
-        if job.pose is None:
-            smp = plan.sampler_for(ctx).sample(plan.seed, job.frame)
-            job.pose = smp.pose
-            job.state = {"attempts": smp.attempts, "rejected": smp.rejected}
+        sample_job(plan, ctx, n)
     poses = np.stack([jobs[n].pose for n in chunk])
     motion = plan.motion
     if ctx.dr is not None:  # a scenario: per-frame looks, pose jitter, image and LiDAR effects
         from ..randomize.frames import cast_chunk
-        return cast_chunk(ctx, [jobs[n] for n in chunk], poses, motion)
+        return cast_chunk(ctx, [jobs[n] for n in chunk], poses, motion,
+                          effects_pool=_effects_pool() if len(chunk) > 1 and plan.concurrent() else None)
     raw: dict[str, list] = {}
     for s in ctx.rig.sensors:
         P = poses @ s.rig_from_sensor

@@ -44,6 +44,62 @@ def early_gl_probe(rig, mode: str) -> None:
         gl.start_probe()
 
 
+def early_scene_build(scene, scene_seed, rig, mode: str) -> bool:
+    """A first run on a machine with a free CPU (:func:`sim.backends.concurrent_setup`): fork the
+    built-in scene's build into the set-up cache (:func:`sim.registry.start_prebuild`) and, while it runs,
+    do here the set-up of the first frame that does not need the scene: import Warp (a rig with
+    LiDARs), make the procedural textures of the prefab library's materials and pick the GL
+    backend / import MuJoCo (cameras). ``load_scene`` then joins the child and reads the scene
+    from the cache. Nothing here changes a result, and any error is left to its usual place.
+    True if the build was forked."""
+    from ..backends import concurrent_setup
+
+    if not isinstance(scene, str) or isinstance(scene_seed, bool) or not isinstance(scene_seed, int):
+        return False
+    if not concurrent_setup():
+        return False
+    try:
+        r = _rig(rig, mode)
+    except Exception:
+        return False
+    from ..registry import start_prebuild
+
+    try:
+        if not start_prebuild(scene, int(scene_seed)):
+            return False
+    except Exception:  # (a scene package that cannot be imported: load_scene reports it)
+        return False
+    try:
+        if r.lidars:
+            from ..backends import _post  # noqa: F401  (imports Warp: ~0.5 CPU s)
+        if r.cameras:  # (MuJoCo draws every camera's RGB, ray-cast labels or not)
+            from ..backends.mujoco_render.textures import IMAGE_SUFFIXES, N_TEXTURE_VARIANTS, procedural_texture
+
+            for name in _library_textures():
+                if not name.lower().endswith(IMAGE_SUFFIXES):
+                    for v in range(N_TEXTURE_VARIANTS):
+                        procedural_texture(name, v, 256)  # MujocoRenderer's default texture_size
+            from ..backends.mujoco_render._mj import _mujoco
+
+            _mujoco()  # the GL backend (joins an early GL probe) and the MuJoCo import
+    except Exception:  # reported where the set-up does it for real
+        pass
+    return True
+
+
+def _library_textures() -> list[str]:
+    """The texture names of the built-in prefab library's materials (every built-in scene loads it)."""
+    from ..scenefile import builtin_library_files
+    from ..yamlio import read_yaml
+
+    names = set()
+    for f in builtin_library_files():
+        for d in ((read_yaml(f) or {}).get("materials") or {}).values():
+            if isinstance(d, dict) and isinstance(d.get("texture"), str):
+                names.add(d["texture"])
+    return sorted(names)
+
+
 def _rig(rig, mode: str) -> Rig:
     if rig is None:
         return default_rig(mode)
@@ -101,6 +157,15 @@ def default_rules(scene, margin: float = 2.0):
         "pitch_deg": [-10, 10], "roll_deg": [-3, 3], "max_sky_fraction": 0.7, "min_distinct_layers": 2,
     }, "default rules")
 
+
+
+MAX_SEED = 2 ** 32 - 1  # capture seeds are 32-bit (SeedSequence words): 2**32 gave seed 0's poses
+
+
+def _check_seed(seed, field="--seed") -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(None, field, f"expected an integer in 0..{MAX_SEED} (32-bit), got {seed!r}")
+    return int(seed)
 
 
 def _check_frames(frames, field="--frames") -> int | None:

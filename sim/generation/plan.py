@@ -79,6 +79,25 @@ class Plan:
     motion: dict | None
     finish: Callable[[list], dict]
     recipe: tuple[str, dict] | None = None
+    _concurrent: bool | None = field(default=None, repr=False, compare=False)
+
+    def concurrent(self) -> bool:
+        """Whether the next randomized scene is set up and the image effects run beside the frames
+        being made (:mod:`sim.generation.prefetch`): :func:`sim.backends.concurrent_setup`, decided
+        once for the run (its ``auto`` reads the load average, which a long run's own threads
+        would raise), and under ``auto`` only with at least 4 usable CPUs: on 2 vCPUs it moved
+        ~1.1 CPU s of a 48-frame dr-town run off the main thread but did not shorten it (the
+        threads queue on the GIL; tests/benchmarks/RESULTS.md, issue 15)."""
+        if self._concurrent is None:
+            import os
+
+            from ..backends import concurrent_setup
+            on = concurrent_setup()
+            if on and os.environ.get("SIMGEN_SETUP", "").strip().lower() != "concurrent":
+                n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+                on = n >= 4
+            self._concurrent = on
+        return self._concurrent
 
     def __post_init__(self) -> None:
         from ..budget import check_batch  # --batch fits in memory (issue 14), before anything is written

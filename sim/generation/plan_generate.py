@@ -8,8 +8,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import (_check_frames, _portable_scene, _rig, _scene, _scene_json, default_rules, early_gl_probe,
-                     load_rules, sensor_seed)
+from .inputs import (_check_frames, _check_seed, _portable_scene, _rig, _scene, _scene_json, default_rules,
+                     early_gl_probe, early_scene_build, load_rules, sensor_seed)
 from .plan import Plan, _Context, _Job
 
 
@@ -28,15 +28,17 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
     if (mode == "poses") != (poses is not None):
         raise ConfigError(None, "--poses", "--mode poses needs --poses FILE" if mode == "poses"
                           else f"--poses goes with --mode poses (not {mode})")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ConfigError(None, "--seed", f"expected an integer, got {seed!r}")
+    seed = _check_seed(seed)
     frames = _check_frames(frames)
     if scenario is not None:
         from ..randomize.frames import load as _load_scenario
         scenario = _load_scenario(scenario, disable)
         if scene is None:  # the scenario's scene (the scene argument / --scene wins)
             scene_arg = scene = scenario.scene or "town"
+    from .frames import encode_workers
+    encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
     early_gl_probe(rig, mode)  # a first run: the GL probe runs while the scene is built
+    early_scene_build(scene, scene_seed, rig, mode)  # ... in a forked child, with other set-up meanwhile
     scene = _scene(scene, scene_seed)
     rig = _rig(rig, mode)
     vary = isinstance(appearance, str) and appearance == "random"
@@ -55,6 +57,8 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         from ..capture.rules import PoseSampler, add_stats, check_region_in_scene, new_stats
         rules = load_rules(rules) if rules is not None else default_rules(scene)
         check_region_in_scene(rules, scene)  # before anything is written
+        from .pose_prefetch import prefetch_enabled
+        prefetch_enabled()  # SIMGEN_POSE_PREFETCH checked before anything is written too
         config["rules"] = rules.to_json()
         cams = rig.cameras
         samplers: dict[int, PoseSampler] = {}
@@ -97,6 +101,8 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         finish = _drive_stats
         sampler_for = None
     config["appearance"] = "random per frame (Appearance.from_seed of (seed, frame))" if vary else app.to_json()
+    ctx.needs_caster = mode == "random"  # (before bind_generate copies ctx for each iteration)
+    ctx.needs_point_queries = mode == "random" and bool(rules.clearance_min)
     if scenario is not None:
         from ..randomize.frames import bind_generate
         scene, jobs = bind_generate(scenario, seed, scene, rig, ctx, jobs, app)
@@ -107,8 +113,6 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         header["frame_format"] = frame_format
     from ..labelers import parse_labelers
     header["labelers"] = parse_labelers(labelers)  # recorded (and in the fingerprint: no mixed resume)
-    ctx.needs_caster = mode == "random"
-    ctx.needs_point_queries = mode == "random" and bool(rules.clearance_min)
     recipe = ("generate", dict(scene=_portable_scene(scene_arg, scene), mode=mode, rig=rig, frames=frames, seed=seed,
                                scene_seed=scene_seed, rules=rules if mode == "random" else None,
                                route=r if mode == "drive" else None, vehicle=vehicle,

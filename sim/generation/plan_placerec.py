@@ -10,7 +10,8 @@ import numpy as np
 from ..capture.rig import Rig, RigSensor
 from ..errors import ConfigError
 from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import _check_frames, _portable_scene, _rig, _scene, _scene_json, early_gl_probe, sensor_seed
+from .inputs import (_check_frames, _check_seed, _portable_scene, _rig, _scene, _scene_json, early_gl_probe,
+                     sensor_seed)
 from .plan import Plan, _Context, _Job
 
 
@@ -25,8 +26,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
     from ..capture.vehicle import VehicleParams
 
     frames = _check_frames(frames)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ConfigError(None, "--seed", f"expected an integer, got {seed!r}")
+    seed = _check_seed(seed)
     if isinstance(pose_error, dict):
         pose_error = PoseErrorModel.from_dict(pose_error)
     if isinstance(traversals, (str, Path)) and str(traversals).endswith((".yaml", ".yml")):
@@ -50,6 +50,8 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
         scenario = _load_scenario(scenario, disable)
         if scene is None:
             scene_arg = scene = scenario.scene or "town"
+    from .frames import encode_workers
+    encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
     early_gl_probe(rig, "drive")  # a first run: the GL probe runs while the scene is built
     scene = _scene(scene, scene_seed)
     if scenario is not None:

@@ -226,6 +226,37 @@ def atomic_write_csv(path: str | os.PathLike, rows: list[dict], columns: list[st
     return atomic_write_bytes(path, csv_bytes(rows, columns), fsync=fsync)
 
 
+def atomic_merge_csv(path: str | os.PathLike, rows: list[dict], key: tuple[str, ...] | list[str], *,
+                     fsync: bool = False) -> list[dict]:
+    """Merge ``rows`` into the CSV at ``path`` (made when missing) and write it atomically: a row
+    replaces the earlier one with the same ``key`` columns (compared as the CSV text, None as an
+    empty cell), every other earlier row is kept, in its place; new keys are appended in order.
+    Columns: the earlier header, then new ones in first-seen order. Returns the merged rows (the
+    earlier ones as read: strings)."""
+    import csv
+
+    path = Path(path)
+    old: list[dict] = []
+    columns: list[str] = []
+    if path.is_file():
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            old = list(reader)
+            columns = list(reader.fieldnames or [])
+
+    def k(r: dict) -> tuple:
+        return tuple("" if r.get(c) is None else str(r.get(c)) for c in key)
+
+    new = {k(r): r for r in rows}
+    merged = [new.get(k(r), r) for r in old]
+    seen = {k(r) for r in old}
+    merged += [r for r in rows if k(r) not in seen and new[k(r)] is r]
+    for r in rows:
+        columns += [c for c in r if c not in columns]
+    atomic_write_csv(path, merged, columns, fsync=fsync)
+    return merged
+
+
 def atomic_save_figure(path: str | os.PathLike, fig, *, fsync: bool = False) -> Path:
     """Save a matplotlib figure as PNG (see :func:`figure_png_bytes`)."""
     return atomic_write_bytes(path, figure_png_bytes(fig), fsync=fsync)

@@ -2,7 +2,9 @@
 
 The unit meshes come from :mod:`sim.procedural.templates` (trimesh's own output, stored), so
 making primitives does not import trimesh; each generator equals its ``trimesh.creation``
-counterpart byte for byte (tests/test_procedural_templates.py).
+counterpart byte for byte (tests/test_procedural_templates.py). Extrusions and polygon
+triangulations go through :mod:`sim.procedural.earcut` (trimesh's earcut path, bit for bit,
+without importing trimesh: tests/test_procedural_earcut.py).
 """
 from __future__ import annotations
 
@@ -10,12 +12,8 @@ import numpy as np
 
 from ..assets import generator
 from ..scene import MeshData
+from . import earcut as _earcut
 from . import templates as _tpl
-
-
-def _md(m) -> MeshData:
-    """A trimesh.Trimesh as MeshData."""
-    return MeshData(m.vertices, m.faces)
 
 
 def box_mesh(size, center=(0.0, 0.0, 0.0)) -> MeshData:
@@ -215,55 +213,58 @@ def spheres(centers, radii, subdivisions: int = 1, rng: np.random.Generator | No
     return _instanced(V, F, local, None if R is None else np.asarray(R, float), c)
 
 
+def _translated_z(v: np.ndarray, z0: float) -> np.ndarray:
+    """``Trimesh.apply_translation([0, 0, z0])``'s vertex arithmetic (its identity shortcut and
+    homogeneous ``np.dot``), so :func:`extrude` keeps trimesh's bits."""
+    T = np.eye(4)
+    T[2, 3] = z0
+    if float(np.ptp(T - np.eye(4))) < 1e-8 or len(v) == 0:
+        return v
+    return np.dot(T, np.column_stack((v, np.ones(len(v)))).T).T[:, :3]
+
+
 def extrude(polygon, height: float, z0: float = 0.0) -> MeshData:
     """Extrude a shapely polygon (or MultiPolygon) in the xy plane from z0 to z0 + height."""
-    import trimesh
-
     geoms = getattr(polygon, "geoms", [polygon])
     out = []
     for g in geoms:
         if g.is_empty or g.area <= 1e-9:
             continue
-        m = trimesh.creation.extrude_polygon(g, float(height))
-        m.apply_translation([0.0, 0.0, float(z0)])
-        out.append(_md(m))
+        v, f = _earcut.extrude_polygon(g, float(height))
+        out.append(MeshData(_translated_z(v, float(z0)), f))
     return merge(out)
 
 
 def extrude_xz(points_xz, width: float, y0: float | None = None) -> MeshData:
     """Extrude a side profile polygon given in (x, z) along y over ``width`` (centred on y = 0,
     or spanning [y0, y0 + width])."""
-    import trimesh
     from shapely.geometry import Polygon
 
-    m = trimesh.creation.extrude_polygon(Polygon(points_xz), float(width))
-    md = _md(m).transformed(tmat(rot_x(np.pi / 2)))  # (x, y, z) -> (x, -z, y)
+    md = MeshData(*_earcut.extrude_polygon(Polygon(points_xz), float(width)))
+    md = md.transformed(tmat(rot_x(np.pi / 2)))  # (x, y, z) -> (x, -z, y)
     shift = width / 2 if y0 is None else y0 + width
     return moved(md, t=(0.0, shift, 0.0))
 
 
 def extrude_yz(points_yz, length: float, x0: float | None = None) -> MeshData:
     """Extrude a profile polygon given in (y, z) along x over ``length`` (centred on x = 0)."""
-    import trimesh
     from shapely.geometry import Polygon
 
-    m = trimesh.creation.extrude_polygon(Polygon(points_yz), float(length))
+    md = MeshData(*_earcut.extrude_polygon(Polygon(points_yz), float(length)))
     P = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # (a, b, c) -> (c, a, b)
-    md = _md(m).transformed(tmat(P))
+    md = md.transformed(tmat(P))
     return moved(md, t=(-length / 2 if x0 is None else x0, 0.0, 0.0))
 
 
 def polygon_surface(polygon, z=0.0) -> MeshData:
     """Flat up-facing triangulation of a shapely (Multi)Polygon at height z (a float or a
     function (x, y) -> z applied per vertex)."""
-    import trimesh
-
     geoms = getattr(polygon, "geoms", [polygon])
     out = []
     for g in geoms:
         if g.is_empty or g.geom_type != "Polygon" or g.area <= 1e-9:
             continue
-        v2, f = trimesh.creation.triangulate_polygon(g, engine="earcut")
+        v2, f = _earcut.triangulate_polygon(g)
         v2, f = np.asarray(v2, float), np.asarray(f, np.int64)
         if len(f) == 0:
             continue

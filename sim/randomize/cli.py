@@ -3,6 +3,9 @@ its sampler and a few draws."""
 from __future__ import annotations
 
 
+MAX_SAMPLES = 1000  # scenario show --samples: draws printed per parameter
+
+
 def cmd_list(args) -> int:
     from .scenario import list_scenarios, load_scenario
 
@@ -16,6 +19,9 @@ def cmd_show(args) -> int:
     from .frames import load
     from .scenario import show
 
+    if not 1 <= args.samples <= MAX_SAMPLES:  # -1 was a numpy traceback, 10**8 ran for minutes
+        from ..errors import ConfigError
+        raise ConfigError(None, "--samples", f"expected an integer in 1..{MAX_SAMPLES}, got {args.samples}")
     disable = [x.strip() for x in (args.disable or "").split(",") if x.strip()]
     print(show(load(args.scenario, disable), samples=args.samples, seed=args.seed))
     return 0

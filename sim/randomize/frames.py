@@ -131,9 +131,12 @@ def bind_traversal(run: ScenarioRun, index: int, scene, rig, trav, appearance, r
     return trav, sc, rg, dr
 
 
-def cast_chunk(ctx, jobs: list, poses: np.ndarray, motion: dict | None) -> dict[str, list]:
+def cast_chunk(ctx, jobs: list, poses: np.ndarray, motion: dict | None, effects_pool=None) -> dict[str, list]:
     """Like :func:`sim.generate._cast_chunk`'s sensor loop, with the scenario's per-frame hooks.
-    ``jobs``: the chunk's jobs (consecutive frames of ``ctx``), ``poses``: their world_from_rig."""
+    ``jobs``: the chunk's jobs (consecutive frames of ``ctx``), ``poses``: their world_from_rig.
+    ``effects_pool`` (an executor, or None): where a camera frame's image effects run while the
+    next frame renders (each frame's effects draw from their own stream and write only that
+    frame's record, all finished before the next sensor's hooks: the same frames and records)."""
     dr: ContextDR = ctx.dr
     run = dr.run
     recs = [dict(dr.record) for _ in jobs]
@@ -167,19 +170,27 @@ def cast_chunk(ctx, jobs: list, poses: np.ndarray, motion: dict | None) -> dict[
             seg = bool(want & {"semantic", "instance"})
             depth = "depth" in want or (run.needs_depth and "rgb" in want)
             rend = ctx.renderers[s.name]
+            fx = run if run.has("image") else None
+            pool = effects_pool if fx is not None and len(jobs) > 1 else None
             out = []
             for k, j in enumerate(jobs):
                 rend.set_appearance(apps[k])
                 fr = rend.render(P[k:k + 1], rgb="rgb" in want, depth=depth, segmentation=seg)
-                if run.has("image"):
-                    fr = run.image(fr, dr.where(j.frame), {**dr.env, "appearance": apps[k]}, recs[k])
-                if "depth" not in want:
-                    fr.depth = None
-                out.append(fr)
-            raw[s.name] = out
+                a = (fx, fr, dr.where(j.frame), {**dr.env, "appearance": apps[k]}, recs[k], "depth" in want)
+                out.append(pool.submit(_effects, *a) if pool is not None else _effects(*a))
+            raw[s.name] = [f.result() for f in out] if pool is not None else out
     for j, r in zip(jobs, recs):
         j.draws = _plain(r)
     return raw
+
+
+def _effects(run, fr, where, env: dict, record: dict, keep_depth: bool):
+    """A rendered camera frame after the scenario's image hooks (``run`` None: none)."""
+    if run is not None:
+        fr = run.image(fr, where, env, record)
+    if not keep_depth:
+        fr.depth = None
+    return fr
 
 
 def _plain(obj):

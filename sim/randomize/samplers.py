@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -146,7 +147,10 @@ class Normal(Sampler):
 
 @dataclass(frozen=True)
 class TruncatedNormal(Sampler):
-    """A normal restricted to [min, max] (scipy's ``truncnorm``), drawn by inverting the CDF."""
+    """A normal restricted to [min, max] (scipy's ``truncnorm``), drawn by inverting the CDF
+    (the standard library's ``NormalDist.inv_cdf``: no scipy import, whose ~0.2-0.4 CPU s a
+    randomized run would pay once; an interval above the mean is drawn as the mirror of the one
+    below it, where the CDF keeps its precision)."""
 
     mean: float
     std: float
@@ -155,14 +159,16 @@ class TruncatedNormal(Sampler):
     kind = "truncated_normal"
 
     def draw(self, rng, n=1):
-        from scipy.special import ndtr, ndtri
-
         if self.std == 0:
             return np.full(n, min(max(self.mean, self.min), self.max))
         a, b = (self.min - self.mean) / self.std, (self.max - self.mean) / self.std
-        pa, pb = ndtr(a), ndtr(b)
+        flip = a > 0
+        if flip:
+            a, b = -b, -a
+        pa, pb = _ndtr(a), _ndtr(b)
         u = rng.uniform(0.0, 1.0, n)
-        x = self.mean + self.std * ndtri(pa + u * (pb - pa))
+        z = np.array([_ndtri(p) for p in (pa + u * (pb - pa)).tolist()], float)
+        x = self.mean + self.std * (-z if flip else z)
         return np.clip(x, self.min, self.max)
 
     def support(self):
@@ -170,6 +176,23 @@ class TruncatedNormal(Sampler):
 
     def to_json(self):
         return {"truncated_normal": [self.mean, self.std, self.min, self.max]}
+
+
+def _ndtr(x: float) -> float:
+    """The standard normal CDF (by ``erfc``: accurate far into the lower tail)."""
+    return 0.5 * math.erfc(-x / math.sqrt(2.0))
+
+
+_STD_NORMAL = NormalDist()
+
+
+def _ndtri(p: float) -> float:
+    """The standard normal quantile; -inf / inf at p <= 0 / p >= 1 (as scipy's ``ndtri``)."""
+    if p <= 0.0:
+        return -math.inf
+    if p >= 1.0:
+        return math.inf
+    return _STD_NORMAL.inv_cdf(p)
 
 
 @dataclass(frozen=True)

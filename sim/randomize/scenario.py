@@ -175,8 +175,8 @@ def load_scenario(spec, *, source: str | None = None, _depth: int = 0) -> Scenar
             if k not in ("type", "scope", "params"):
                 raise ConfigError(src, f"{f}.{k}", "unknown key (expected type, scope, params)")
         typ = rd.get("type", label)
-        if typ not in RANDOMIZERS:
-            raise ConfigError(src, f"{f}.type", f"unknown randomizer '{typ}' (randomizers: {', '.join(sorted(RANDOMIZERS))})")
+        if not isinstance(typ, str) or typ not in RANDOMIZERS:  # a list here was a TypeError (unhashable)
+            raise ConfigError(src, f"{f}.type", f"unknown randomizer {typ!r} (randomizers: {', '.join(sorted(RANDOMIZERS))})")
         params = rd.get("params") or {}
         if not isinstance(params, dict):
             raise ConfigError(src, f"{f}.params", "expected a mapping of parameter -> value or sampler")

@@ -6,7 +6,7 @@ fragment of the one-line error it must print. The runner (``test_bad_inputs.py``
 code 2, exactly one line on stderr starting ``simgen: error:``, no traceback, and that the whole
 folder (inputs and --out) is byte-identical before and after the command.
 
-``argv`` items may contain ``{tmp}``, replaced by the case's folder.
+``argv`` items and the ``fragment`` may contain ``{tmp}``, replaced by the case's folder.
 """
 from __future__ import annotations
 

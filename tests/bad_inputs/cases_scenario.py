@@ -39,4 +39,11 @@ CASES = [
         "unknown texture 'lava'"),
     gen("placement-cannot-fit", "randomizers: {scatter: {params: {prefab: g, count: 400, min_spacing_m: 4, "
         "max_attempts: 500}}}\n", "placed only"),
+    # session 8: a TypeError (a list as the type, found by fuzzing scenario files), a numpy traceback, minutes
+    show("type-list", "randomizers: {a: {type: [fog]}}\n",
+         "sc.yaml: randomizers.a.type: unknown randomizer ['fog'] (randomizers: "),
+    BadCase("scenario-show-samples-negative", "config", ("scenario", "show", "dr-town", "--samples", "-1"),
+            "--samples: expected an integer in 1..1000, got -1"),
+    BadCase("scenario-show-samples-huge", "config", ("scenario", "show", "dr-town", "--samples", "100000000"),
+            "--samples: expected an integer in 1..1000, got 100000000"),
 ]

@@ -63,7 +63,8 @@ def test_bad_input(case: BadCase, tmp_path: Path, capsys, monkeypatch):
     lines = [l for l in err.splitlines() if l.strip()]
     assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
     assert lines[0].startswith("simgen: error: "), lines[0]
-    assert case.fragment in lines[0], f"{case.fragment!r} not in {lines[0]!r}"
+    frag = case.fragment.replace("{tmp}", str(tmp_path))
+    assert frag in lines[0], f"{frag!r} not in {lines[0]!r}"
     assert tree_digest(tmp_path) == before, "the command changed files in its folder"
 
 

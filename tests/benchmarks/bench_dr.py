@@ -4,7 +4,9 @@
 segmentation demo's capture (town, random poses under the demo's rules, a SIZE x SIZE RGB +
 semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"``,
 alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x), of wall time and of the process's CPU
-time (user + system, all threads: the load-independent figure on a shared box).
+time (user + system, all threads: the load-independent figure on a shared box) and of the main
+thread's CPU time (the critical path where set-up and effects run on other threads: on an idle
+machine with a core to spare the run takes about this long).
 The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
 The heavy imports (MuJoCo, Warp, the backends) and the process's first GL context (the driver's
 one-off set-up) are done before any timing, and the in-memory
@@ -51,16 +53,18 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_dr_"))
     times: dict[str, list[float]] = {"neutral": [], a.scenario: []}
     cpu: dict[str, list[float]] = {"neutral": [], a.scenario: []}
+    main: dict[str, list[float]] = {"neutral": [], a.scenario: []}
     try:
         for r in range(a.rounds):
             for name, sc in (("neutral", None), (a.scenario, scenario)):
                 out = tmp / f"{name}_{r}"
                 mjcf._CACHE.clear()  # as in a fresh process
                 getattr(gl, "free_idle_contexts", lambda: None)()  # ... which has no GL context to reuse
-                t, c = time.perf_counter(), time.process_time()
+                t, c, m = time.perf_counter(), time.process_time(), time.thread_time()
                 generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
                 times[name].append(time.perf_counter() - t)
                 cpu[name].append(time.process_time() - c)
+                main[name].append(time.thread_time() - m)
                 shutil.rmtree(out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -68,8 +72,9 @@ def main() -> None:
           f"frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}")
     best = {k: min(v) for k, v in times.items()}
     best_cpu = {k: min(v) for k, v in cpu.items()}
+    best_main = {k: min(v) for k, v in main.items()}
     for k, v in best.items():
-        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s)")
+        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s, main thread {best_main[k]:.2f} s)")
     print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x wall, "
           f"{best_cpu['neutral'] / best_cpu[a.scenario]:.2f}x CPU (target >= 0.8x)")
 

@@ -43,6 +43,7 @@ class _Clock:
 
     def __init__(self):
         self.stamps: list[float] = []
+        self.cpu: list[float] = []  # this process's CPU time (s, all threads) at each stamp
 
     def __enter__(self):
         import sim.io.dataset as D
@@ -54,6 +55,7 @@ class _Clock:
         def write_frame(w, index, record, files):
             r = clock._real(w, index, record, files)
             clock.stamps.append(time.perf_counter())
+            clock.cpu.append(time.process_time())
             return r
 
         D.DatasetWriter.write_frame = write_frame
@@ -81,8 +83,10 @@ def run_mode(scene, mode: str, frames: int, backend: str, tmp: Path, batch: int,
     st = np.array(c.stamps)
     first = min(batch * max(workers, 1), len(st)) - 1  # steady: after every worker's first chunk
     steady = (len(st) - 1 - first) / (st[-1] - st[first]) if len(st) > first + 1 else float("nan")
+    steady_cpu = 1e3 * (c.cpu[-1] - c.cpu[first]) / (len(st) - 1 - first) if len(st) > first + 1 else float("nan")
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     return {"mode": mode, "format": fmt, "cpu_ms": 1e3 * (c1 - c0) / max(len(st), 1), "frames": len(st), "total_s": t1 - t0, "fps": len(st) / (t1 - t0), "steady_fps": steady,
+            "steady_cpu_ms": steady_cpu, "load": os.getloadavg()[0],
             "first_s": st[0] - t0 if len(st) else float("nan"),
             "mb_per_frame": size / 1e6 / max(len(st), 1), "out": out}
 
@@ -176,6 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="work folder (default: a temp folder, deleted)")
     ap.add_argument("--workers", default=None, help="e.g. 1,2: also compare the serial path with Ray workers")
     ap.add_argument("--repeats", type=int, default=1, help="round-robin repeats of the --workers comparison")
+    ap.add_argument("--rounds", type=int, default=1, help="run the modes round-robin this many times (a row each)")
     args = ap.parse_args(argv)
     workers = sorted({int(w) for w in args.workers.split(",")}) if args.workers else []
 
@@ -187,8 +192,8 @@ def main(argv=None) -> int:
     t_scene = time.perf_counter() - t
     tmp = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="simgen-bench-"))
     try:
-        rows = [run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch, fmt=f.strip())
-                for m in args.modes.split(",") for f in args.formats.split(",")]
+        rows = [dict(run_mode(scene, m.strip(), args.frames, args.backend, tmp, args.batch, fmt=f.strip()), round=k)
+                for k in range(args.rounds) for m in args.modes.split(",") for f in args.formats.split(",")]
         bd = breakdown(scene, rows[0]["out"], args.backend)
         if workers:
             wrows, t_ray = compare_workers(scene, [m.strip() for m in args.modes.split(",")], args.frames,
@@ -201,13 +206,22 @@ def main(argv=None) -> int:
     print(f"scene `{args.scene}` ({n_tri:,} triangles, loaded in {t_scene:.1f} s); {cpu}; caster {bd['caster']}; "
           f"GL `{bd['gl']}`; batch {args.batch}\n")
     print(f"load average {os.getloadavg()[0]:.1f}\n")
-    print("| mode | format | frames | end-to-end frames/s | steady frames/s | first frame after (s) | CPU ms/frame | MB/frame |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| round | mode | format | frames | end-to-end frames/s | steady frames/s | first frame after (s) | CPU ms/frame "
+          "| steady CPU ms/frame | load | MB/frame |")
+    print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
-        print(f"| {r['mode']} | {r['format']} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | {r['first_s']:.1f} | "
-              f"{r['cpu_ms']:.0f} | {r['mb_per_frame']:.2f} |")
+        print(f"| {r['round']} | {r['mode']} | {r['format']} | {r['frames']} | {r['fps']:.2f} | {r['steady_fps']:.2f} | "
+              f"{r['first_s']:.1f} | {r['cpu_ms']:.0f} | {r['steady_cpu_ms']:.0f} | {r['load']:.1f} | {r['mb_per_frame']:.2f} |")
+    for f in dict.fromkeys(r["format"] for r in rows):  # random vs drive of the same round and format
+        by = {(r["round"], r["mode"]): r for r in rows if r["format"] == f}
+        q = [by[k, "random"]["steady_fps"] / by[k, "drive"]["steady_fps"] for k in range(args.rounds)
+             if (k, "random") in by and (k, "drive") in by]
+        if q:
+            print(f"\n{f}: random / drive steady frames/s per round: {', '.join(f'{x:.2f}' for x in q)} "
+                  f"(median {float(np.median(q)):.2f})")
     print("\n(end-to-end: from the generate() call to the finished dataset, setup included; the first mode "
-          "also pays the one-off imports of the ray caster and MuJoCo. steady: after the first batch.)")
+          "also pays the one-off imports of the ray caster and MuJoCo. steady: after the first batch; steady CPU: "
+          "this process's CPU time, all threads, over those frames.)")
     print("\n| stage (per frame) | ms |")
     print("| --- | ---: |")
     for k, label in (("cast_ms", "LiDAR cast (64 x 1024 rays)"), ("render_ms", "camera render (RGB + segmentation/depth pass)"),

@@ -38,6 +38,10 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 GROUPS = ("placement", "shape", "appearance", "lighting", "camera")
+# the columns that name one run of a phase's CSV: a re-run replaces that row, other rows are kept
+# (a call with other variants / steps / groups adds to the file instead of overwriting it)
+_RUN = ("real", "sim", "seed", "steps")
+ROW_KEY = {"tune": ("variant", *_RUN), "converge": _RUN, "ablate": ("left_out", *_RUN)}
 
 
 def _gen_child(out: str, size: int, n_real: int, n_sim: int, n_dr: int, scenario, disable) -> None:
@@ -117,8 +121,8 @@ def converge(args) -> None:
         m = _table([r for r in rows if r["steps"] == steps])[(args.real, 0)]
         print(f"real-only {args.real} real, {steps} steps: validation tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, "
               f"{m[3]} seeds)", flush=True)
-    from sim.io.atomic import atomic_write_csv
-    atomic_write_csv(args.out / "converge.csv", rows)
+    from sim.io.atomic import atomic_merge_csv
+    atomic_merge_csv(args.out / "converge.csv", rows, ROW_KEY["converge"])
 
 
 def sweep_plan(args):
@@ -173,8 +177,8 @@ def tune(args) -> None:
             rows.append({"variant": ds, **row})
     for (v, r, s), m in _table(rows, by=("variant", "real", "sim")).items():
         print(f"{v:40s} real {r:3d} sim {s:3d}: validation tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]})")
-    from sim.io.atomic import atomic_write_csv
-    atomic_write_csv(args.out / "tune.csv", rows)
+    from sim.io.atomic import atomic_merge_csv
+    atomic_merge_csv(args.out / "tune.csv", rows, ROW_KEY["tune"])  # earlier calls' variants are kept
 
 
 def ablate(args) -> None:
@@ -189,8 +193,8 @@ def ablate(args) -> None:
         for (r, s), m in _table([x for x in rows if x["left_out"] == g], key="test_iou_tree").items():
             print(f"without {g:10s} real {r} sim {s}: test tree IoU {m[0]:.4f} ({m[1]:.4f}-{m[2]:.4f}, {m[3]})",
                   flush=True)
-    from sim.io.atomic import atomic_write_csv
-    atomic_write_csv(args.out / "ablate.csv", rows)
+    from sim.io.atomic import atomic_merge_csv
+    atomic_merge_csv(args.out / "ablate.csv", rows, ROW_KEY["ablate"])
 
 
 def _sweep_dir(kind: str, ds: str) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import threading
 import time
 import weakref
 
@@ -17,6 +18,7 @@ from .tables import CompiledScene
 from .textures import N_TEXTURE_VARIANTS, _image_texture, _resolve_image, flush_texture_cache, procedural_texture
 
 _CACHE: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
+_COMPILE_LOCK = threading.Lock()  # one compile at a time (the shared mesh / texture tables it fills)
 
 
 
@@ -180,12 +182,30 @@ def compile_scene(scene: Scene, *, texture_size: int = 256) -> CompiledScene:
             hit = per_scene.get(texture_size)
             if hit is not None and hit.fingerprint == fp:
                 return hit
-        cs = _cached_compile(scene, fp, texture_size)
+        with _COMPILE_LOCK:
+            cs = _cached_compile(scene, fp, texture_size)
         if per_scene is None:
             per_scene = {}
             _CACHE[scene] = per_scene
         per_scene[texture_size] = cs
         return cs
+
+
+def precompile_scene(scene: Scene, *, texture_size: int = 256) -> None:
+    """:func:`compile_scene` for a later call (e.g. on a set-up thread: the next randomized
+    scene's model while this one renders): the same compile, without holding the model lock
+    (which frames being rendered meanwhile take) while it runs."""
+    if not isinstance(texture_size, int) or not 4 <= texture_size <= 4096:
+        raise ConfigError(None, "texture_size", f"expected an integer in 4..4096, got {texture_size!r}")
+    fp = scene_fingerprint(scene)
+    with _MODEL_LOCK:
+        hit = _CACHE.get(scene, {}).get(texture_size)
+        if hit is not None and hit.fingerprint == fp:
+            return
+    with _COMPILE_LOCK:
+        cs = _cached_compile(scene, fp, texture_size)
+    with _MODEL_LOCK:
+        _CACHE.setdefault(scene, {})[texture_size] = cs
 
 
 def _cached_compile(scene: Scene, fingerprint: str, texture_size: int) -> CompiledScene:
@@ -202,9 +222,9 @@ def _cached_compile(scene: Scene, fingerprint: str, texture_size: int) -> Compil
         return hit
     cs = _compile(scene, fingerprint, texture_size)
     images = [_resolve_image(m.texture, scene) for m in scene.materials.values() if m.texture]
-    cache.store("mjmodel", scene.name, key, cs,
+    cache.store("mjmodel", scene.name, key, cs,  # pickled now, hashed and written off this thread
                 cache.module_files(("sim.backends.mujoco_render", "sim.backends.gl", "sim.transforms"))
-                + cache.dist_files(("mujoco",)) + [p for p in images if p is not None])
+                + cache.dist_files(("mujoco",)) + [p for p in images if p is not None], background=True)
     return cs
 
 
