@@ -336,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
+        _check_seed_flags(args)
         return int(args.fn(args) or 0)
     except SimgenError as e:
         line = " ".join(p.strip() for p in _as_flag(e, args).splitlines() if p.strip())  # one line, always
@@ -361,6 +362,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         _close_process_group()
+
+
+def _check_seed_flags(args) -> None:
+    """Every ``--...seed`` flag (``--seed``, ``--scene-seed``, ``--appearance-seed``, ...) in
+    0..2**32-1 before any work: seeds are 32-bit words, so a larger or negative one would
+    silently give another seed's output."""
+    from .generation.inputs import MAX_SEED
+
+    for name, v in sorted(vars(args).items()):
+        if name.endswith("seed") and isinstance(v, int) and not isinstance(v, bool) and not 0 <= v <= MAX_SEED:
+            flag = "--" + name.replace("_", "-")
+            raise ConfigError(None, flag, f"expected an integer in 0..{MAX_SEED} (32-bit), got {v}")
 
 
 def _as_flag(e: SimgenError, args) -> str:
