@@ -74,6 +74,8 @@ def load_scene(name_or_path: str | Path, seed: int = 0) -> Scene:
     """A built-in scene by name (``town``, ``office``, ``factory``, ``park``, ...) or a scene YAML path."""
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ConfigError(None, "seed", f"expected an integer, got {seed!r}")
+    if not 0 <= seed <= 2 ** 32 - 1:  # scene seeds are 32-bit words (scenes._common.rng_for): no silent wrap
+        raise ConfigError(None, "seed", f"expected an integer in 0..4294967295 (32-bit), got {seed}")
     s = str(name_or_path)
     if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
         from .scenefile import load_scene_file
