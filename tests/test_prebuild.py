@@ -111,11 +111,12 @@ def _tree_hash(root: Path) -> str:
 
 
 @pytest.mark.needs_embree
-def test_cold_generate_with_forked_build_writes_the_serial_bytes(tmp_path, gl_ok):
+@pytest.mark.parametrize("command", ["generate", "generate-placerec"])
+def test_cold_generate_with_forked_build_writes_the_serial_bytes(tmp_path, gl_ok, command):
     hashes = {}
     for mode in ("serial", "concurrent"):
         out = tmp_path / mode
-        args = ["generate", "--scene", "yard", "--frames", "1", "--seed", "2", "--quiet", "--out", str(out)]
+        args = [command, "--scene", "yard", "--frames", "1", "--seed", "2", "--quiet", "--out", str(out)]
         code = _CLI.replace("sys.argv[1:]", repr(args))
         res = _py(code, {"SIMGEN_CACHE": str(tmp_path / f"cache-{mode}"), "SIMGEN_SETUP": mode})
         assert res["forks"] == ([] if mode == "serial" else [True]) and res["pending"] == {}

@@ -11,7 +11,7 @@ from ..capture.rig import Rig, RigSensor
 from ..errors import ConfigError
 from .drive import _drive_jobs, _drive_setup, _drive_stats
 from .inputs import (_check_frames, _check_seed, _portable_scene, _rig, _scene, _scene_json, early_gl_probe,
-                     sensor_seed)
+                     early_scene_build, sensor_seed)
 from .plan import Plan, _Context, _Job
 
 
@@ -53,6 +53,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
     from .frames import encode_workers
     encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
     early_gl_probe(rig, "drive")  # a first run: the GL probe runs while the scene is built
+    early_scene_build(scene, scene_seed, rig, "drive")  # ... in a forked child, with other set-up meanwhile
     scene = _scene(scene, scene_seed)
     if scenario is not None:
         scenario.check_scene(scene)
