@@ -55,12 +55,14 @@ def cmd_train(a):
 
     rank0 = world_from_env()[0] == 0
     check_out(a.out, command="placerec train", own=_own_run, overwrite=a.overwrite)  # the cheap check first
+    init = None
     if cfg.train.init is not None and not (Path(a.out) / "checkpoint_last.pt").is_file():  # resuming never reads it
         from .init_weights import validate_init
-        validate_init(cfg, cfg.data.in_chans)  # train.init: the file, its backbone and tensor shapes
+        init = validate_init(cfg, cfg.data.in_chans)  # train.init: the file, its backbone and tensor shapes
     size = _check_size(a.data, cfg)  # sequences and panorama size, before the run folder is made
     with run_folder(a.out, "placerec train", own=_own_run, overwrite=a.overwrite, lock=rank0) as where:
-        s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True, size_checked=size)
+        s = train(a.data, cfg, where, device=a.device, progress=not a.quiet, eval_figures=True, size_checked=size,
+                  init_weights=init)
     if s.get("rank", 0) != 0:  # torchrun: rank 0 reports
         return 0
     if "table" in s:

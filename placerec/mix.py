@@ -265,9 +265,10 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
             raise ConfigError(str(sel_file), None, "this folder holds a run with another selection; use another --out")
     from .train import bn_stats_frames
     bn_stats_frames(cfg, doms)  # train.bn_stats: real refuses a sim-only cell before anything is written
+    init = None
     if cfg.train.init is not None and not (out / "checkpoint_last.pt").is_file():  # a resumed run never reads it
         from .init_weights import validate_init
-        validate_init(cfg, tr.in_chans)  # train.init: file, backbone and tensor shapes, before the folder is made
+        init = validate_init(cfg, tr.in_chans)  # train.init: file, backbone, tensor shapes, before the folder
     if evaluated_in_training(pools, frame_keys(tr), doms):  # cannot happen after load_pools' checks: the invariant
         raise ConfigError(pools.real_dir, "data", "an evaluation frame is in the training selection")
     out.mkdir(parents=True, exist_ok=True)
@@ -279,7 +280,7 @@ def train_mixed(pools: MixPools, cfg, spec: MixSpec, seed: int, out: str | os.Pa
     from .train import unlabeled_frames
     unl = unlabeled_frames(pools.real) if cfg.train.bn_stats == "real-unlabeled" else None  # images only
     s = train(None, cfg, out, device=device, progress=progress, stop_after_epoch=stop_after_epoch,
-              sets=(tr, pools.gallery, pools.queries), batch_fn=sampler, unlabeled=unl)
+              sets=(tr, pools.gallery, pools.queries), batch_fn=sampler, unlabeled=unl, init_weights=init)
     if "stopped" in s or "eval" not in s:
         return {"stopped": s.get("stopped"), "rank": s.get("rank", 0)}
     thresholds = cfg.test_thresholds()

@@ -262,7 +262,7 @@ def unlabeled_frames(ps: PanoramaSet) -> PanoramaSet:
 
 def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, device=None, progress=True,
           stop_after_epoch: int | None = None, sets=None, eval_figures: bool = False, batch_fn=None,
-          unlabeled: PanoramaSet | None = None, size_checked: tuple | None = None) -> dict:
+          unlabeled: PanoramaSet | None = None, size_checked: tuple | None = None, init_weights=None) -> dict:
     """Train on ``data`` (a traversal dataset folder) with ``cfg``; returns a summary dict.
 
     ``stop_after_epoch`` stops after that epoch (as if interrupted; a re-run resumes).
@@ -273,7 +273,9 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     final BN statistics (``train.bn_stats: real-unlabeled``; :func:`unlabeled_frames`), required
     by that option and used by no other. ``size_checked``: the (C, H, W) panorama size the caller
     has already checked against the backbone (:func:`placerec.model.check_panoramas`, e.g. the
-    CLI before making the run folder): not built again for that size. Under torchrun the run is
+    CLI before making the run folder): not built again for that size. ``init_weights``: the
+    ``train.init`` file as the caller already read and checked it
+    (:func:`placerec.init_weights.validate_init`): not read again. Under torchrun the run is
     distributed (module docstring).
     """
     from sim.ddp import init_distributed, wrap_model
@@ -351,7 +353,8 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         log.info("resumed from %s at epoch %d", ck_path, start_epoch)
     elif cfg.train.init is not None:  # another run's weights (train.init); optimizer, step, sampler start fresh
         from .init_weights import apply_init, check_init, read_init, with_init_sha
-        init = read_init(cfg)
+        same = init_weights is not None and init_weights.path == str(Path(cfg.train.init))
+        init = init_weights if same else read_init(cfg)  # (the caller's read, when it read this file)
         check_init(init, model, cfg)  # before the run folder is made
         apply_init(init, model)
         cfg = with_init_sha(cfg, init.sha256)  # recorded in every checkpoint and model.pt

@@ -22,7 +22,6 @@ and ``metrics.json`` with the validation (and test) scores of the adapted model.
 """
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -215,6 +214,7 @@ def adapt_run(run: str | os.PathLike, images: str | os.PathLike, out: str | os.P
     from sim.io.atomic import atomic_dir, atomic_write_bytes, atomic_write_csv, atomic_write_json
     from sim.io.mixing import Selection
     from sim.io.outdir import WriterLock, check_out
+    from sim.torch_io import torch_bytes
 
     from .metrics import evaluate
     from .model import build_model
@@ -296,8 +296,7 @@ def adapt_run(run: str | os.PathLike, images: str | os.PathLike, out: str | os.P
     new_state["model"] = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     new_state["eval_rows"] = rows
     new_state["adapt_bn"] = record
-    buf = io.BytesIO()
-    torch.save(new_state, buf)
+    data = torch_bytes(new_state)  # contents-only bytes, as segmentation.train writes its checkpoints
     with WriterLock(out, "seg adapt-bn"), atomic_dir(out, overwrite=True) as tmp:
         for name in ("config.json", "selection.json", "train.txt", "val.txt", "test.txt", "train_log.csv"):
             if (run / name).is_file():
@@ -305,7 +304,7 @@ def adapt_run(run: str | os.PathLike, images: str | os.PathLike, out: str | os.P
         src_log = (run / "train.log").read_text(encoding="utf-8") if (run / "train.log").is_file() else ""
         atomic_write_bytes(tmp / "train.log", (src_log + f"AdaBN (seg adapt-bn) from {run}: {layers} batch-norm "
                            f"layers re-estimated on {len(paths)} unlabeled images; labels not read\n").encode())
-        atomic_write_bytes(tmp / "checkpoint.pt", buf.getvalue())
+        atomic_write_bytes(tmp / "checkpoint.pt", data)
         atomic_write_csv(tmp / "eval.csv", rows, ["step", "split", "images", "miou"] + [f"iou_{n}" for n in names])
         atomic_write_json(tmp / ADAPT_FILE, record)
         atomic_write_json(tmp / "metrics.json", plain(metrics))

@@ -187,3 +187,20 @@ def test_mixed_run_validates_before_its_folder(sets, source, tmp_path):
         train_mixed(pools, _cfg(init=str(tmp_path / "none.pt")), MixSpec(real=16, sim_share=0.0), 0,
                     tmp_path / "cell", progress=False)
     assert not (tmp_path / "cell").exists()
+
+
+def test_mixed_run_reads_the_init_file_once(sets, source, tmp_path, monkeypatch):
+    import placerec.init_weights as IW
+    from placerec.mix import MixPools, train_mixed
+    from sim.io.mixing import MixSpec
+
+    reads = []
+    real = IW.read_init
+    monkeypatch.setattr(IW, "read_init", lambda cfg: reads.append(cfg.train.init) or real(cfg))
+    tr, gal, qs = sets
+    pools = MixPools(tr, tr, gal, qs, str(tmp_path / "real"), str(tmp_path / "sim"))
+    init = str(source / "model.pt")
+    train_mixed(pools, _cfg(init=init), MixSpec(real=16, sim_share=0.0), 0, tmp_path / "cell", progress=False)
+    assert reads == [init]  # checked before the folder, then handed to train(): not read again
+    ck = torch.load(tmp_path / "cell" / "model.pt", weights_only=False)
+    assert ck["config"]["train"]["init_sha256"] == hashlib.sha256((source / "model.pt").read_bytes()).hexdigest()

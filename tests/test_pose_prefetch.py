@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _gen_spies import record_chunks, record_sample_threads  # noqa: E402
 from test_dataset import RIG, make_town, tree_bytes  # noqa: E402
 
 from sim.capture.rules import CaptureRulesError, PoseSampler  # noqa: E402
@@ -34,14 +35,7 @@ def runs(tmp_path_factory):
     """{variant: (dataset folder, {frame: thread that sampled it})} for prefetch off / on /
     on with SIMGEN_SETUP=serial."""
     mp = pytest.MonkeyPatch()
-    real = PoseSampler.sample
-    seen: dict = {}
-
-    def noting(self, seed, frame=0):
-        seen[frame] = threading.current_thread().name
-        return real(self, seed, frame)
-
-    mp.setattr(PoseSampler, "sample", noting)
+    seen = record_sample_threads(mp)
     scene = make_town()
     out = {}
     try:
@@ -49,7 +43,7 @@ def runs(tmp_path_factory):
                           ("on-serial", {"SIMGEN_POSE_PREFETCH": "on", "SIMGEN_SETUP": "serial"})):
             for k, v in env.items():
                 mp.setenv(k, v)
-            seen = {}
+            seen.clear()
             out[name] = (_gen(tmp_path_factory.mktemp("pp") / name, scene), dict(seen))
     finally:
         mp.undo()
@@ -93,8 +87,6 @@ def test_frame_alone_equals_frame_of_a_prefetched_run(runs):
 
 
 def test_a_failing_sample_is_raised_where_the_serial_run_raises_it(tmp_path, monkeypatch):
-    import sim.generation.execute as E
-
     real = PoseSampler.sample
     tried: list = []
 
@@ -105,15 +97,7 @@ def test_a_failing_sample_is_raised_where_the_serial_run_raises_it(tmp_path, mon
         return real(self, seed, frame)
 
     monkeypatch.setattr(PoseSampler, "sample", failing)
-    made: list = []
-    real_chunk = E.run_chunk
-
-    def chunk_made(plan, chunk, submit=None):
-        out = real_chunk(plan, chunk, submit)
-        made.append(list(chunk))
-        return out
-
-    monkeypatch.setattr(E, "run_chunk", chunk_made)
+    made = record_chunks(monkeypatch)
     for v in ("off", "on"):
         made.clear()
         tried.clear()
@@ -150,14 +134,7 @@ def test_scenario_random_mode_same_bytes_with_poses_ahead(tmp_path, monkeypatch)
     from sim.capture.rig import rig_from_dict
     from sim.generate import generate
 
-    real = PoseSampler.sample
-    seen: dict = {}
-
-    def noting(self, seed, frame=0):
-        seen[frame] = threading.current_thread().name
-        return real(self, seed, frame)
-
-    monkeypatch.setattr(PoseSampler, "sample", noting)
+    seen = record_sample_threads(monkeypatch)
     trees = {}
     for v in ("off", "on"):
         monkeypatch.setenv("SIMGEN_POSE_PREFETCH", v)

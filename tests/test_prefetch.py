@@ -13,6 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_dataset import make_town, tree_bytes  # noqa: E402
+from _gen_spies import record_chunks, record_sample_threads  # noqa: E402
 from test_randomize import GEN_RIG, GEN_SCENARIO, RULES, _gen  # noqa: E402
 
 import sim.generation.prefetch as P  # noqa: E402
@@ -53,17 +54,7 @@ def runs(tmp_path_factory):
         return real_fx(*a)
 
     mp.setattr(RF, "_effects", noting_effects)
-    from sim.capture.rules import PoseSampler
-
-    real_sample = PoseSampler.sample
-    pose_threads: dict[int, str] = {}
-
-    def noting_sample(self, seed, frame, *a, **k):
-        if mode["now"] == "concurrent":
-            pose_threads[int(frame)] = threading.current_thread().name
-        return real_sample(self, seed, frame, *a, **k)
-
-    mp.setattr(PoseSampler, "sample", noting_sample)
+    pose_threads = record_sample_threads(mp, when=lambda: mode["now"] == "concurrent")
     mp.setattr(P, "setup_off_main", counting_setup)
     mp.setattr(mjcf, "_cached_compile", noting_compile)
     out = {}
@@ -144,17 +135,7 @@ def test_a_prefetched_setup_error_is_raised_where_the_serial_run_raises_it(tmp_p
         return real(self, ctx)
 
     monkeypatch.setattr(ContextDR, "prepare", failing)
-    import sim.generation.execute as E
-
-    made: list = []
-    real_chunk = E.run_chunk
-
-    def chunk_made(plan, chunk, submit=None):
-        out = real_chunk(plan, chunk, submit)
-        made.append(list(chunk))
-        return out
-
-    monkeypatch.setattr(E, "run_chunk", chunk_made)
+    made = record_chunks(monkeypatch)
     for m in ("serial", "concurrent"):
         made.clear()
         monkeypatch.setenv("SIMGEN_SETUP", m)

@@ -35,7 +35,7 @@ from ._common import RayHits, RaycasterBase
 BACKENDS = ("auto", "warp", "embree")
 
 __all__ = ["BACKENDS", "RayHits", "RaycasterBase", "get_raycaster", "get_raycaster_staged", "prepare_caster",
-           "cached_raycaster", "concurrent_setup", "resolve_backend", "cuda_available"]
+           "cached_raycaster", "concurrent_setup", "resolve_backend", "cuda_available", "usable_cpus"]
 
 
 def cuda_available() -> bool:
@@ -113,16 +113,23 @@ def prepare_caster(scene: Scene, backend: str = "auto", device=None):
     return pre
 
 
-def concurrent_setup() -> bool:
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the platform has one)."""
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def concurrent_setup(min_cpus: int = 2) -> bool:
     """Whether set-up work runs beside other set-up work (an Embree caster's BVH on a set-up thread
     while Warp is imported: :func:`get_raycaster_staged`; in ``generate`` also while the camera
     renderers are made, a first run's GL probe while its scene is built, and a first run's
     built-in scene in a forked child while Warp and MuJoCo are imported: :mod:`sim.prebuild`).
-    ``SIMGEN_SETUP=concurrent`` or ``serial``, or ``auto`` (the default): concurrent when a second
-    usable CPU is idle (1-minute load average below the usable CPU count minus 0.5). On a busy
-    machine the second thread finds no free CPU and only adds GIL hand-offs (measured on 2 CPUs
-    at load average 4: serial reached the first frame ~0.5 s sooner). The results are the same
-    either way."""
+    ``SIMGEN_SETUP=concurrent`` or ``serial``, or ``auto`` (the default): concurrent when there
+    are at least ``min_cpus`` usable CPUs and a second one is idle (1-minute load average below the
+    usable CPU count minus 0.5). On a busy machine the second thread finds no free CPU and only
+    adds GIL hand-offs (measured on 2 CPUs at load average 4: serial reached the first frame
+    ~0.5 s sooner). The results are the same either way."""
     import os
 
     v = os.environ.get("SIMGEN_SETUP", "").strip().lower() or "auto"
@@ -130,8 +137,8 @@ def concurrent_setup() -> bool:
         raise ConfigError(None, "SIMGEN_SETUP", f"expected auto, serial or concurrent, got '{v}'")
     if v != "auto":
         return v == "concurrent"
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if n < 2:
+    n = usable_cpus()
+    if n < max(2, min_cpus):
         return False
     try:
         return os.getloadavg()[0] < n - 0.5

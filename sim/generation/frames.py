@@ -44,7 +44,9 @@ def encode_workers() -> int:
         if n < 1:
             raise ConfigError(None, "SIMGEN_ENCODE_WORKERS", f"expected a positive integer, got '{v}'")
         return n
-    return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
+    from ..backends import usable_cpus
+
+    return max(1, min(8, usable_cpus()))
 
 
 

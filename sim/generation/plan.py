@@ -89,14 +89,9 @@ class Plan:
         ~1.1 CPU s of a 48-frame dr-town run off the main thread but did not shorten it (the
         threads queue on the GIL; tests/benchmarks/RESULTS.md, issue 15)."""
         if self._concurrent is None:
-            import os
-
             from ..backends import concurrent_setup
-            on = concurrent_setup()
-            if on and os.environ.get("SIMGEN_SETUP", "").strip().lower() != "concurrent":
-                n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-                on = n >= 4
-            self._concurrent = on
+
+            self._concurrent = concurrent_setup(min_cpus=4)
         return self._concurrent
 
     def __post_init__(self) -> None:

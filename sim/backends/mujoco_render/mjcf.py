@@ -171,23 +171,29 @@ def _rigid_batch(poses: list, tol: float) -> np.ndarray:
     return ok
 
 
-def compile_scene(scene: Scene, *, texture_size: int = 256) -> CompiledScene:
-    """The scene's MuJoCo model and geom tables (cached per scene content and texture size)."""
+def _check_texture_size(texture_size) -> None:
     if not isinstance(texture_size, int) or not 4 <= texture_size <= 4096:
         raise ConfigError(None, "texture_size", f"expected an integer in 4..4096, got {texture_size!r}")
+
+
+def _compiled(scene: Scene, fp: str, texture_size: int) -> CompiledScene | None:
+    """The in-memory compiled model of this scene content and texture size, if there is one."""
+    with _MODEL_LOCK:
+        hit = _CACHE.get(scene, {}).get(texture_size)
+        return hit if hit is not None and hit.fingerprint == fp else None
+
+
+def compile_scene(scene: Scene, *, texture_size: int = 256) -> CompiledScene:
+    """The scene's MuJoCo model and geom tables (cached per scene content and texture size)."""
+    _check_texture_size(texture_size)
     fp = scene_fingerprint(scene)
     with _MODEL_LOCK:
-        per_scene = _CACHE.get(scene)
-        if per_scene is not None:
-            hit = per_scene.get(texture_size)
-            if hit is not None and hit.fingerprint == fp:
-                return hit
+        hit = _compiled(scene, fp, texture_size)
+        if hit is not None:
+            return hit
         with _COMPILE_LOCK:
             cs = _cached_compile(scene, fp, texture_size)
-        if per_scene is None:
-            per_scene = {}
-            _CACHE[scene] = per_scene
-        per_scene[texture_size] = cs
+        _CACHE.setdefault(scene, {})[texture_size] = cs
         return cs
 
 
@@ -195,13 +201,10 @@ def precompile_scene(scene: Scene, *, texture_size: int = 256) -> None:
     """:func:`compile_scene` for a later call (e.g. on a set-up thread: the next randomized
     scene's model while this one renders): the same compile, without holding the model lock
     (which frames being rendered meanwhile take) while it runs."""
-    if not isinstance(texture_size, int) or not 4 <= texture_size <= 4096:
-        raise ConfigError(None, "texture_size", f"expected an integer in 4..4096, got {texture_size!r}")
+    _check_texture_size(texture_size)
     fp = scene_fingerprint(scene)
-    with _MODEL_LOCK:
-        hit = _CACHE.get(scene, {}).get(texture_size)
-        if hit is not None and hit.fingerprint == fp:
-            return
+    if _compiled(scene, fp, texture_size) is not None:
+        return
     with _COMPILE_LOCK:
         cs = _cached_compile(scene, fp, texture_size)
     with _MODEL_LOCK:
