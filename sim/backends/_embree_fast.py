@@ -72,22 +72,37 @@ def _library() -> ctypes.CDLL | None:
         return _lib
 
 
-def _scene_handle(sc) -> int | None:
-    """The ``RTCScene`` of an ``embreex.rtcore_scene.EmbreeScene`` (fields: scene_i, is_committed,
-    device), or None if the object does not have that layout."""
-    if type(sc).__basicsize__ != _HEAD + 3 * _PTR or sc.is_committed != 0:
+def _handle_at(sc, state: int) -> int | None:
+    """The ``RTCScene`` of an ``embreex.rtcore_scene.EmbreeScene`` (C fields: scene_i,
+    is_committed, device) whose ``is_committed`` is ``state``: the public flag is written
+    through and read back at its C offset (then restored) to prove the layout; None if the
+    object does not have that layout or is in another state. For a committed scene the probe
+    value is non-zero too, so a concurrent ``run`` still sees it committed."""
+    if type(sc).__basicsize__ != _HEAD + 3 * _PTR or sc.is_committed != state:
         return None
     addr = id(sc)
     flag = ctypes.c_int.from_address(addr + _HEAD + _PTR)
+    if flag.value != state:
+        return None
     try:
         sc.is_committed = 0x5A17
         ok = flag.value == 0x5A17
     finally:
-        sc.is_committed = 0
-    if not ok or flag.value != 0:
+        sc.is_committed = state
+    if not ok or flag.value != state:
         return None
     h = ctypes.c_void_p.from_address(addr + _HEAD).value
     return h or None
+
+
+def _scene_handle(sc) -> int | None:
+    """The ``RTCScene`` of an uncommitted ``EmbreeScene`` (None: another layout)."""
+    return _handle_at(sc, 0)
+
+
+def committed_handle(sc) -> int | None:
+    """The ``RTCScene`` of a committed ``EmbreeScene`` (None: another layout, or not committed)."""
+    return _handle_at(sc, 1)
 
 
 def add_triangle_mesh(sc, vertices: np.ndarray, faces: np.ndarray) -> bool:

@@ -458,13 +458,16 @@ def sector_chunks(spec: LidarSpec, chunk_rays: int, device) -> tuple[wp.array, l
     """A tracing order of one scan's rays and its chunks ``(first position, count)``: the scan is
     cut into ``ceil(n_rays / chunk_rays)`` azimuth sectors (all beams, a range of columns), each
     listed row by row. Sectors cost about the same (unlike bands of rows: sky vs ground), rays stay
-    coherent and consecutive rays map to consecutive outputs (cache-friendly writes)."""
+    coherent and consecutive rays map to consecutive outputs (cache-friendly writes). Sector
+    bounds are multiples of 8 columns, so the Embree backend's 8-ray packets (8 neighbouring
+    columns of one row, :mod:`sim.backends._embree_packets`) are the same for every chunk count."""
     H, W = spec.shape
-    k = max(1, min(W, -(-spec.n_rays // max(1, int(chunk_rays)))))
+    groups = -(-W // 8)
+    k = max(1, min(groups, -(-spec.n_rays // max(1, int(chunk_rays)))))
     key = (spec.shape, k, str(device))
     hit = _sector_cache.get(key)
     if hit is None:
-        cols = np.linspace(0, W, k + 1).round().astype(np.int64)
+        cols = np.minimum(np.linspace(0, groups, k + 1).round().astype(np.int64) * 8, W)
         idx = np.arange(H * W, dtype=np.int32).reshape(H, W)
         order = np.concatenate([idx[:, a:b].ravel() for a, b in zip(cols[:-1], cols[1:]) if b > a])
         sizes = [H * int(b - a) for a, b in zip(cols[:-1], cols[1:]) if b > a]

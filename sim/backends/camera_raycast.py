@@ -18,8 +18,8 @@ clipped (the ray is traced on from the near plane and shows what lies behind), a
 
 Backends. Warp (CUDA or CPU): one fused kernel per cast (ray, trace, labels, depth), on CUDA a
 single launch over all pixels of all poses, launched before MuJoCo renders RGB so the two
-overlap. Embree (CPU): per chunk of pixel rows a Warp ray kernel, Embree's trace and a Warp
-finish kernel, chunks spread over the caster's threads (as its LiDAR cast does). Any other
+overlap. Embree (CPU): per chunk of pixel rows a Warp ray kernel, Embree's trace (8-pixel
+packets of one row, :mod:`sim.backends._embree_packets`, as the LiDAR's) and a Warp finish kernel, chunks spread over the caster's threads (as its LiDAR cast does). Any other
 :class:`~sim.backends.RaycasterBase` goes through its ``trace``.
 """
 from __future__ import annotations
@@ -298,13 +298,14 @@ class CameraCaster:
             p, r0, n = part
             s = p * n_pix + r0
             wp.launch(camera_rays_kernel, dim=n, device=cpu, inputs=[p, r0, Pw, self._dirs, buf.wo[s:s + n], buf.wd[s:s + n]])
-            rc._trace_into(buf, s, n, self._max_t)
+            rc._trace_into(buf, s, n, self._max_t, W, packets)  # whole rows: 8-pixel packets of one row
             wp.launch(camera_finish_kernel, dim=n, device=cpu,
                       inputs=[s, r0, near, far, self._dirs, buf.wt[s:s + n], buf.wf[s:s + n], self._faces,
                               clipped.wflags[s:s + n], out])
 
         with rc._lock:
             rc._build()
+            packets = rc._packet_tracer()
             buf = rc._buffer(total)  # the caster's own reusable ray/hit buffer, ours while we hold its lock
             pool = rc._thread_pool() if total >= rc.min_parallel_rays else None
             if pool is None:

@@ -5,7 +5,8 @@ embreex releases the GIL while it traces a batch (measured: two threads tracing 
 run 1.7-1.9x faster than one, at 1.9 CPU-seconds per second), and Warp releases it while a CPU
 kernel runs. So a cast cuts its rays into pose-aligned chunks of ``chunk_rays`` and a thread pool
 runs, per chunk (an azimuth sector of one pose, see :func:`sim.backends._post.sector_chunks`):
-world rays (Warp kernel), trace (Embree), post-processing (the shared
+world rays (Warp kernel), trace (Embree's coherent 8-ray packets, :mod:`sim.backends._embree_packets`,
+else embreex's one-ray loop), post-processing (the shared
 :func:`sim.backends._post.finish_hit`, through :data:`~sim.backends._post.finish_records_kernel`:
 packed face records and the world directions of the first kernel reused). Large ``cast_rays`` batches are split the same way.
 Results do not depend on the thread count or the chunking. (Chunks much smaller than ~16k rays
@@ -14,7 +15,7 @@ chunks than threads (one pose of <= ``chunk_rays`` rays: a streamed frame with i
 spec) is cut into one sector per thread. The trace hands embreex the chunk's slice of the ``t``
 buffer as ``dists``, which embreex writes in place; only its face ids are copied.
 
-What embreex (4.4) offers and does not: ``EmbreeScene.run`` loops ``rtcIntersect1`` over the
+What embreex (4.4) offers and does not (so the scans' trace goes around it, see _embree_packets): ``EmbreeScene.run`` loops ``rtcIntersect1`` over the
 rays with the GIL released; no packet/stream queries (``rtcIntersect4/8/16/1M``), no output
 arrays of the caller's (``output=1`` allocates u, v, Ng, primID, geomID per call), no build
 quality; ``robust=False`` traces ~14 % faster but moves the hit distance of ~7 % of the town's
@@ -38,7 +39,7 @@ from embreex import rtcore_scene as rtcs  # noqa: F401  (without embreex this mo
 from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
-from . import _embree_fast, _post
+from . import _embree_fast, _embree_packets, _post
 from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses
 
 
@@ -71,14 +72,16 @@ class EmbreeRaycaster(RaycasterBase):
     scene: read once (``scene.world_mesh()``); threads: pool size for large casts and
     ``cast_rays`` batches (default: the usable CPU count; 1 = everything on the calling thread);
     chunk_rays: rays per work chunk (a chunk never spans two poses); min_parallel_rays: smaller
-    batches run on the calling thread.
+    batches run on the calling thread; packets: trace scans in Embree's 8-ray packets where
+    available (False: embreex's one-ray loop; see :mod:`sim.backends._embree_packets`).
     """
 
     backend = "embree"
     device = "cpu"
 
     def __init__(self, scene: Scene, threads: int | None = None, chunk_rays: int = 65536,
-                 min_parallel_rays: int = 65536, prepared: PreparedGeometry | None = None):
+                 min_parallel_rays: int = 65536, prepared: PreparedGeometry | None = None,
+                 packets: bool = True):
         super().__init__(scene, prepared)
         self.threads = _usable_cpus() if threads is None else max(1, int(threads))
         self.chunk_rays = max(1024, int(chunk_rays))
@@ -87,6 +90,9 @@ class EmbreeRaycaster(RaycasterBase):
         self._stats_lock = threading.Lock()
         self._pool: ThreadPoolExecutor | None = None
         self._escene = None
+        self._packets: _embree_packets.PacketTracer | None = None  # rtcIntersect8 on _escene (or None)
+        self._packets_for = None  # the embreex scene _packets was made for
+        self._use_packets = bool(packets)  # False: scans traced by embreex's one-ray loop
         self._version = 0
         self._built_version = -1
         self._buf: _RayBuffer | None = None
@@ -113,6 +119,14 @@ class EmbreeRaycaster(RaycasterBase):
             # built now (through ctypes: the GIL is released meanwhile), not inside the first cast
             self._escene = _embree_fast.build_scene(self.vertices, self.faces)
             self._built_version = self._version
+
+    def _packet_tracer(self) -> _embree_packets.PacketTracer | None:
+        """The packet tracer of the current BVH (made and probed once per built scene; caller
+        holds the lock and has built it)."""
+        if self._packets_for is not self._escene:
+            self._packets = _embree_packets.packet_tracer(self._escene) if self._use_packets else None
+            self._packets_for = self._escene
+        return self._packets
 
     def set_instance_pose(self, instance_id: int, pose: np.ndarray) -> None:
         with self._lock:
@@ -164,15 +178,20 @@ class EmbreeRaycaster(RaycasterBase):
         t = np.where(face >= 0, r["tfar"], np.float32(-1.0)).astype(np.float32)
         return t, face
 
-    def _trace_into(self, buf: _RayBuffer, s: int, n: int, max_t: float) -> None:
-        """Trace ``buf``'s rays ``s .. s + n`` into ``buf.face`` (-1 = none) and ``buf.t``: embreex
-        writes the hit distances into the ``dists`` array it is given (misses keep ``max_t``; the
-        post step reads a miss from ``face < 0``), so only the face ids are copied."""
+    def _trace_into(self, buf: _RayBuffer, s: int, n: int, max_t: float, w: int = 0,
+                    packets: _embree_packets.PacketTracer | None = None) -> None:
+        """Trace ``buf``'s rays ``s .. s + n`` into ``buf.face`` (-1 = none) and ``buf.t`` (misses
+        keep ``max_t``; the post step reads a miss from ``face < 0``). With ``packets``: a chunk of
+        ``w`` columns listed row by row, traced in 8-ray packets. Else embreex writes the hit
+        distances into the ``dists`` array it is given, so only the face ids are copied."""
         if self._escene is None:
             buf.t[s:s + n], buf.face[s:s + n] = -1.0, -1
             return
         t = buf.t[s:s + n]
         t.fill(min(max_t, FLOAT32_MAX))
+        if packets is not None:
+            packets.trace(buf.o, buf.d, buf.t, buf.face, s, n, w, min(max_t, FLOAT32_MAX))
+            return
         buf.face[s:s + n] = self._escene.run(buf.o[s:s + n], buf.d[s:s + n], dists=t, output=1)["primID"]
 
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
@@ -194,8 +213,10 @@ class EmbreeRaycaster(RaycasterBase):
             if pool is not None and len(P) * -(-R // chunk) < self.threads:  # e.g. one pose, one chunk:
                 chunk = max(1024, -(-R // max(1, self.threads // len(P))))  # cut it so every thread has work
             order, sectors = _post.sector_chunks(spec, chunk, cpu)
+            packets = self._packet_tracer()
+            H = spec.shape[0]
             parts = [(p, k0, n) for p in range(len(P)) for k0, n in sectors]
-            stats = {"prep_s": 0.0, "trace_s": 0.0, "finish_s": 0.0, "chunks": len(parts),
+            stats = {"prep_s": 0.0, "trace_s": 0.0, "finish_s": 0.0, "chunks": len(parts), "packets": packets is not None,
                      "threads": self.threads if pool is not None else 1}
 
             def work(part: tuple[int, int, int]) -> None:
@@ -205,7 +226,7 @@ class EmbreeRaycaster(RaycasterBase):
                 wp.launch(_post.world_rays_kernel, dim=n, device=cpu,
                           inputs=[p, k0, Pw, pat.origins, pat.directions, order, buf.wo[s:s + n], buf.wd[s:s + n]])
                 t1 = time.perf_counter()
-                self._trace_into(buf, s, n, max_t)
+                self._trace_into(buf, s, n, max_t, n // H, packets)
                 t2 = time.perf_counter()
                 wp.launch(_post.finish_records_kernel, dim=n, device=cpu,
                           inputs=[p, k0, pat.origins, pat.directions, order, buf.wt[s:s + n],

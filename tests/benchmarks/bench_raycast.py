@@ -189,6 +189,7 @@ def bench_cpu(args) -> dict:
     e1 = EmbreeRaycaster(scene, threads=1)
     t_embree_build = time.perf_counter() - t0
     et = EmbreeRaycaster(scene)  # default: one thread per usable CPU (the auto CPU path)
+    e1x = EmbreeRaycaster(scene, threads=1, packets=False)  # embreex's one-ray loop (before packets)
     o, d = world_rays(spec, pose)
     max_t = spec.max_range - spec.beam_origin_offset_m
     nt = et.threads
@@ -198,6 +199,7 @@ def bench_cpu(args) -> dict:
         "simgen warp-cpu, 2 threads: cast": lambda: w2.cast(spec, pose),
         "simgen embree, 1 thread: cast": lambda: e1.cast(spec, pose),
         f"simgen embree, {nt} threads: cast (auto CPU path)": lambda: et.cast(spec, pose),
+        "simgen embree, 1 thread: cast, one-ray trace (packets off)": lambda: e1x.cast(spec, pose),
         "simgen embree, 1 thread: trace only": lambda: e1.trace(o, d, max_t),
         f"simgen embree, {nt} threads: trace only": lambda: et.trace(o, d, max_t),
     }
