@@ -165,6 +165,20 @@ def check_input_size(name: str, in_chans: int, height: int, width: int, *, tiny_
                       f"downsampling leaves no feature map of fewer), got {got.get(field, v)}")
 
 
+class held_back:
+    """``with held_back():`` keeps this package's INFO lines (the backbone's "random
+    initialisation" / "loaded N tensors" line) out of the log: for a network whose weights come
+    from elsewhere next (``train.init``, a trained model file)."""
+
+    def __enter__(self) -> "held_back":
+        self.level = log.level
+        log.setLevel(logging.WARNING)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        log.setLevel(self.level)
+
+
 def create_backbone(name: str, in_chans: int = 1, weights: str | os.PathLike | None = None, *,
                     width: int = 8, source: str | None = None) -> Backbone:
     """A backbone by registry name (see the module docstring); ``weights``: a local file or None

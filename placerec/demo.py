@@ -21,6 +21,8 @@ from typing import Sequence
 
 STAND_IN = "STAND-IN 'real' domain: simulated town (other seed, noisy OS1-64), not real data"
 REAL_TRAVERSALS = ("train", "gallery", "q1", "v1", "v2")
+SIM_TRAVERSALS = ("sim_a", "sim_b", "sim_c", "sim_d")
+INTERVAL_M = 2.0  # a frame every 2 m of the drive
 QUERIES = {"test": ["q1", "v1", "v2"], "val": ["v1", "v2"]}  # test runs also report v1, v2 (best share on val)
 
 
@@ -39,14 +41,17 @@ def _rig(noise: bool, columns: int) -> dict:
 
 def check_demo_args(*, columns: int, frames: int | None, seeds: int, width: int | None, height: int | None,
                     device=None, scenario: str | None = None, disable: Sequence[str] | None = None,
-                    epochs: int = 1, steps: int = 1, tiny_width: int = 1) -> None:
+                    epochs: int = 1, steps: int = 1, tiny_width: int = 1, data: str | Path | None = None) -> None:
     """Refuse the demo's flags before anything is generated or written (a :class:`ConfigError`
     naming the flag): ``columns`` must be a column mode of the OS1-64 preset (both domains' rigs
     are built from it); the panorama ``width`` (default ``min(256, columns)``) and ``height``
     (default the 64 scanned rows) at least the tiny backbone's smallest input
     (:attr:`placerec.backbones.TinyNet.min_input` pixels); ``frames``, ``seeds``, ``epochs``,
     ``steps`` and ``tiny_width`` >= 1;
-    ``device``, ``scenario`` and ``disable`` as the later steps would check them."""
+    ``device``, ``scenario`` and ``disable`` as the later steps would check them; ``frames`` at most
+    one lap's and, with ``data`` (the datasets' folder), the frames still to generate within the
+    free disk space there (:func:`_check_demo_size`): a huge ``--frames`` is one line, not a long
+    silent start."""
     from sim.capture.rig import rig_from_dict
     from sim.errors import ConfigError
 
@@ -61,6 +66,8 @@ def check_demo_args(*, columns: int, frames: int | None, seeds: int, width: int 
                     ("--tiny-width", tiny_width)):
         if v is not None and v < 1:
             raise ConfigError(None, flag, f"expected an integer >= 1, got {v}")
+    if frames is not None and frames >= 1:
+        _check_demo_size(columns, frames, data, scenario, disable)
     small = TinyNet.min_input
     for flag, v, default in (("--width", width, min(256, columns)), ("--height", height, 64)):
         if (v if v is not None else default) < small:
@@ -83,6 +90,37 @@ def check_demo_args(*, columns: int, frames: int | None, seeds: int, width: int 
                           f"got {','.join(disable)}")
 
 
+def _check_demo_size(columns: int, frames: int, data, scenario=None, disable=None) -> None:
+    """The demo's two generate-placerec runs (``frames`` per traversal): at most the frames of one
+    lap (what a traversal can hold), and (``data`` given) the frames not yet in ``data`` within
+    its free disk space (:func:`sim.budget.disk_bytes`, a lower estimate)."""
+    from sim.budget import disk_bytes, fmt_bytes, free_bytes
+    from sim.capture.rig import rig_from_dict
+    from sim.errors import ConfigError
+
+    from sim.registry import load_scene  # pure data (no ray caster); the generation reuses the cached build
+    from sim.scene import route_length
+
+    length = route_length(load_scene("town", 1).routes["loop"], closed=True)
+    most = int(length // INTERVAL_M) + 1  # a traversal is one lap: generate-placerec stops there
+    if frames > most:  # 10**8 silently became the whole lap (740 frames, 12 x the default) after a long start
+        raise ConfigError(None, "--frames", f"expected at most {most} (frames per traversal: one lap of the "
+                          f"{length:.0f} m town loop, one every {INTERVAL_M:g} m), got {frames}")
+    n_real, n_sim = len(REAL_TRAVERSALS), len(SIM_TRAVERSALS)
+    if data is None:
+        return
+    need = 0.0
+    for noise, name, n in ((True, "real_standin_val", n_real), (False, sim_dir_name(scenario, disable), n_sim)):
+        f = Path(data) / name / "frames"
+        done = sum(1 for p in f.iterdir() if p.is_dir()) if f.is_dir() else 0
+        need += disk_bytes(rig_from_dict(_rig(noise, columns)), max(0, n * frames - done))
+    free, where = free_bytes(data)
+    if need > free:
+        raise ConfigError(None, "--frames", f"expected a frame count whose datasets fit the free space at {where} "
+                          f"({fmt_bytes(free)}), got {frames} frames per traversal ({n_real} + {n_sim} traversals): "
+                          f"at least about {fmt_bytes(need)}")
+
+
 def sim_dir_name(scenario: str | None, disable: Sequence[str] | None = None) -> str:
     """``sim`` (neutral) or ``sim_<scenario name>[_no-<group>...]`` (one folder per setting)."""
     if scenario is None:
@@ -91,7 +129,7 @@ def sim_dir_name(scenario: str | None, disable: Sequence[str] | None = None) -> 
     return name + "".join(f"_no-{g}" for g in sorted(disable or ()))
 
 
-def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = 2.0,
+def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None = 60, interval_m: float = INTERVAL_M,
                      seed: int = 0, backend: str = "auto", progress: bool = True,
                      scenario: str | None = None, disable: Sequence[str] | None = None) -> tuple[Path, Path]:
     """Generate (or resume) the stand-in real and the sim place-recognition datasets
@@ -107,7 +145,7 @@ def make_mix_domains(out: str | Path, *, columns: int = 512, frames: int | None 
                              capture=cap, frames=frames, seed=seed + 11, scene_seed=seed + 1, backend=backend,
                              progress=progress)
     kw = {} if scenario is None else {"scenario": scenario, "disable": list(disable) if disable else None}
-    sim = generate_placerec("town", ["sim_a", "sim_b", "sim_c", "sim_d"], out / sim_dir_name(scenario, disable),
+    sim = generate_placerec("town", list(SIM_TRAVERSALS), out / sim_dir_name(scenario, disable),
                             rig=rig_from_dict(_rig(False, columns)),
                             capture=cap, frames=frames, seed=seed + 22, scene_seed=seed, backend=backend,
                             progress=progress, **kw)
@@ -173,7 +211,8 @@ def run_demo_mix(out: str | Path = "out/demo-placerec-mix", *, shares=(0.0, 0.25
 
     out = Path(out)
     check_demo_args(columns=columns, frames=frames, seeds=seeds, width=width, height=height, device=device,
-                    scenario=scenario, disable=disable, epochs=epochs, steps=steps, tiny_width=tiny_width)
+                    scenario=scenario, disable=disable, epochs=epochs, steps=steps, tiny_width=tiny_width,
+                    data=out / "data")
     cfg = demo_config(width=width or min(256, columns), epochs=epochs, steps=steps, split=split, height=height,
                       tiny_width=tiny_width)
     log(f"placerec demo-mix: {STAND_IN}")

@@ -107,7 +107,9 @@ def apply_init(init: InitWeights, model) -> None:
         for k, v in init.state.items():
             if not k.endswith("_extra_state"):
                 sd[k].copy_(v)
-    log.info("weights from %s (sha256 %s), optimizer and sampler fresh", init.path, init.sha256[:12])
+    n = sum(1 for k in init.state if not k.endswith("_extra_state"))
+    log.info("model initialised from the train.init file %s (%d tensors, sha256 %s...), not at random: "
+             "fine-tuning these weights; optimizer and sampler fresh", init.path, n, init.sha256[:12])
 
 
 def with_init_sha(cfg, sha256: str):
@@ -123,12 +125,8 @@ def validate_init(cfg, in_chans: int):
         return None
     from .model import build_model
 
-    bb_log = logging.getLogger("placerec")
-    level = bb_log.level
-    bb_log.setLevel(logging.WARNING)  # the backbone's "random initialisation" line: the init replaces it
-    try:
+    from .backbones import held_back
+    with held_back():  # the backbone's "random initialisation" line: the init replaces it
         model = build_model(cfg.model, in_chans, seed=cfg.train.seed, weights=None, source=cfg.source)
-    finally:
-        bb_log.setLevel(level)
     check_init(init, model, cfg)
     return init

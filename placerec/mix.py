@@ -114,7 +114,7 @@ def load_pools(real_dir, sim_dir, cfg, *, sim_sequences: Sequence[str] | None = 
     sims = list(sim_sequences) if sim_sequences else list(sds.sequences)
     for s in sims:
         check_sequence(sds, s, "--sim-sequences")
-    _check_sim_not_evaluated(sds, eds, sims, held, sim_sequences is not None)
+    _check_sim_not_evaluated(sds, eds, sims, held, sim_sequences is not None, rds=rds, train=d.train)
     real = load_panoramas(rds, d.train, **kw)
     simset = load_panoramas(sds, sims, **kw)
     if simset.images.shape[1:] != real.images.shape[1:]:
@@ -143,10 +143,24 @@ def _same_folder(a, b) -> bool:
         return Path(a).resolve() == Path(b).resolve()
 
 
-def _check_sim_not_evaluated(sds, eds, sims: list[str], held: set[str], picked: bool) -> None:
+def _check_sim_not_evaluated(sds, eds, sims: list[str], held: set[str], picked: bool, *, rds=None,
+                             train: Sequence[str] = ()) -> None:
     """Refuse a sim pool that holds the real gallery or a query: ``--sim`` the same folder as the
     dataset the evaluation reads (``--real``, or ``--real-eval``) with those traversals among the
-    sim sequences. Checked before anything is loaded or written (it used to train a cell first)."""
+    sim sequences. Checked before anything is loaded or written (it used to train a cell first).
+    Also refused: a sim pool holding the real training traversals (``--sim`` the ``--real`` folder:
+    the same frames would be drawn as real and as sim, two "worlds" with each other's poses). Other
+    traversals of that folder stay allowed as the sim pool (``--sim-sequences``): real frames of
+    routes nothing else reads, as a control for the sim data."""
+    dup = [s for s in sims if s in set(train)] if rds is not None and _same_folder(sds.root, rds.root) else []
+    if dup:
+        both = ", ".join(dup)
+        if picked:
+            raise ConfigError(None, "--sim-sequences", f"expected traversals other than the real training ones "
+                              f"(data.train of --real; their frames would be both real and sim), got {both}")
+        raise ConfigError(None, "--sim", f"expected a dataset other than --real (or --sim-sequences naming "
+                          f"traversals it neither trains on nor evaluates on), got {sds.root}, the --real dataset "
+                          f"itself: {both} would be real and sim training frames at once")
     if not _same_folder(sds.root, eds.root):
         return
     leak = [s for s in sims if s in held]

@@ -1,7 +1,8 @@
 """Training loop: P x K batches from pose distances, augmentation, PML loss, Adam; AMP on GPU;
 an atomic checkpoint per epoch (``checkpoint_last.pt``; a re-run resumes from it and, on CPU,
 ends bit-identical to an uninterrupted run: model, optimiser, sampler and augmentation RNG
-states are all saved); ``log.csv`` (one row per epoch: loss, recall@1 per query and threshold);
+states are all saved, and the CPU thread count, which a resume uses again); ``log.csv`` (one row
+per epoch: loss, recall@1 per query and threshold);
 evaluation every ``eval_every`` epochs; optional whitening/PCA learned on the training
 descriptors at the end; ``model.pt`` = the final model with its config. Before that, the
 batch-norm running statistics are recomputed on the training set (:func:`recompute_bn_stats`,
@@ -25,6 +26,7 @@ writes the log, checkpoints and ``model.pt``.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from pathlib import Path
@@ -148,13 +150,9 @@ def load_model(path, device="cpu") -> tuple[PlaceRecNet, Config]:
     try:
         ck = torch.load(p, map_location="cpu", weights_only=False)
         cfg = config_from_dict(ck["config"], str(p))
-        bb_log = logging.getLogger("placerec")
-        level = bb_log.level
-        bb_log.setLevel(logging.WARNING)  # the backbone's "random initialisation" line: its weights come next
-        try:
+        from .backbones import held_back
+        with held_back():  # the backbone's "random initialisation" line: its weights come next
             model = build_model(cfg.model, cfg.data.in_chans, seed=cfg.train.seed, weights=None)
-        finally:
-            bb_log.setLevel(level)
         model.load_state_dict(ck["model"])
     except ConfigError:
         raise
@@ -276,8 +274,20 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     CLI before making the run folder): not built again for that size. ``init_weights``: the
     ``train.init`` file as the caller already read and checked it
     (:func:`placerec.init_weights.validate_init`): not read again. Under torchrun the run is
-    distributed (module docstring).
+    distributed (module docstring). A resumed run uses the CPU thread count its checkpoint recorded
+    (:func:`sim.checkpoint.resume_threads`); the caller's count is given back on return.
     """
+    from sim.checkpoint import kept_threads
+
+    with kept_threads():
+        return _train(data, cfg, out, device=device, progress=progress, stop_after_epoch=stop_after_epoch, sets=sets,
+                      eval_figures=eval_figures, batch_fn=batch_fn, unlabeled=unlabeled, size_checked=size_checked,
+                      init_weights=init_weights)
+
+
+def _train(data, cfg, out, *, device, progress, stop_after_epoch, sets, eval_figures, batch_fn, unlabeled,
+           size_checked, init_weights) -> dict:
+    from sim.checkpoint import THREADS_KEY, cpu_threads, resume_threads
     from sim.ddp import init_distributed, wrap_model
 
     cfg = cfg if isinstance(cfg, Config) else config_from_dict(cfg)
@@ -305,7 +315,9 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
     if batch_fn is None and cfg.batch.K > len(tr):  # K frames per place: 10**9 drew 10**9 positives per anchor
         raise ConfigError(cfg.source, "batch.K", f"expected at most {len(tr)} (the training frames), got {cfg.batch.K}")
     pos_thr, neg_thr = cfg.data.pos_threshold_m, cfg.data.neg_threshold_m
-    model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
+    from .backbones import held_back
+    with held_back() if cfg.train.init is not None else contextlib.nullcontext():  # the init file's weights next
+        model = build_model(cfg.model, tr.in_chans, seed=tc.seed, source=cfg.source).to(dev)
     if cfg.model.weights is None and cfg.train.init is None:
         log.info("training from random initialisation")
     if tc.optimizer == "sgd":
@@ -339,6 +351,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
             cfg = with_init_sha(cfg, (ck["config"].get("train") or {}).get("init_sha256"))
         if ck["config"] != cfg.to_dict():
             raise ConfigError(str(ck_path), None, "this folder holds a run with another config; use another --out")
+        resume_threads(ck, ck_path, log.info)  # the CPU thread count the run started with (results depend on it)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         scaler.load_state_dict(ck["scaler"])
@@ -413,7 +426,7 @@ def train(data, cfg: Config | dict | None = None, out="out/placerec_train", *, d
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scaler": scaler.state_dict(),
                       "sampler": sampler.state_dict(), "augment_rng": aug.g.get_state(),
                       "cache": cache.state_dict() if cache is not None else None, "epoch": epoch + 1, "step": step,
-                      "history": _timeless(history), "config": cfg.to_dict()}, ck_path)
+                      "history": _timeless(history), "config": cfg.to_dict(), THREADS_KEY: cpu_threads()}, ck_path)
         log.info("epoch %d: loss %.4f", epoch + 1, row["loss"])
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch and epoch + 1 < tc.epochs:
             return {"stopped": epoch + 1, "history": history, "out": out}

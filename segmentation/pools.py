@@ -32,16 +32,40 @@ def prepare_pools(data: DataConfig, *, log: Callable[[str], None] = print, progr
                   source: str | None = None) -> Pools:
     """Open and scan every source (target visible, unreadable files reported and skipped)."""
     sources, cmaps, keys, reports = {}, {}, {}, {}
+    opened = {}
     for dom, spec in ((REAL, data.real), (SIM, data.sim), ("test", data.test)):
         if spec is None or is_stream(spec):  # a sim stream has no pool: segmentation.stream_mix
             continue
-        src = open_source(spec, source=source, field_name=f"data.{dom}")
+        opened[dom] = open_source(spec, source=source, field_name=f"data.{dom}")
+    _check_sim_apart(opened, source)
+    for dom, src in opened.items():
         cm = ClassMap.for_source(src, data.target)
         rep = scan(src, cm, progress=progress, log=log)
         log(rep.summary())
         sources[dom], cmaps[dom], keys[dom], reports[dom] = src, cm, rep.kept, rep
     # a separate test set's items are tagged "real" by the mixer; map them to the test source
     return Pools(sources, cmaps, keys, reports)
+
+
+def _check_sim_apart(opened: dict, source: str | None) -> None:
+    """Refuse a sim dataset that is the real (or the test) one: its images would be drawn as real
+    and as sim at once, real test images among the sim training ones (session 9: accepted)."""
+    import os
+
+    sim = opened.get(SIM)
+    if sim is None:
+        return
+    for dom in (REAL, "test"):
+        other = opened.get(dom)
+        if other is None:
+            continue
+        try:
+            same = os.path.samefile(sim.root, other.root)
+        except OSError:
+            same = sim.root.resolve() == other.root.resolve()
+        if same:
+            raise ConfigError(source, "data.sim", f"expected a dataset other than data.{dom} (its images would be "
+                              f"{dom} and sim at once), got {sim.root}")
 
 
 def is_stream(spec) -> bool:

@@ -4,7 +4,7 @@ A run is one folder::
 
     RUN/config.json        the validated config (a resumed run must have the same one)
     RUN/selection.json     the mixer's file lists (+ train.txt, val.txt, test.txt)
-    RUN/checkpoint.pt      model, optimiser, scaler, step, log rows (atomic; written every
+    RUN/checkpoint.pt      model, optimiser, scaler, step, log rows, CPU thread count (atomic; written every
                            ``checkpoint_every`` steps and at the end)
     RUN/train_log.csv      step, epoch, loss, lr, images_per_s (every ``log_every`` steps)
     RUN/eval.csv           step, split, mIoU, per-class IoU (validation every ``eval_every`` steps,
@@ -32,7 +32,8 @@ Config YAML (:mod:`segmentation.config`; all sections optional but ``data``)::
 Determinism: the initial weights depend on ``seed``; the batch order and flips of epoch ``e`` on
 ``(seed, e)`` (:func:`sim.io.mixing.mixed_batches`, so every batch keeps the mix ratio); dropout on
 ``(seed, step)`` through a forked torch RNG (the global generator is never seeded). On CPU a
-resumed run ends with the same weights and metrics as an uninterrupted one.
+resumed run ends with the same weights and metrics as an uninterrupted one: the checkpoint records
+the CPU thread count (torch's reductions depend on it) and a resume runs with that count again.
 
 Distributed (``torchrun --nproc_per_node K simgen seg train ...``, :mod:`sim.ddp`): every rank
 builds the same global batches and loads its contiguous share of each (``train.batch`` is the
@@ -52,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.checkpoint import THREADS_KEY, cpu_threads, resume_threads
 from sim.errors import ConfigError
 from sim.io.atomic import atomic_write_bytes, atomic_write_csv, atomic_write_json, json_bytes
 from sim.io.mixing import REAL, SIM, Selection, mixed_batches
@@ -130,7 +132,17 @@ def _plan(n_train_items, selection: Selection, batch: int, seed: int, flip: bool
 def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = None, progress: bool = True,
               echo: bool = True, stop_at: int | None = None) -> RunResult:
     """Train (or resume, or skip when finished) one run in ``out``; see the module docstring.
-    ``stop_at``: stop after this many steps as if interrupted (tests, time-sliced jobs)."""
+    ``stop_at``: stop after this many steps as if interrupted (tests, time-sliced jobs). A resumed
+    run uses the CPU thread count its checkpoint recorded (:func:`sim.checkpoint.resume_threads`);
+    the caller's count is given back on return."""
+    from sim.checkpoint import kept_threads
+
+    with kept_threads():
+        return _train_run(cfg, out, pools=pools, progress=progress, echo=echo, stop_at=stop_at)
+
+
+def _train_run(cfg: RunConfig, out: Path, *, pools: Pools | None, progress: bool, echo: bool,
+               stop_at: int | None) -> RunResult:
     import torch
 
     from .model import build_model
@@ -206,6 +218,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     log(f"run {out}: {selection.count('train', REAL)} real + {selection.count('train', SIM)} sim training, "
         f"{selection.count('val', REAL)} + {selection.count('val', SIM)} validation, {len(selection.test)} test "
         f"images; {total} steps of batch {cfg.train.batch} at {size[0]}x{size[1]} on {device}"
+        f"{f', CPU threads: {cpu_threads()}' if device.type == 'cpu' else ''}"
         f"{f' x {ctx.world} processes ({ctx.backend})' if ctx.enabled else ''}"
         f"{' (bf16 autocast)' if amp else ''}")
     for line in model_log:
@@ -222,6 +235,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
     ck = out / "checkpoint.pt"
     if ck.is_file():
         state = _load_checkpoint(ck)
+        resume_threads(state, ck, log)  # the CPU thread count the run started with (results depend on it)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -244,7 +258,7 @@ def train_run(cfg: RunConfig, out: str | os.PathLike, *, pools: Pools | None = N
             return
         atomic_write_bytes(ck, torch_bytes({  # contents-only bytes: the wall-clock rate stays in the CSV log
             "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-            "step": step, "rows": untimed(rows, ("images_per_s",)), "eval_rows": eval_rows,
+            "step": step, "rows": untimed(rows, ("images_per_s",)), "eval_rows": eval_rows, THREADS_KEY: cpu_threads(),
             **({"stream": sim_batches.state_dict()} if sim_batches is not None else {})}))
         atomic_write_csv(out / "train_log.csv", rows, ["step", "epoch", "loss", "lr", "images_per_s"])
         cols = ["step", "split", "images", "miou"] + [f"iou_{n}" for n in names]

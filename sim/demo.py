@@ -25,6 +25,9 @@ def steady_rays_per_s(rays: int, seconds: float) -> float:
     return float(rays) / max(float(seconds), 1e-9)
 
 
+TIMED_SCANS = 32  # stops cast together for the LiDAR rate the demo prints (the first ones)
+
+
 def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, camera: str = "rgb-640x480",
              lidar: str = "os1-128", columns: int = 1024, lidar_height: float = 1.9,
              camera_height: float = 1.6, overwrite: bool = False, progress: bool = True) -> Path:
@@ -46,6 +49,15 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     out = Path(out)
     from .io.outdir import check_out, is_dataset
     check_out(out, command="demo", own=is_dataset, overwrite=overwrite, writes_dataset=True)  # before any work
+    rig = {"name": "demo", "sensors": [
+        {"name": "lidar", "type": "lidar", "preset": lidar, "options": {"columns": int(columns)},
+         "xyz": [0.0, 0.0, float(lidar_height)]},
+        {"name": "camera", "type": "camera", "preset": camera, "xyz": [0.0, 0.0, float(camera_height)]}]}
+    from .budget import check_disk, check_plan
+    from .capture.rig import rig_from_dict
+    check_plan(frames)  # as generate would refuse them, but before the poses and the timing casts
+    done = 0 if overwrite or not (out / "frames").is_dir() else sum(1 for p in (out / "frames").iterdir() if p.is_dir())
+    check_disk(rig_from_dict(rig, None), frames - done, out)
     t0 = time.perf_counter()
     scene = load_scene("town", seed)
     spec = lidar_preset(lidar, columns=columns)
@@ -58,14 +70,11 @@ def run_demo(out: Path, frames: int = 8, seed: int = 0, spacing: float = 10.0, c
     t1 = time.perf_counter()
     spec.cast(scene, lidar_poses[:1], seed=seed)
     t2 = time.perf_counter()
-    spec.cast(scene, lidar_poses, seed=seed)
+    k = min(frames, TIMED_SCANS)  # one cast of every stop held them all in memory at once
+    spec.cast(scene, lidar_poses[:k], seed=seed)
     t3 = time.perf_counter()
-    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {steady_rays_per_s(spec.n_rays * frames, t3 - t2) / 1e6:.1f} "
-          f"M rays/s steady ({frames} scans in {t3 - t2:.2f} s; the first scan, with the BVH build: {t2 - t1:.2f} s)")
-    rig = {"name": "demo", "sensors": [
-        {"name": "lidar", "type": "lidar", "preset": lidar, "options": {"columns": int(columns)},
-         "xyz": [0.0, 0.0, float(lidar_height)]},
-        {"name": "camera", "type": "camera", "preset": camera, "xyz": [0.0, 0.0, float(camera_height)]}]}
+    print(f"LiDAR {spec.name} {spec.rows}x{spec.columns}: {steady_rays_per_s(spec.n_rays * k, t3 - t2) / 1e6:.1f} "
+          f"M rays/s steady ({k} scans in {t3 - t2:.2f} s; the first scan, with the BVH build: {t2 - t1:.2f} s)")
     generate(scene, "poses", rig, frames=None, out=out, seed=seed, scene_seed=seed, poses=base,
              overwrite=overwrite, progress=progress, frame_format="compact")  # the CLI's default format
     sheet, traj = dataset_preview(out)

@@ -108,16 +108,31 @@ _SCENE_MODULES = ("scenes", "sim.scene", "sim.layers", "sim.registry", "sim.scen
                   "sim.procedural", "sim.transforms", "sim.yamlio", "sim.errors")
 
 
+# the libraries whose code makes a built-in scene's bytes: shapely (footprints, roads, terrain),
+# mapbox_earcut (polygon triangulation, sim.procedural.earcut), PyYAML (scene and asset files).
+# trimesh only where it was imported: the primitives come from sim/procedural/templates.npz and
+# earcut replaced its extrusion, so it builds a scene only for a primitive the file lacks or a mesh
+# asset file (sim.assets). scipy (a scatter region's hull area: an estimate for a refusal, not the
+# scene) and manifold3d (no longer used) do not affect the build.
+_SCENE_LIBS = ("shapely", "PyYAML", "mapbox_earcut")
+_SCENE_LIBS_IF_IMPORTED = {"trimesh": "trimesh"}  # distribution: module
+
+
 def scene_sources() -> list[Path]:
     """The source files a built-in scene is made from (for the scene cache's staleness check):
     the imported modules of the scene packages (``scenes``, ``sim.procedural``, the scene model
-    and file parser), the scene files in ``scenes/`` and every file under ``assets/``."""
+    and file parser) and their data files (``templates.npz``), the scene files in ``scenes/``,
+    every file under ``assets/`` and the ``METADATA`` of the libraries that build it
+    (:data:`_SCENE_LIBS`; trimesh when this process imported it)."""
+    import sys
+
     from .cache import dist_files, module_files, tree_files
 
     root = Path(__file__).resolve().parent.parent
     scene_files = sorted(p.resolve() for p in scenes_dir().glob("*.y*ml"))
-    return (module_files(_SCENE_MODULES) + scene_files + tree_files(root / "assets")
-            + dist_files(("trimesh", "shapely", "scipy", "PyYAML", "manifold3d", "mapbox_earcut")))
+    libs = _SCENE_LIBS + tuple(d for d, m in _SCENE_LIBS_IF_IMPORTED.items() if m in sys.modules)
+    return (module_files(_SCENE_MODULES) + tree_files(root / "sim" / "procedural", (".npz",)) + scene_files
+            + tree_files(root / "assets") + dist_files(libs))
 
 
 def _is_builtin(entry: SceneEntry) -> bool:

@@ -89,6 +89,38 @@ def test_stale_entry_misses_when_a_source_changes(cache_dir, tmp_path):
         assert needle in listed
 
 
+def _listed(entry) -> dict:
+    import json
+
+    body = entry.read_bytes()[64:]
+    n = int.from_bytes(body[:8], "little")
+    return json.loads(body[8:8 + n].decode())
+
+
+def test_scene_manifest_lists_what_the_build_uses(cache_dir, monkeypatch):
+    """The scene build no longer uses trimesh (sim.procedural.earcut, templates.npz) nor scipy: their
+    METADATA made every scene entry stale on an upgrade of either. Listed now: the libraries a
+    fresh process imports for the build, and templates.npz (the primitives' meshes: not listed
+    before, so a changed file was not noticed); trimesh again where the process imported it."""
+    import subprocess
+    import sys
+    import types
+
+    code = ("import sys, sim; from sim import cache; sim.load_scene('yard', 3); cache.flush(); "
+            "print(sorted(m for m in ('trimesh', 'scipy', 'shapely', 'mapbox_earcut', 'yaml') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "SIMGEN_CACHE": str(cache_dir)}).stdout
+    assert out.split("\n")[-2] == "['mapbox_earcut', 'shapely', 'yaml']"  # what the build imported
+    listed = _listed(_entry())
+    dists = sorted(p.split("/")[-2].split("-")[0].lower() for p in listed if p.endswith("/METADATA"))
+    assert dists == ["mapbox_earcut", "pyyaml", "shapely"]
+    assert any(p.endswith("sim/procedural/templates.npz") for p in listed)
+    assert isinstance(cache.load("scene", SCENE, {"scene": SCENE, "seed": 3}), Scene)  # a fresh entry hits
+    from sim.registry import scene_sources
+    monkeypatch.setitem(sys.modules, "trimesh", types.ModuleType("trimesh"))  # a build that imported it
+    assert any("/trimesh-" in str(p) and p.name == "METADATA" for p in scene_sources())
+
+
 def test_user_registered_scene_is_not_cached(cache_dir):
     calls = []
 

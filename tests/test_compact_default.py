@@ -71,3 +71,31 @@ def test_preview_of_compact_frames_draws_every_panel(pair, tmp_path):
         d_c = vis_image(dc, fc, "lidar", "depth_vis.png")
         d_v = read_png(fv["lidar"].path("depth_vis.png"))
         assert d_c.shape == d_v.shape and np.mean(np.all(d_c == d_v, axis=-1)) > 0.99  # 1 mm vs float range
+
+
+def test_disk_estimate_is_below_compact_frames_and_refuses_a_run_that_cannot_fit(pair, tmp_path, monkeypatch, capsys):
+    """sim.budget.disk_bytes is a lower estimate (below these measured compact frames); a run whose
+    frames still to write exceed the free space even by it is one line before anything is written
+    (session 9: generate/demo started huge runs without a word), and a finished run re-run (nothing
+    left to write) is not refused."""
+    import sim.budget
+    from sim.capture.rig import load_rig
+    from sim.cli import main
+
+    c, _ = pair
+    measured = sum(p.stat().st_size for p in (c / "frames").rglob("*") if p.is_file())
+    rig = c.parent / "rig.yaml"  # the pair's own (written by _gen)
+    est = sim.budget.disk_bytes(load_rig(str(rig)), 2)
+    assert 0.2 * measured < est < measured, (est, measured)
+    monkeypatch.setattr(sim.budget, "free_bytes", lambda path: (int(est) - 1, "/somewhere"))
+    argv = ["generate", "--scene", "yard", "--mode", "drive", "--rig", str(rig), "--frames", "2",
+            "--capture-mode", "distance", "--interval", "5", "--backend", "embree", "--quiet"]
+    capsys.readouterr()
+    assert main(argv + ["--out", str(tmp_path / "new")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("simgen: error: --frames: expected a frame count whose dataset fits the free space at "
+                          "/somewhere (") and err.count("\n") == 1
+    assert "got 2 frames still to write: at least about" in err
+    assert not (tmp_path / "new").exists()
+    monkeypatch.setattr(sim.budget, "free_bytes", lambda path: (0, "/somewhere"))
+    assert main(argv + ["--out", str(c)]) == 0  # both frames are there: nothing left to write

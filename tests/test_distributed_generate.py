@@ -220,14 +220,19 @@ def test_scenario_two_workers_same_bytes_as_serial(ray_local, tmp_path):
 @needs_ray
 def test_scenario_two_workers_same_bytes_as_a_prefetched_serial_run(ray_local, tmp_path, monkeypatch):
     """The serial run with the next iterations' scenes set up on a background thread
-    (sim.generation.prefetch, SIMGEN_SETUP=concurrent) equals 2 workers."""
+    (sim.generation.prefetch, SIMGEN_SETUP=concurrent) and their derivation + MuJoCo model in a
+    forked worker process (sim.generation.setup_fork, where the platform forks) equals 2 workers."""
     import sim.generation.prefetch as P
+    import sim.generation.setup_fork as SF
     from test_randomize import _gen
 
-    calls = []
-    real = P.setup_off_main
+    calls, taken = [], []
+    real, real_collect = P.setup_off_main, SF.Child.collect
     monkeypatch.setattr(P, "setup_off_main", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(SF.Child, "collect", lambda self: taken.append(real_collect(self)) or taken[-1])
     monkeypatch.setenv("SIMGEN_SETUP", "concurrent")
+    monkeypatch.setenv("SIMGEN_SETUP_WORKER", "process")  # opt-in
     serial = _gen(tmp_path / "serial", frames=6)
     assert len(calls) == 2
+    assert taken == ([True, True] if SF.forkable() else [])  # iterations 1 and 2 from the children
     assert tree_bytes(_gen(tmp_path / "dist", frames=6, workers=2)) == tree_bytes(serial)

@@ -98,6 +98,23 @@ def test_init_loaded_exactly_before_step_one(sets, source, tmp_path, monkeypatch
         assert c["init"] == str(init) and c["init_sha256"] == sha, f
 
 
+def test_log_names_the_init_file_not_a_random_initialisation(sets, source, tmp_path, caplog):
+    """Under train.init the log said "backbone tiny: random initialisation" (every backbone logs
+    that line from create_backbone): now only the init file's line; a run without init keeps it."""
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="placerec"):
+        _train(_cfg(seed=1, init=str(source / "model.pt"), epochs=1, steps_per_epoch=1), tmp_path / "ft", sets)
+        assert logging.getLogger("placerec").level == logging.INFO  # held back only while the model was built
+    lines = [r.getMessage() for r in caplog.records]
+    assert not any("random init" in line for line in lines), lines
+    assert any(line.startswith(f"model initialised from the train.init file {source / 'model.pt'} (") for line in lines)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="placerec"):
+        _train(_cfg(seed=1, epochs=1, steps_per_epoch=1), tmp_path / "scratch", sets)
+    assert "backbone tiny: random initialisation" in caplog.text and "train.init" not in caplog.text
+
+
 def test_fine_tuned_model_loads_and_old_configs_unchanged(sets, source, tmp_path):
     from placerec.config import config_from_dict
     from placerec.train import load_model

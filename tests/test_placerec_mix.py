@@ -233,7 +233,9 @@ def test_eval_never_sees_training_frames(tmp_path):
     assert set(pools.sim.sequences) == {"sim_a"}
     # gallery and queries from a separate real dataset (--real-eval), training traversals from --real
     cfg = config_from_dict({"data": {"train": ["sim_a"], "gallery": "gallery", "width": 64}})
-    other = load_pools(ds["sim"], ds["sim"], cfg, eval_dir=ds["real"], progress=False)
+    import shutil
+    copy = shutil.copytree(ds["sim"], tmp_path / "sim_copy")  # --sim the --real folder itself is refused (below)
+    other = load_pools(copy, ds["sim"], cfg, eval_dir=ds["real"], progress=False)
     assert set(other.real.sequences) == {"sim_a"} and set(other.gallery.sequences) == {"gallery"}
     assert set(other.queries) == {"train", "q1"}  # every other sequence of the evaluation dataset
 
@@ -249,13 +251,20 @@ def test_a_sim_pool_holding_the_evaluated_traversals_is_refused_before_anything_
     cfg = config_from_dict({"data": {"train": ["train"], "gallery": "gallery", "width": 64},
                             "model": {"backbone": "tiny", "tiny_width": 4}, "batch": {"P": 4, "K": 3},
                             "train": {"epochs": 1, "steps_per_epoch": 1}, "eval": {"recall_n": [1]}})
-    with pytest.raises(ConfigError, match=r"^--sim: expected a dataset other than the one evaluated on .*whose "
-                       r"gallery, q1 are the real gallery / queries$"):
-        run_sweep(ds["real"], ds["real"], cfg, tmp_path / "sw", [0.0, 0.5], 1, progress=False, log=lambda s: None)
-    assert not (tmp_path / "sw").exists()
     with pytest.raises(ConfigError, match=r"^--sim-sequences: expected sequences the evaluation does not read, got "
                        r"q1 \(the real gallery"):
-        load_pools(ds["real"], ds["real"], cfg, sim_sequences=["train", "q1"], progress=False)
+        load_pools(ds["real"], ds["real"], cfg, sim_sequences=["q1"], progress=False)
+    # session 9: --sim the --real folder itself (the same frames as real and as sim) was accepted with
+    # --sim-sequences train, and refused without it only for the evaluated traversals
+    with pytest.raises(ConfigError, match=r"^--sim: expected a dataset other than --real .*, the --real dataset "
+                       r"itself: train would be real and sim training frames at once$"):
+        run_sweep(ds["real"], ds["real"], cfg, tmp_path / "sw", [0.0, 0.5], 1, progress=False, log=lambda s: None)
+    assert not (tmp_path / "sw").exists()
+    with pytest.raises(ConfigError, match=r"^--sim-sequences: expected traversals other than the real training ones "
+                       r"\(data.train of --real; their frames would be both real and sim\), got train$"):
+        run_sweep(ds["real"], ds["real"], cfg, tmp_path / "sw", [0.0, 0.5], 1, sim_sequences=["train", "q1"],
+                  progress=False, log=lambda s: None)
+    assert not (tmp_path / "sw").exists()
     # --real-eval is the folder evaluated on: --sim the same folder, --real another one
     cfg2 = config_from_dict({"data": {"train": ["sim_a"], "gallery": "gallery", "queries": ["train"], "width": 64}})
     with pytest.raises(ConfigError, match=r"^--sim: .*whose train, gallery are the real gallery / queries$"):

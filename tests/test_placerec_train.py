@@ -152,6 +152,36 @@ class _FixedBatches:
         self.i = int(s["i"])
 
 
+def test_resume_under_another_cpu_thread_count_equals_uninterrupted(pr_data, pr_sets, tmp_path, caplog):
+    """A run started with 2 CPU threads and resumed with 1 (OMP_NUM_THREADS=1) ended with other
+    bytes (torch's CPU reductions split by thread count); here one started with 1 resumes in a
+    process with 2: the checkpoint records the count and the resume uses it again, says so, and
+    gives the caller's count back."""
+    import logging
+
+    from placerec.train import train
+    from sim.checkpoint import THREADS_KEY
+
+    cfg = {**CFG, "data": {**CFG["data"], "gallery": None},
+           "train": {**CFG["train"], "epochs": 2, "steps_per_epoch": 3}}
+    sets = (pr_sets[0], None, {})  # training frames only: no evaluation
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        train(pr_data, cfg, tmp_path / "full", device="cpu", progress=False, sets=sets)
+        train(pr_data, cfg, tmp_path / "res", device="cpu", progress=False, sets=sets, stop_after_epoch=1)
+        assert torch.load(tmp_path / "res" / "checkpoint_last.pt", weights_only=False)[THREADS_KEY] == 1
+        torch.set_num_threads(2)
+        with caplog.at_level(logging.INFO, logger="placerec"):
+            train(pr_data, cfg, tmp_path / "res", device="cpu", progress=False, sets=sets)
+        assert torch.get_num_threads() == 2  # the caller's count, not the run's
+    finally:
+        torch.set_num_threads(before)
+    for name in ("model.pt", "checkpoint_last.pt"):
+        assert (tmp_path / "res" / name).read_bytes() == (tmp_path / "full" / name).read_bytes(), name
+    assert "resuming with the 1 CPU thread this run started with (this process had 2" in caplog.text
+
+
 def test_hermans_step_with_roll_and_flip_equals_a_hand_computed_loss(pr_data, pr_sets, tmp_path):
     """One training step: the logged loss is the batch-hard soft-margin loss, computed here by
     direct loops, of the untrained network's embeddings (train mode) of the batch rolled and

@@ -58,6 +58,7 @@ def runs(tmp_path_factory):
     mp.setattr(P, "setup_off_main", counting_setup)
     mp.setattr(mjcf, "_cached_compile", noting_compile)
     out = {}
+    mp.setenv("SIMGEN_SETUP_WORKER", "thread")  # the set-up thread alone (the worker process: test_setup_fork)
     try:
         for m in ("serial", "concurrent"):
             mode["now"] = m
@@ -154,8 +155,8 @@ def test_policy_concurrent_serial_and_auto_by_cpu_count(monkeypatch):
                     finish=lambda records: {})
 
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))  # an idle machine
-    for cpus, mode, want in ((2, "concurrent", True), (2, "serial", False), (2, "auto", False),
-                             (8, "auto", True), (8, "serial", False)):
+    for cpus, mode, want in ((2, "concurrent", True), (2, "serial", False), (2, "auto", True),  # 2 idle vCPUs: on
+                             (1, "auto", False), (8, "auto", True), (8, "serial", False)):
         monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=cpus: set(range(n)))
         monkeypatch.setenv("SIMGEN_SETUP", mode)
         p = plan()
@@ -164,4 +165,7 @@ def test_policy_concurrent_serial_and_auto_by_cpu_count(monkeypatch):
         assert p.concurrent() is want  # decided once per run
     monkeypatch.setattr(os, "getloadavg", lambda: (7.5, 7.5, 7.5))  # 8 CPUs, none idle
     monkeypatch.setenv("SIMGEN_SETUP", "auto")
+    assert plan().concurrent() is False
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 1.6, 1.6))  # 2 CPUs, none idle
     assert plan().concurrent() is False

@@ -270,6 +270,62 @@ def test_resume_equals_uninterrupted(data_root, tmp_path):
     assert all(r["images_per_s"] not in ("", None) for r in lb)
 
 
+def test_resume_under_another_cpu_thread_count_equals_uninterrupted(data_root, tmp_path):
+    """torch's CPU reductions depend on its thread count: a run started with 2 threads and resumed
+    with 1 (OMP_NUM_THREADS=1) ended with other bytes; here one started with 1 (fast on a loaded
+    box) resumes in a process with 2. The checkpoint records the count, the resume uses it again
+    (and says so), and the caller's count is given back afterwards."""
+    from sim.checkpoint import THREADS_KEY
+
+    cfg = _cfg(data_root, steps=4, log_every=1, precise_bn=2, eval_test=False)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        train_run(cfg, tmp_path / "a", progress=False, echo=False)
+        train_run(cfg, tmp_path / "b", progress=False, echo=False, stop_at=2)
+        assert torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)[THREADS_KEY] == 1
+        torch.set_num_threads(2)
+        train_run(cfg, tmp_path / "b", progress=False, echo=False)
+        assert torch.get_num_threads() == 2  # the caller's count, not the run's
+    finally:
+        torch.set_num_threads(before)
+    assert (tmp_path / "a" / "checkpoint.pt").read_bytes() == (tmp_path / "b" / "checkpoint.pt").read_bytes()
+    assert (tmp_path / "a" / "metrics.json").read_bytes() == (tmp_path / "b" / "metrics.json").read_bytes()
+    log = (tmp_path / "b" / "train.log").read_text()
+    assert "CPU threads: 1" in log and "resuming with the 1 CPU thread this run started with (this process had 2" in log
+
+
+def test_sim_dataset_that_is_the_real_or_test_one_is_refused(data_root, tmp_path):
+    """data.sim the data.real folder (session 9: accepted; the same images drawn as real and as sim,
+    real test images among the sim training ones), or the data.test folder: refused before a scan."""
+    from segmentation.train import prepare_pools
+
+    cfg = _cfg(data_root, data_root)
+    with pytest.raises(ConfigError, match=r"^<config>: data.sim: expected a dataset other than data.real \(its images "
+                       r"would be real and sim at once\), got "):
+        prepare_pools(cfg.data, log=lambda s: None, progress=False)
+    link = tmp_path / "same"
+    link.symlink_to(data_root)  # another path to the same folder
+    cfg = _cfg(data_root, link)
+    with pytest.raises(ConfigError, match="data.sim: expected a dataset other than data.real"):
+        prepare_pools(cfg.data, log=lambda s: None, progress=False)
+
+
+def test_resume_threads_old_checkpoint_and_refusal(monkeypatch):
+    from sim.checkpoint import THREADS_KEY, resume_threads
+
+    lines = []
+    now = torch.get_num_threads()
+    resume_threads({}, "ck.pt", lines.append)  # written before the count was recorded: kept, and said
+    assert torch.get_num_threads() == now and "does not record its CPU thread count" in lines[0]
+    resume_threads({THREADS_KEY: now}, "ck.pt", lines.append)  # the same count: nothing to say
+    assert len(lines) == 1
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # a torch that does not take the count
+    with pytest.raises(ConfigError, match=rf"ck.pt: cpu_threads: expected torch to take the {now + 1} CPU "
+                       r"thread\(s\) this run started with"):
+        resume_threads({THREADS_KEY: now + 1}, "ck.pt", lines.append)
+
+
 def test_local_weights_only(data_root, tmp_path):
     from segmentation.model import build_model
 

@@ -81,6 +81,7 @@ def _execute(plan: Plan, out, *, overwrite: bool, progress: bool, workers: int =
     from ..io.dataset import DatasetWriter
 
     use_ray = workers > 1 or ray_address is not None or gpus_per_worker > 0  # checked by _check_workers
+    _check_disk(plan, out, overwrite)
     header = plan.header
     cfg = dict(header["config"])
     cfg.pop("frames", None)
@@ -91,6 +92,19 @@ def _execute(plan: Plan, out, *, overwrite: bool, progress: bool, workers: int =
     finally:
         writer.close()
 
+
+
+def _check_disk(plan: Plan, out, overwrite: bool) -> None:
+    """Refuse (before anything is written) a run whose frames still to write cannot fit the free
+    disk space even by the lower estimate of :func:`sim.budget.check_disk` (frame folders already in
+    ``out`` count as written: a resume)."""
+    from ..budget import check_disk
+
+    if not plan.jobs:
+        return
+    frames = Path(out) / "frames"
+    done = 0 if overwrite or not frames.is_dir() else sum(1 for p in frames.iterdir() if p.is_dir())
+    check_disk(plan.jobs[0].ctx.rig, len(plan.jobs) - done, out)
 
 
 def _write_jobs(plan: Plan, writer, out, progress: bool, use_ray: bool, workers, ray_address,

@@ -80,19 +80,32 @@ class Plan:
     finish: Callable[[list], dict]
     recipe: tuple[str, dict] | None = None
     _concurrent: bool | None = field(default=None, repr=False, compare=False)
+    _forked: bool | None = field(default=None, repr=False, compare=False)
 
     def concurrent(self) -> bool:
         """Whether the next randomized scene is set up and the image effects run beside the frames
         being made (:mod:`sim.generation.prefetch`): :func:`sim.backends.concurrent_setup`, decided
         once for the run (its ``auto`` reads the load average, which a long run's own threads
-        would raise), and under ``auto`` only with at least 4 usable CPUs: on 2 vCPUs it moved
-        ~1.1 CPU s of a 48-frame dr-town run off the main thread but did not shorten it (the
-        threads queue on the GIL; tests/benchmarks/RESULTS.md, issue 15)."""
+        would raise: 2 usable CPUs or more and one idle). On 2 vCPUs it shortened a 48-frame
+        dr-town run by ~9 % (4.7 -> 4.3 s median over 11 rounds on a quiet box, 2026-12-18;
+        session 8 had measured no gain) and was not slower on a busy box, where ``auto`` leaves it off
+        anyway (tests/benchmarks/RESULTS.md, issue 15)."""
         if self._concurrent is None:
             from ..backends import concurrent_setup
 
-            self._concurrent = concurrent_setup(min_cpus=4)
+            self._concurrent = concurrent_setup(min_cpus=2)
         return self._concurrent
+
+    def forked_setup(self) -> bool:
+        """Whether the next randomized scene's GIL-bound set-up (derive, world mesh, MuJoCo model)
+        runs in a forked worker process beside the frames being made
+        (:func:`sim.generation.setup_fork.enabled`: under ``auto`` with 4 usable CPUs or more
+        and one idle), decided once for the run."""
+        if self._forked is None:
+            from .setup_fork import enabled
+
+            self._forked = enabled()
+        return self._forked
 
     def __post_init__(self) -> None:
         from ..budget import check_batch  # --batch fits in memory (issue 14), before anything is written

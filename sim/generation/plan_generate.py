@@ -30,6 +30,9 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
                           else f"--poses goes with --mode poses (not {mode})")
     seed = _check_seed(seed)
     frames = _check_frames(frames)
+    if frames is not None and mode == "random":  # exactly this many (drive: at most; poses: the file's)
+        from ..budget import check_plan  # the plan fits in memory (10**8 frames: minutes of silence, ~27 GB)
+        check_plan(frames)
     if scenario is not None:
         from ..randomize.frames import load as _load_scenario
         scenario = _load_scenario(scenario, disable)
@@ -37,6 +40,9 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
             scene_arg = scene = scenario.scene or "town"
     from .frames import encode_workers
     encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
+    if scenario is not None:
+        from .setup_fork import worker
+        worker()  # SIMGEN_SETUP_WORKER too
     early_gl_probe(rig, mode)  # a first run: the GL probe runs while the scene is built
     early_scene_build(scene, scene_seed, rig, mode)  # ... in a forked child, with other set-up meanwhile
     scene = _scene(scene, scene_seed)

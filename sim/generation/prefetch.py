@@ -9,13 +9,18 @@ first chunk (:mod:`sim.generation.pose_prefetch` samples the later ones ahead).
 and renders; only what needs this thread's GL context (the renderer's ``MjrContext``) is left
 to :func:`sim.generation.frames._prepare` when context i+1 starts. It runs where
 :meth:`~sim.generation.plan.Plan.concurrent` says (``SIMGEN_SETUP=concurrent``; under ``auto``
-only with >= 4 usable CPUs and one idle: on 2 vCPUs it did not pay). The set-up thread
+when a CPU is idle: on 2 vCPUs it shortened dr-town runs by ~9 %). The set-up thread
 builds the very objects the serial path builds (same scene from the same draws, same caster,
 same model, same poses), so the frames are the same bytes either way (``tests/test_prefetch.py``);
 an error of the set-up is raised when its context starts, where the serial run raises it.
+Where :meth:`~sim.generation.plan.Plan.forked_setup` says, the GIL-bound part (deriving the
+scene, its world mesh, the MuJoCo model) runs in a forked worker process instead
+(:mod:`sim.generation.setup_fork`); its result is taken up on the main thread between chunks,
+and the set-up thread then makes the rest (caster, first poses).
 """
 from __future__ import annotations
 
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 
 from .plan import Plan, _Context
@@ -58,9 +63,9 @@ def setup_off_main(ctx: _Context, backend: str, plan: Plan | None = None, chunk:
 
 class Prefetch:
     """Set-up of the context after ``ctx`` while ``ctx``'s frames are made, for the chunks of a
-    serial run: :meth:`start` before each context's first chunk (main thread).
-    :meth:`close`: waits for any set-up still running (its error dropped: the run already failed
-    or did not need it)."""
+    serial run: :meth:`start` before each chunk (main thread). :meth:`close`: kills a forked
+    set-up still running and waits for any set-up thread's work (its error dropped: the run
+    already failed or did not need it)."""
 
     def __init__(self, plan: Plan, chunks: list[list[int]]):
         order: list[_Context] = []
@@ -77,15 +82,24 @@ class Prefetch:
         self._on = len(order) > 1 and any(c.dr is not None and c.dr.lazy for c in order)
         self._pool: ThreadPoolExecutor | None = None
         self._futures: dict[int, Future] = {}
+        self._children: dict = {}  # context -> its forked set-up (sim.generation.setup_fork.Child)
+        self._gates: dict[int, _Gate] = {}  # context -> opened once its child's result is taken up
         self._started: set[int] = set()
 
     def start(self, ctx: _Context) -> None:
-        """Before ``ctx``'s first chunk (main thread): wait for its prefetched set-up (raising its
-        error), finish its set-up here (:func:`~sim.generation.frames._prepare`: the renderers'
-        GL contexts), then queue the next context's set-up."""
+        """Before each chunk of ``ctx`` (main thread). Before its first chunk: wait for its
+        prefetched set-up (raising its error), finish its set-up here
+        (:func:`~sim.generation.frames._prepare`: the renderers' GL contexts), then queue the next
+        context's set-up: its GIL-bound part in a forked worker (:mod:`sim.generation.setup_fork`,
+        where :meth:`Plan.forked_setup`), the rest on the set-up thread (where
+        :meth:`Plan.concurrent`; after the worker's result is taken up: :meth:`_poll`)."""
+        self._poll()
         if id(ctx) in self._started:
             return
         self._started.add(id(ctx))
+        kid = self._children.pop(id(ctx), None)
+        if kid is not None:  # not finished before this context's first chunk: wait for it
+            self._take(id(ctx), kid)
         fut = self._futures.pop(id(ctx), None)
         if fut is not None:
             fut.result()  # the set-up's error, raised where the serial run raises it
@@ -94,18 +108,73 @@ class Prefetch:
             return
         from .frames import _prepare
 
-        if not self.plan.concurrent():
+        forked, threaded = self.plan.forked_setup(), self.plan.concurrent()
+        if not (forked or threaded):
             return
         _prepare(ctx, self.backend)  # this context's own set-up first: the two never run at once
+        kid = None
+        if forked:  # derive + world mesh + model in a child, beside this context's frames
+            from .setup_fork import spawn
+
+            kid = spawn(nxt, compile_model=any(s.name not in nxt.renderers for s in nxt.rig.cameras))
+        gate = None
+        if kid is not None:
+            self._children[id(nxt)] = kid  # collected by _poll or when nxt starts, killed by close()
+            gate = self._gates[id(nxt)] = _Gate()  # the thread's part waits for the child's result
+        if not threaded:
+            return
         if self._pool is None:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="simgen-prefetch")
-        self._futures[id(nxt)] = self._pool.submit(setup_off_main, nxt, self.backend, self.plan,
+        self._futures[id(nxt)] = self._pool.submit(_setup_after, gate, nxt, self.backend, self.plan,
                                                    list(self._first.get(id(nxt), ())))
 
+    def _take(self, key: int, kid) -> None:
+        kid.collect()  # False: the child failed; the set-up thread or _prepare does the work (and raises)
+        gate = self._gates.pop(key, None)
+        if gate is not None:
+            gate.set()
+
+    def _poll(self) -> None:
+        """Between chunks (main thread): take up a forked set-up that has finished, which lets
+        the set-up thread make the rest of that context's set-up. The worker's results are only
+        ever taken up, and the worker only ever killed, on this thread."""
+        for key, kid in list(self._children.items()):
+            if kid.poll():
+                del self._children[key]
+                self._take(key, kid)
+
     def close(self) -> None:
+        for kid in self._children.values():  # not needed (the run ended or failed): no orphan
+            kid.kill()
+        self._children.clear()
+        for gate in self._gates.values():
+            gate.cancel()
+        self._gates.clear()
         for f in self._futures.values():
             f.cancel()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
         self._futures.clear()
+
+
+class _Gate(threading.Event):
+    """Opened (``set``) when a forked set-up's result was taken up on the main thread, or
+    cancelled (the run ended): then the set-up thread's part is skipped."""
+
+    cancelled = False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+        self.set()
+
+
+def _setup_after(gate: _Gate | None, ctx: _Context, backend: str, plan: Plan, chunk: list[int]) -> None:
+    """The set-up thread's part (:func:`setup_off_main`), after the context's forked set-up (if
+    any) was taken up: what the child made is in ``ctx``; what it could not (or a failed child's
+    work) is made here."""
+    if gate is not None:
+        gate.wait()
+        if gate.cancelled:
+            return
+    setup_off_main(ctx, backend, plan, chunk)

@@ -16,14 +16,20 @@ def cmd_list(args) -> int:
 
 
 def cmd_show(args) -> int:
+    from ..errors import ConfigError
     from .frames import load
     from .scenario import show
 
     if not 1 <= args.samples <= MAX_SAMPLES:  # -1 was a numpy traceback, 10**8 ran for minutes
-        from ..errors import ConfigError
         raise ConfigError(None, "--samples", f"expected an integer in 1..{MAX_SAMPLES}, got {args.samples}")
     disable = [x.strip() for x in (args.disable or "").split(",") if x.strip()]
-    print(show(load(args.scenario, disable), samples=args.samples, seed=args.seed))
+    try:
+        sc = load(args.scenario, disable)
+    except ConfigError as e:  # the positional SCENARIO the user typed, not generate's --scenario flag
+        if e.source is None and e.field == "--scenario":
+            raise ConfigError(None, "SCENARIO", e.problem) from None
+        raise
+    print(show(sc, samples=args.samples, seed=args.seed))
     return 0
 
 

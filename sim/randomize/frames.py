@@ -81,10 +81,18 @@ def with_layers(scenario, scene):
 
 
 def load(scenario, disable=None):
+    """The scenario less the ``disable`` groups / randomizers the user gave (``--disable``; an
+    unknown one is an error naming that flag, not the scenario file's own ``disable`` field)."""
+    from ..errors import ConfigError
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
-    return sc.without(disable) if disable else sc
+    if not disable:
+        return sc
+    try:
+        return sc.without(disable)
+    except ConfigError as e:
+        raise ConfigError(None, "--disable", e.problem) from None
 
 
 def bind_generate(scenario, seed: int, scene, rig, ctx, jobs: list, appearance):

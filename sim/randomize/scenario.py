@@ -154,7 +154,12 @@ def load_scenario(spec, *, source: str | None = None, _depth: int = 0) -> Scenar
     if d.get("extends") is not None:
         if _depth > 8:
             raise ConfigError(src, "extends", "scenarios extend each other in a loop")
-        base = load_scenario(d["extends"], _depth=_depth + 1)
+        try:
+            base = load_scenario(d["extends"], _depth=_depth + 1)
+        except ConfigError as e:  # an unknown name here is this file's extends field, not --scenario
+            if e.source is None and e.field == "--scenario":
+                raise ConfigError(src, "extends", e.problem) from None
+            raise
         d = _merge(base.raw, d)
     raw = copy.deepcopy(d)
     name = d.get("name") or (Path(src).stem if src else "scenario")

@@ -59,6 +59,19 @@ CASES = [
             "(SIMGEN_MEMORY_LIMIT=100K), got 600 triangles",
             files(s_yaml=BOX + "instances: [" + ", ".join(f"{{prefab: a, position: [{3 * k}, 0, 0]}}" for k in range(50)) + "]\n"),
             env={"SIMGEN_MEMORY_LIMIT": "100K"}),
+    # session 9: 10**8 frames were planned (one record each) for minutes in silence before the first frame, and
+    # placerec demo's --frames 10**8 became the whole lap (740 per traversal) after as long a start
+    BadCase("bounds-generate-frames-plan", "bounds", ("generate", "--scene", "{tmp}/s.yaml", "--frames", "100000000",
+                                                       "--out", "{tmp}/o", "--quiet"),
+            "--frames: expected a frame count whose plan (made before the first frame) fits within the memory limit of "
+            "1.0 GB (SIMGEN_MEMORY_LIMIT=1G), got 100000000 frames: about 29.8 GB", files(s_yaml=TINY),
+            env={"SIMGEN_MEMORY_LIMIT": "1G"}),
+    BadCase("bounds-demo-frames-plan", "bounds", ("demo", "--frames", "100000000", "--out", "{tmp}/o"),
+            "--frames: expected a frame count whose plan (made before the first frame) fits within the memory limit",
+            env={"SIMGEN_MEMORY_LIMIT": "1G"}),
+    BadCase("bounds-placerec-demo-frames", "bounds", ("placerec", "demo", "--frames", "100000000", "--out", "{tmp}/o"),
+            "--frames: expected at most 740 (frames per traversal: one lap of the 1479 m town loop, one every 2 m), "
+            "got 100000000"),
     BadCase("bounds-limit-env-bad", "bounds", ("lidar", "--sensor", "os1-64", "--out", "{tmp}/o"),
             "SIMGEN_MEMORY_LIMIT: expected a positive size such as 8G or 500M, got 'lots'",
             env={"SIMGEN_MEMORY_LIMIT": "lots"}),

@@ -76,6 +76,10 @@ CASES = [
             "--out", "{tmp}/o"), "--run: expected a finished seg train run folder"),
     BadCase("generate-setup-mode-unknown", "config", ("generate", "--scene", "town", "--frames", "1", "--out", "{tmp}/o"),
             "SIMGEN_SETUP: expected auto, serial or concurrent, got 'fast'", env={"SIMGEN_SETUP": "fast"}),
+    # session 9: where a scenario run's next-iteration set-up runs (sim.generation.setup_fork)
+    BadCase("generate-setup-worker-unknown", "config", ("generate", "--scene", "yard", "--scenario", "dr-town",
+            "--frames", "1", "--out", "{tmp}/o"), "SIMGEN_SETUP_WORKER: expected process or thread, got 'fork'",
+            env={"SIMGEN_SETUP_WORKER": "fork"}),
     # session 8: checked after the dataset folder (an incomplete dataset.json) was made
     BadCase("generate-encode-workers-hex", "config", ("generate", "--scene", "yard", "--frames", "1", "--out", "{tmp}/o"),
             "SIMGEN_ENCODE_WORKERS: expected a positive integer, got '0x10'", env={"SIMGEN_ENCODE_WORKERS": "0x10"}),
@@ -122,8 +126,14 @@ CASES = [
              "(descriptor distances are in [0, 2], squared in [0, 4]), got 1e+300"),
     BadCase("placerec-sweep-mix-sim-is-real", "training",
             ("placerec", "sweep-mix", "--real", "{tmp}/ds", "--sim", "{tmp}/ds", "--seeds", "1", "--out", "{tmp}/o",
-             "--quiet"), "--sim: expected a dataset other than the one evaluated on (or --sim-sequences without its "
-            "gallery and queries), got {tmp}/ds, whose gallery, q1 are the real gallery / queries", traversals()),
+             "--quiet"), "--sim: expected a dataset other than --real (or --sim-sequences naming traversals it "
+            "neither trains on nor evaluates on), got {tmp}/ds, the --real dataset itself: train would be real and sim "
+            "training frames at once", traversals()),
+    # session 9: accepted before (the real training traversal drawn again as sim)
+    BadCase("placerec-sweep-mix-sim-sequences-are-real-training", "training",
+            ("placerec", "sweep-mix", "--real", "{tmp}/ds", "--sim", "{tmp}/ds", "--sim-sequences", "train", "--seeds",
+             "1", "--out", "{tmp}/o", "--quiet"), "--sim-sequences: expected traversals other than the real training "
+            "ones (data.train of --real; their frames would be both real and sim), got train", traversals()),
     BadCase("placerec-sweep-mix-sim-sequence-unknown", "training",
             ("placerec", "sweep-mix", "--real", "{tmp}/ds", "--sim", "{tmp}/sim", "--sim-sequences", "sim_b",
              "--seeds", "1", "--out", "{tmp}/o", "--quiet"),

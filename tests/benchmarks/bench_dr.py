@@ -4,7 +4,8 @@
 segmentation demo's capture (town, random poses under the demo's rules, a SIZE x SIZE RGB +
 semantic camera) generated with ``scenario=None`` and with ``scenario="dr-town"``,
 alternating, each into a fresh folder; prints seconds, frames/s and the ratio (target >= 0.8x), of wall time and of the process's CPU
-time (user + system, all threads: the load-independent figure on a shared box) and of the main
+time (user + system, all threads, plus the forked set-up workers it waited for: the
+load-independent figure on a shared box) and of the main
 thread's CPU time (the critical path where set-up and effects run on other threads: on an idle
 machine with a core to spare the run takes about this long).
 The scene load is outside the timing (both share it); the BVH / MuJoCo builds are inside.
@@ -22,6 +23,13 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+
+
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of this process's children that were waited for (the forked
+    set-up workers of :mod:`sim.generation.setup_fork`)."""
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 def main() -> None:
@@ -60,10 +68,11 @@ def main() -> None:
                 out = tmp / f"{name}_{r}"
                 mjcf._CACHE.clear()  # as in a fresh process
                 getattr(gl, "free_idle_contexts", lambda: None)()  # ... which has no GL context to reuse
-                t, c, m = time.perf_counter(), time.process_time(), time.thread_time()
+                t, c, m, k = time.perf_counter(), time.process_time(), time.thread_time(), _children_cpu()
                 generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
                 times[name].append(time.perf_counter() - t)
-                cpu[name].append(time.process_time() - c)
+                cpu[name].append(time.process_time() - c + _children_cpu() - k)  # + forked set-up workers'
+
                 main[name].append(time.thread_time() - m)
                 shutil.rmtree(out)
     finally:
