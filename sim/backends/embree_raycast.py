@@ -27,7 +27,6 @@ query rebuilds it: a full rebuild, not a refit (~0.3 s for the 374k-triangle tow
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -39,15 +38,8 @@ from embreex import rtcore_scene as rtcs  # noqa: F401  (without embreex this mo
 from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
-from . import _embree_fast, _embree_packets, _post
+from . import _embree_fast, _embree_packets, _post, usable_cpus
 from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses
-
-
-def _usable_cpus() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover (not Linux)
-        return max(1, os.cpu_count() or 1)
 
 
 class _RayBuffer:
@@ -83,7 +75,7 @@ class EmbreeRaycaster(RaycasterBase):
                  min_parallel_rays: int = 65536, prepared: PreparedGeometry | None = None,
                  packets: bool = True):
         super().__init__(scene, prepared)
-        self.threads = _usable_cpus() if threads is None else max(1, int(threads))
+        self.threads = max(1, usable_cpus()) if threads is None else max(1, int(threads))
         self.chunk_rays = max(1024, int(chunk_rays))
         self.min_parallel_rays = int(min_parallel_rays)
         self._lock = threading.RLock()

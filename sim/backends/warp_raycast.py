@@ -8,7 +8,6 @@ thread pool (``threads``, default: the CPU count). Results do not depend on the 
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -78,10 +77,9 @@ def rays_kernel(
 def _cpu_threads(threads: int | None) -> int:
     if threads is not None:
         return max(1, int(threads))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover (not Linux)
-        return max(1, os.cpu_count() or 1)
+    from . import usable_cpus
+
+    return max(1, usable_cpus())
 
 
 class WarpRaycaster(RaycasterBase):
