@@ -66,6 +66,9 @@ def _library() -> ctypes.CDLL | None:
             lib.rtcReleaseDevice.restype, lib.rtcReleaseDevice.argtypes = None, [vp]
             lib.rtcGetDeviceError.restype, lib.rtcGetDeviceError.argtypes = ctypes.c_int, [vp]
             lib.rtcCommitScene.restype, lib.rtcCommitScene.argtypes = None, [vp]
+            if hasattr(lib, "rtcGetSceneBounds"):  # (scene_bounds; optional)
+                lib.rtcGetSceneBounds.restype = None
+                lib.rtcGetSceneBounds.argtypes = [vp, ctypes.POINTER(_Bounds)]
             _lib = lib
         except Exception:
             _lib = None
@@ -103,6 +106,28 @@ def _scene_handle(sc) -> int | None:
 def committed_handle(sc) -> int | None:
     """The ``RTCScene`` of a committed ``EmbreeScene`` (None: another layout, or not committed)."""
     return _handle_at(sc, 1)
+
+
+class _Bounds(ctypes.Structure):
+    """RTCBounds (embree4/rtcore_common.h): 16-byte aligned lower and upper corners."""
+    _fields_ = [("lower_x", ctypes.c_float), ("lower_y", ctypes.c_float), ("lower_z", ctypes.c_float),
+                ("align0", ctypes.c_float), ("upper_x", ctypes.c_float), ("upper_y", ctypes.c_float),
+                ("upper_z", ctypes.c_float), ("align1", ctypes.c_float)]
+
+
+def scene_bounds(handle: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The world-space bounds (lower, upper: float64 (3,), m) of the committed ``RTCScene``
+    ``handle`` (:func:`committed_handle`), or None when unavailable or not finite."""
+    lib = _library()
+    if lib is None or not hasattr(lib, "rtcGetSceneBounds"):
+        return None
+    b = _Bounds()
+    lib.rtcGetSceneBounds(handle, ctypes.byref(b))
+    lo = np.array([b.lower_x, b.lower_y, b.lower_z], np.float64)
+    hi = np.array([b.upper_x, b.upper_y, b.upper_z], np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
+        return None
+    return lo, hi
 
 
 def add_triangle_mesh(sc, vertices: np.ndarray, faces: np.ndarray) -> bool:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import threading
 
 import numpy as np
 import warp as wp
@@ -54,7 +53,7 @@ typedef void (*simgen_isect8_t)(const int*, void*, void*, void*);
 alignas(64) SimgenRayHit8 r;
 alignas(64) int valid[8];
 SimgenArgs a;
-a.flags = coherent ? 65536u : 0u;  /* RTC_RAY_QUERY_FLAG_COHERENT = 1 << 16 */
+a.flags = 65536u;  /* RTC_RAY_QUERY_FLAG_COHERENT = 1 << 16 */
 a.feature_mask = 0xFFFFFFFFu; a.context = nullptr; a.filter = nullptr;
 a.intersect = nullptr; a.min_width = 0.0f;
 for (int j = 0; j < 15; ++j) a.pad[j] = 0.0f;
@@ -99,36 +98,24 @@ for (int j = 0; j < cnt; ++j) {
 
 @wp.func_native(_SNIPPET)
 def _trace_packet(fn: wp.uint64, scene: wp.uint64, o_ptr: wp.uint64, d_ptr: wp.uint64, t_ptr: wp.uint64,
-                  f_ptr: wp.uint64, s: int, w: int, ppr: int, pk: int, tmax: float, coherent: int):
+                  f_ptr: wp.uint64, s: int, w: int, ppr: int, pk: int, tmax: float):
     ...
 
 
 @wp.kernel
 def _trace_packets_kernel(fn: wp.uint64, scene: wp.uint64, o_ptr: wp.uint64, d_ptr: wp.uint64, t_ptr: wp.uint64,
-                          f_ptr: wp.uint64, s: int, w: int, ppr: int, tmax: float, coherent: int):
+                          f_ptr: wp.uint64, s: int, w: int, ppr: int, tmax: float):
     """Packet ``tid`` of a chunk of ``w`` columns listed row by row from buffer position ``s``:
     rays ``s + row * w + 8g ..`` (row = tid // ppr, g = tid % ppr), hit distance and face id."""
     pk = wp.tid()
-    _trace_packet(fn, scene, o_ptr, d_ptr, t_ptr, f_ptr, s, w, ppr, pk, tmax, coherent)
-
-
-_lock = threading.Lock()
-_fn: int | None = None
-_fn_tried = False
+    _trace_packet(fn, scene, o_ptr, d_ptr, t_ptr, f_ptr, s, w, ppr, pk, tmax)
 
 
 def _intersect8() -> int | None:
     """The address of ``rtcIntersect8`` in the Embree library embreex loaded (None if absent)."""
-    global _fn, _fn_tried
-    with _lock:
-        if not _fn_tried:
-            _fn_tried = True
-            lib = _embree_fast._library()
-            try:
-                _fn = ctypes.cast(lib.rtcIntersect8, ctypes.c_void_p).value if lib is not None else None
-            except AttributeError:
-                _fn = None
-        return _fn
+    lib = _embree_fast._library()
+    fn = getattr(lib, "rtcIntersect8", None) if lib is not None else None
+    return ctypes.cast(fn, ctypes.c_void_p).value if fn is not None else None
 
 
 def enabled() -> bool:
@@ -140,10 +127,9 @@ class PacketTracer:
     """Traces chunks of a scan's ray buffer with ``rtcIntersect8`` on one committed Embree scene
     (``handle``: its ``RTCScene``; the embreex object that owns it must outlive this)."""
 
-    def __init__(self, fn: int, handle: int, coherent: bool = True):
+    def __init__(self, fn: int, handle: int):
         self.fn = int(fn)
         self.handle = int(handle)
-        self.coherent = bool(coherent)  # False: plain packets (tests compare the two)
 
     def trace(self, o: np.ndarray, d: np.ndarray, t: np.ndarray, face: np.ndarray, s: int, n: int, w: int,
               max_t: float) -> None:
@@ -157,16 +143,13 @@ class PacketTracer:
         ppr = -(-w // WIDTH)
         wp.launch(_trace_packets_kernel, dim=(n // w) * ppr, device="cpu",
                   inputs=[self.fn, self.handle, o.ctypes.data, d.ctypes.data, t.ctypes.data, face.ctypes.data,
-                          int(s), int(w), int(ppr), float(max_t), int(self.coherent)])
+                          int(s), int(w), int(ppr), float(max_t)])
 
 
 def _probe_ok(tracer: PacketTracer, escene, max_t: float = 1.0e4) -> bool:
     """True when packets give embreex's hits/misses and, on the same face, its distances bit for
     bit, on a fan of 512 rays from the centre of the scene's bounds (16 rows x 32 columns)."""
-    lib = _embree_fast._library()
-    if lib is None:
-        return False
-    bounds = _scene_bounds(escene, lib)
+    bounds = _embree_fast.scene_bounds(tracer.handle)
     if bounds is None:
         return False
     lo, hi = bounds
@@ -179,37 +162,12 @@ def _probe_ok(tracer: PacketTracer, escene, max_t: float = 1.0e4) -> bool:
     o = np.repeat(c[None].astype(np.float32), len(d), 0)
     t1 = np.full(len(d), max_t, np.float32)
     f1 = np.ascontiguousarray(escene.run(o, d, dists=t1, output=1)["primID"], np.int32)
-    t8 = np.empty(len(d), np.float32)
+    t8 = np.full(len(d), max_t, np.float32)
     f8 = np.empty(len(d), np.int32)
-    t8.fill(max_t)
     tracer.trace(o, d, t8, f8, 0, len(d), 32, max_t)
     same = f1 == f8  # a tie (two faces at one distance) may report the other face: not a failure
     return bool(np.array_equal(f1 >= 0, f8 >= 0) and np.array_equal(t1[same].view(np.uint32), t8[same].view(np.uint32))
                 and same.sum() >= len(same) - 8)
-
-
-class _Bounds(ctypes.Structure):
-    _fields_ = [("lower_x", ctypes.c_float), ("lower_y", ctypes.c_float), ("lower_z", ctypes.c_float),
-                ("align0", ctypes.c_float), ("upper_x", ctypes.c_float), ("upper_y", ctypes.c_float),
-                ("upper_z", ctypes.c_float), ("align1", ctypes.c_float)]
-
-
-def _scene_bounds(escene, lib) -> tuple[np.ndarray, np.ndarray] | None:
-    handle = _embree_fast.committed_handle(escene)
-    if handle is None:
-        return None
-    try:
-        fn = lib.rtcGetSceneBounds
-    except AttributeError:
-        return None
-    fn.restype, fn.argtypes = None, [ctypes.c_void_p, ctypes.POINTER(_Bounds)]
-    b = _Bounds()
-    fn(handle, ctypes.byref(b))
-    lo = np.array([b.lower_x, b.lower_y, b.lower_z], np.float64)
-    hi = np.array([b.upper_x, b.upper_y, b.upper_z], np.float64)
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
-        return None
-    return lo, hi
 
 
 def packet_tracer(escene) -> PacketTracer | None:
