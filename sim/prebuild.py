@@ -59,28 +59,16 @@ def start(name: str, seed: int, *, build: Callable[[], object], builtin: Callabl
         return False
     if not builtin():
         return False
-    for f in (sys.stdout, sys.stderr):
-        try:
-            f.flush()
-        except Exception:
-            pass
-    try:
-        pid = os.fork()
-    except OSError:
+    from .forking import fork_child
+
+    def child() -> int:  # build, store, leave without running anything of the parent's
+        _PENDING.clear()
+        build()
+        return 0 if cache.entry_path("scene", name, {"scene": name, "seed": seed}).exists() else 1
+
+    pid = fork_child(child)
+    if pid is None:
         return False
-    if pid == 0:  # the child: build, store, leave without running anything of the parent's
-        code = 1
-        try:
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, 1)
-            os.dup2(null, 2)
-            _PENDING.clear()
-            build()
-            code = 0 if cache.entry_path("scene", name, {"scene": name, "seed": seed}).exists() else 1
-        except BaseException:
-            code = 1
-        finally:
-            os._exit(code)
     _PENDING[(name, seed)] = pid
     global _reaper
     if not _reaper:

@@ -197,40 +197,25 @@ def spawn(ctx, *, compile_model: bool) -> Child | None:
     """Fork a child that derives ``ctx``'s randomized scene and rig (``ctx.dr.prepare``), makes
     its world mesh and, with ``compile_model``, its MuJoCo model at the renderers' default texture
     size (main thread, between chunks; None when it cannot fork)."""
-    import warnings
-
     if ctx.dr is None or ctx.dr.derived:
         return None
     table = _shared(ctx)
     fds: list[int] = []
     try:
-        fds = [os.memfd_create("simgen-setup", os.MFD_CLOEXEC), os.memfd_create("simgen-setup.mjb", os.MFD_CLOEXEC)]
+        for name in ("simgen-setup", "simgen-setup.mjb"):
+            fds.append(os.memfd_create(name, os.MFD_CLOEXEC))  # (one by one: the first is closed if the second fails)
     except OSError:
         for fd in fds:
             os.close(fd)
         return None
-    for f in (sys.stdout, sys.stderr):
-        try:
-            f.flush()
-        except Exception:
-            pass
+    from ..forking import fork_child
+
     parent = os.getpid()
-    try:
-        with warnings.catch_warnings():  # (3.12+ warns about forking a process with threads)
-            warnings.simplefilter("ignore", DeprecationWarning)
-            pid = os.fork()
-    except OSError:
+    pid = fork_child(lambda: _child(ctx, fds[0], fds[1], table, parent, compile_model))
+    if pid is None:
         for fd in fds:
             os.close(fd)
         return None
-    if pid == 0:  # pragma: no cover  (the child: runs in another process)
-        code = 1
-        try:
-            code = _child(ctx, fds[0], fds[1], table, parent, compile_model)
-        except BaseException:
-            code = 1
-        finally:
-            os._exit(code)
     return Child(pid, fds[0], fds[1], ctx, table)
 
 
@@ -257,9 +242,6 @@ def _child(ctx, fd_data: int, fd_model: int, table: dict, parent: int, compile_m
     _die_with_parent(parent)
     gc.freeze()  # the parent's objects are never collected here: none of their finalisers (GL) runs
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.dup2(null, 2)
     from .. import cache
 
     cache.store = lambda *a, **k: None  # the parent's cache writers are not ours to race
