@@ -1,8 +1,10 @@
-"""Spies on the generation path, shared by the prefetch tests (tests/test_prefetch.py,
-tests/test_pose_prefetch.py): which thread sampled each frame's pose, which chunks were made."""
+"""Spies and checks on the generation path, shared by the prefetch tests (tests/test_prefetch.py,
+tests/test_pose_prefetch.py, tests/test_setup_fork.py): which thread sampled each frame's pose,
+which chunks were made, and frame k made alone against frame k of a whole run."""
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 from typing import Callable
 
 
@@ -38,3 +40,23 @@ def record_chunks(mp) -> list[list[int]]:
 
     mp.setattr(E, "run_chunk", chunk_made)
     return made
+
+
+def check_frame_alone(plan, run: str | Path, k: int, keys: tuple[str, ...]) -> dict:
+    """Make frame ``k`` of ``plan`` alone (``run_chunk(plan, [k])``, the plan closed after) and
+    check it against frame ``k`` of the dataset ``run``: the frame records' ``keys`` and every
+    file's bytes. Returns that frame's record in ``run``."""
+    import json
+
+    from sim.generate import run_chunk
+
+    try:
+        (rec, files), = run_chunk(plan, [k])
+    finally:
+        plan.close()
+    full = [json.loads(line) for line in Path(run, "frames.jsonl").read_text().splitlines()][k]
+    for key in keys:
+        assert rec[key] == full[key], key
+    for name, data in files.items():
+        assert Path(run, f"frames/{k:06d}", name).read_bytes() == data, name
+    return full

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _gen_spies import record_chunks, record_sample_threads  # noqa: E402
+from _gen_spies import check_frame_alone, record_chunks, record_sample_threads  # noqa: E402
 from test_dataset import RIG, make_town, tree_bytes  # noqa: E402
 
 from sim.capture.rules import CaptureRulesError, PoseSampler  # noqa: E402
@@ -65,7 +65,7 @@ def test_poses_sampled_ahead_write_the_same_bytes(runs):
 
 def test_frame_alone_equals_frame_of_a_prefetched_run(runs):
     from sim.capture.rig import rig_from_dict
-    from sim.generate import _plan_generate, run_chunk
+    from sim.generate import _plan_generate
     from sim.generation.inputs import _frame_format, load_rules
 
     out = runs["on"][0]
@@ -73,14 +73,7 @@ def test_frame_alone_equals_frame_of_a_prefetched_run(runs):
                           route=None, vehicle=None, capture=None, laps=1.0, motion_distortion=False,
                           distortion_groups=64, appearance=None, backend="embree", batch=BATCH,
                           frame_format=_frame_format("compact", ()))
-    try:
-        (rec, files), = run_chunk(plan, [5])  # sampled ahead in the run, on the main thread here
-    finally:
-        plan.close()
-    full = [json.loads(l) for l in Path(out, "frames.jsonl").read_text().splitlines()][5]
-    assert rec["pose"] == full["pose"] and rec["state"] == full["state"]
-    for name, data in files.items():
-        assert Path(out, "frames/000005", name).read_bytes() == data, name
+    full = check_frame_alone(plan, out, 5, ("pose", "state"))  # sampled ahead in the run, on the main thread here
     # the reference: the sampler alone, on its own caster
     smp = PoseSampler(make_town(), load_rules(RULES), backend="embree").sample(SEED, 5)
     assert np.array_equal(np.asarray(full["pose"]), smp.pose)

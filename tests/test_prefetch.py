@@ -13,7 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_dataset import make_town, tree_bytes  # noqa: E402
-from _gen_spies import record_chunks, record_sample_threads  # noqa: E402
+from _gen_spies import check_frame_alone, record_chunks, record_sample_threads  # noqa: E402
 from test_randomize import GEN_RIG, GEN_SCENARIO, RULES, _gen  # noqa: E402
 
 import sim.generation.prefetch as P  # noqa: E402
@@ -86,21 +86,14 @@ def test_frame_alone_equals_frame_of_a_prefetched_run(runs):
     import copy
 
     from sim.capture.rig import rig_from_dict
-    from sim.generate import _plan_generate, run_chunk
+    from sim.generate import _plan_generate
 
     conc = runs[1]
     plan = _plan_generate(make_town(), "random", rig_from_dict(GEN_RIG), FRAMES, 2, scene_seed=0, rules=RULES,
                           route=None, vehicle=None, capture=None, laps=1.0, motion_distortion=False,
                           distortion_groups=64, appearance=None, backend="embree", batch=2,
                           scenario=copy.deepcopy(GEN_SCENARIO))
-    try:
-        (rec, files), = run_chunk(plan, [5])  # the last iteration's second frame: a prefetched scene in the run
-    finally:
-        plan.close()
-    full = [json.loads(l) for l in Path(conc, "frames.jsonl").read_text().splitlines()][5]
-    assert rec["draws"] == full["draws"] and rec["pose"] == full["pose"]
-    for name, data in files.items():
-        assert Path(conc, "frames/000005", name).read_bytes() == data, name
+    check_frame_alone(plan, conc, 5, ("draws", "pose"))  # the last iteration's second frame: a prefetched scene in the run
 
 
 def test_precompiled_model_is_the_one_compile_scene_makes():

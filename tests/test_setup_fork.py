@@ -18,7 +18,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_dataset import make_town, tree_bytes  # noqa: E402
-from _gen_spies import record_chunks  # noqa: E402
+from _gen_spies import check_frame_alone, record_chunks  # noqa: E402
 from test_randomize import GEN_RIG, GEN_SCENARIO, RULES, _gen  # noqa: E402
 
 import sim.generation.setup_fork as SF  # noqa: E402
@@ -126,21 +126,14 @@ def test_frame_alone_equals_frame_of_a_forked_run(runs):
     import copy
 
     from sim.capture.rig import rig_from_dict
-    from sim.generate import _plan_generate, run_chunk
+    from sim.generate import _plan_generate
 
     forked = runs[1]["forked"][0]
     plan = _plan_generate(make_town(), "random", rig_from_dict(GEN_RIG), FRAMES, 2, scene_seed=0, rules=RULES,
                           route=None, vehicle=None, capture=None, laps=1.0, motion_distortion=False,
                           distortion_groups=64, appearance=None, backend="embree", batch=2,
                           scenario=copy.deepcopy(GEN_SCENARIO))
-    try:
-        (rec, files), = run_chunk(plan, [5])  # the last iteration's second frame: a forked set-up in the run
-    finally:
-        plan.close()
-    full = [json.loads(l) for l in Path(forked, "frames.jsonl").read_text().splitlines()][5]
-    assert rec["draws"] == full["draws"] and rec["pose"] == full["pose"]
-    for name, data in files.items():
-        assert Path(forked, "frames/000005", name).read_bytes() == data, name
+    check_frame_alone(plan, forked, 5, ("draws", "pose"))  # the last iteration's second frame: a forked set-up in the run
 
 
 def test_a_child_error_is_raised_where_the_serial_run_raises_it(tmp_path, monkeypatch):

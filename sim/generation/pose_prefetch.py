@@ -43,6 +43,17 @@ def sample_job(plan: Plan, ctx: _Context, n: int) -> None:
         job.pose = smp.pose  # set last: a pose means the job is sampled
 
 
+def sample_ahead(plan: Plan, ctx: _Context, chunk: list[int]) -> None:
+    """:func:`sample_job` for the jobs of ``chunk`` in frame order, as the main thread would, on a
+    background thread: at the first failure it stops (that frame and the later ones keep no pose:
+    the main thread samples them again and raises where the serial run does)."""
+    for n in chunk:
+        try:
+            sample_job(plan, ctx, n)
+        except Exception:
+            return
+
+
 class PosePrefetch:
     """For the chunks of a serial run (main thread): :meth:`start` before each chunk's
     :func:`~sim.generation.frames.run_chunk` waits for that chunk's poses sampled ahead and queues
@@ -77,14 +88,7 @@ class PosePrefetch:
         self.plan.sampler_for(ctx)  # made here, once, not by two threads at the same time
         if self._pool is None:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="simgen-poses")
-        self._future = self._pool.submit(self._sample, ctx, list(nxt))
-
-    def _sample(self, ctx: _Context, chunk: list[int]) -> None:
-        for n in chunk:  # in frame order, as the main thread would
-            try:
-                sample_job(self.plan, ctx, n)
-            except Exception:  # sampled again (and raised) on the main thread
-                return
+        self._future = self._pool.submit(sample_ahead, self.plan, ctx, list(nxt))
 
     def _wait(self) -> None:
         f, self._future = self._future, None

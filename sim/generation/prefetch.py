@@ -50,15 +50,10 @@ def setup_off_main(ctx: _Context, backend: str, plan: Plan | None = None, chunk:
 
         precompile_scene(scene)  # the renderers' default texture size (both label modes)
     if plan is not None and plan.sampler_for is not None and ctx.caster is not None:
-        from .pose_prefetch import prefetch_enabled, sample_job
+        from .pose_prefetch import prefetch_enabled, sample_ahead
 
-        if not prefetch_enabled():  # SIMGEN_POSE_PREFETCH=off: every pose on the main thread
-            return
-        try:
-            for n in chunk:
-                sample_job(plan, ctx, n)
-        except Exception:
-            pass
+        if prefetch_enabled():  # SIMGEN_POSE_PREFETCH=off: every pose on the main thread
+            sample_ahead(plan, ctx, chunk)
 
 
 class Prefetch:
@@ -78,7 +73,7 @@ class Prefetch:
         self._first: dict[int, list[int]] = {}  # context -> its first chunk
         for c in chunks:
             self._first.setdefault(id(plan.jobs[c[0]].ctx), c)
-        self._next = {id(a): b for a, b in zip(order, order[1:]) if b is not a}
+        self._next = {id(a): b for a, b in zip(order, order[1:])}  # (order has no context twice in a row)
         self._on = len(order) > 1 and any(c.dr is not None and c.dr.lazy for c in order)
         self._pool: ThreadPoolExecutor | None = None
         self._futures: dict[int, Future] = {}
