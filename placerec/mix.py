@@ -153,24 +153,27 @@ def _check_sim_not_evaluated(sds, eds, sims: list[str], held: set[str], picked: 
     traversals of that folder stay allowed as the sim pool (``--sim-sequences``): real frames of
     routes nothing else reads, as a control for the sim data."""
     dup = [s for s in sims if s in set(train)] if rds is not None and _same_folder(sds.root, rds.root) else []
+    def refuse(sequences_msg: str, sim_msg: str):  # blame --sim-sequences where the user picked them
+        if picked:
+            raise ConfigError(None, "--sim-sequences", sequences_msg)
+        raise ConfigError(None, "--sim", sim_msg)
+
     if dup:
         both = ", ".join(dup)
-        if picked:
-            raise ConfigError(None, "--sim-sequences", f"expected traversals other than the real training ones "
-                              f"(data.train of --real; their frames would be both real and sim), got {both}")
-        raise ConfigError(None, "--sim", f"expected a dataset other than --real (or --sim-sequences naming "
-                          f"traversals it neither trains on nor evaluates on), got {sds.root}, the --real dataset "
-                          f"itself: {both} would be real and sim training frames at once")
+        refuse(f"expected traversals other than the real training ones (data.train of --real; their frames "
+               f"would be both real and sim), got {both}",
+               f"expected a dataset other than --real (or --sim-sequences naming traversals it neither trains on "
+               f"nor evaluates on), got {sds.root}, the --real dataset itself: {both} would be real and sim "
+               f"training frames at once")
     if not _same_folder(sds.root, eds.root):
         return
     leak = [s for s in sims if s in held]
     if leak:
-        if picked:
-            raise ConfigError(None, "--sim-sequences", f"expected sequences the evaluation does not read, got "
-                              f"{', '.join(leak)} (the real gallery / queries of {sds.root})")
-        raise ConfigError(None, "--sim", f"expected a dataset other than the one evaluated on (or --sim-sequences "
-                          f"without its gallery and queries), got {sds.root}, whose {', '.join(leak)} "
-                          f"{'is' if len(leak) == 1 else 'are'} the real gallery / queries")
+        refuse(f"expected sequences the evaluation does not read, got {', '.join(leak)} (the real gallery / "
+               f"queries of {sds.root})",
+               f"expected a dataset other than the one evaluated on (or --sim-sequences without its gallery and "
+               f"queries), got {sds.root}, whose {', '.join(leak)} {'is' if len(leak) == 1 else 'are'} the real "
+               f"gallery / queries")
 
 
 def mixed_train_set(pools: MixPools, spec: MixSpec, seed: int) -> tuple[PanoramaSet, np.ndarray, Selection]:
