@@ -11,13 +11,18 @@ field, checked against the object size and the public ``is_committed`` field nex
 check fails it returns False and the caller uses ``TriangleMesh``. :func:`commit_scene` builds the
 BVH through ``rtcCommitScene`` the same way (the GIL released while Embree builds, where embreex
 commits inside its first ``run`` holding it), and :func:`build_scene` does both.
+It also holds the C-level helpers the packet trace needs (:func:`committed_handle`,
+:func:`scene_bounds`) and its switch, :func:`packets_enabled` (``SIMGEN_EMBREE_PACKETS``).
 """
 from __future__ import annotations
 
 import ctypes
+import os
 import threading
 
 import numpy as np
+
+from ..errors import ConfigError
 
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0
 _RTC_BUFFER_TYPE_INDEX = 0
@@ -31,6 +36,15 @@ _lock = threading.Lock()
 _lib: ctypes.CDLL | None = None
 _tried = False
 enabled = True  # False: always embreex's TriangleMesh (tests compare the two)
+
+
+def packets_enabled() -> bool:
+    """``SIMGEN_EMBREE_PACKETS``: ``on`` / ``1`` (default: the Embree backend traces scans in
+    8-ray packets, :mod:`sim.backends._embree_packets`) or ``off`` / ``0`` (embreex's one-ray loop)."""
+    v = os.environ.get("SIMGEN_EMBREE_PACKETS", "").strip().lower() or "on"
+    if v not in ("on", "off", "1", "0"):
+        raise ConfigError(None, "SIMGEN_EMBREE_PACKETS", f"expected on, off, 1 or 0, got '{v}'")
+    return v in ("on", "1")
 
 
 def _library() -> ctypes.CDLL | None:

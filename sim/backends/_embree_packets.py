@@ -22,12 +22,11 @@ the thread count or chunk size.
 :func:`packet_tracer` checks, once per Embree scene, that the packet path gives the one-ray path's
 distances on a probe of rays (a guard against another Embree's struct layouts or a CPU without the
 8-wide kernels) and returns None, the caller keeping embreex's loop, when it does not.
-``SIMGEN_EMBREE_PACKETS=0`` turns the packet path off.
+``SIMGEN_EMBREE_PACKETS=0`` (or ``off``; :func:`sim.backends._embree_fast.packets_enabled`) turns the packet path off.
 """
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 import warp as wp
@@ -118,11 +117,6 @@ def _intersect8() -> int | None:
     return ctypes.cast(fn, ctypes.c_void_p).value if fn is not None else None
 
 
-def enabled() -> bool:
-    """False when ``SIMGEN_EMBREE_PACKETS`` is ``0`` / ``off`` / ``false``."""
-    return os.environ.get("SIMGEN_EMBREE_PACKETS", "1").strip().lower() not in ("0", "off", "false", "no")
-
-
 class PacketTracer:
     """Traces chunks of a scan's ray buffer with ``rtcIntersect8`` on one committed Embree scene
     (``handle``: its ``RTCScene``; the embreex object that owns it must outlive this)."""
@@ -173,7 +167,7 @@ def _probe_ok(tracer: PacketTracer, escene, max_t: float = 1.0e4) -> bool:
 def packet_tracer(escene) -> PacketTracer | None:
     """A :class:`PacketTracer` for the committed embreex scene ``escene``, or None (packets off,
     ``rtcIntersect8`` or the scene handle not found, or the probe disagreeing with embreex)."""
-    if escene is None or not enabled():
+    if escene is None or not _embree_fast.packets_enabled():
         return None
     fn = _intersect8()
     handle = _embree_fast.committed_handle(escene)

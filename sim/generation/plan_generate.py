@@ -40,6 +40,8 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
             scene_arg = scene = scenario.scene or "town"
     from .frames import encode_workers
     encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
+    from ..backends._embree_fast import packets_enabled
+    packets_enabled()  # SIMGEN_EMBREE_PACKETS too
     if scenario is not None:
         from .setup_fork import worker
         worker()  # SIMGEN_SETUP_WORKER too

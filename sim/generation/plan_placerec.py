@@ -52,6 +52,8 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
             scene_arg = scene = scenario.scene or "town"
     from .frames import encode_workers
     encode_workers()  # SIMGEN_ENCODE_WORKERS checked before anything is written (was after dataset.json)
+    from ..backends._embree_fast import packets_enabled
+    packets_enabled()  # SIMGEN_EMBREE_PACKETS too
     early_gl_probe(rig, "drive")  # a first run: the GL probe runs while the scene is built
     early_scene_build(scene, scene_seed, rig, "drive")  # ... in a forked child, with other set-up meanwhile
     scene = _scene(scene, scene_seed)

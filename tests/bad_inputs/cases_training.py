@@ -80,6 +80,12 @@ CASES = [
     BadCase("generate-setup-worker-unknown", "config", ("generate", "--scene", "yard", "--scenario", "dr-town",
             "--frames", "1", "--out", "{tmp}/o"), "SIMGEN_SETUP_WORKER: expected process or thread, got 'fork'",
             env={"SIMGEN_SETUP_WORKER": "fork"}),
+    BadCase("generate-embree-packets-unknown", "config", ("generate", "--scene", "yard", "--frames", "1", "--out",
+            "{tmp}/o"), "SIMGEN_EMBREE_PACKETS: expected on, off, 1 or 0, got 'yes please'",
+            env={"SIMGEN_EMBREE_PACKETS": "yes please"}),
+    BadCase("generate-placerec-embree-packets-unknown", "config", ("generate-placerec", "--scene", "yard", "--frames",
+            "1", "--out", "{tmp}/o"), "SIMGEN_EMBREE_PACKETS: expected on, off, 1 or 0, got 'true'",
+            env={"SIMGEN_EMBREE_PACKETS": "true"}),
     # session 8: checked after the dataset folder (an incomplete dataset.json) was made
     BadCase("generate-encode-workers-hex", "config", ("generate", "--scene", "yard", "--frames", "1", "--out", "{tmp}/o"),
             "SIMGEN_ENCODE_WORKERS: expected a positive integer, got '0x10'", env={"SIMGEN_ENCODE_WORKERS": "0x10"}),
