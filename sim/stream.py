@@ -39,6 +39,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from .errors import ConfigError
 from .io.lidar_export import scan_arrays
 from .stream_spec import StreamSpec
 
@@ -91,7 +92,10 @@ class FrameStream:
         if self._plan is None or self._pid != os.getpid():
             from .generate import build_plan
 
-            self._plan = build_plan(("generate", self.spec.plan_kwargs()))
+            try:
+                self._plan = build_plan(("generate", self.spec.plan_kwargs()))
+            except ConfigError as e:  # e.g. --frames: the config's sim.frames
+                raise self.spec.blame(e) from None
             self._pid = os.getpid()
             self._open_ctx = None
         return self._plan

@@ -64,6 +64,7 @@ class StreamSpec:
     workers: int = 0
     prefetch: int = 2
     source: str | None = field(default=None, compare=False)
+    field_name: str = field(default="sim", compare=False)  # the config section, for messages
 
     def with_frames(self, frames: int) -> "StreamSpec":
         return replace(self, frames=int(frames))
@@ -84,6 +85,13 @@ class StreamSpec:
                 "laps": self.laps, "backend": self.backend, "batch": self.batch, "scenario": self.scenario_arg(),
                 "disable": list(self.disable) or None}
 
+    def blame(self, e: ConfigError) -> ConfigError:
+        """``e`` from planning the run, naming this config's field where ``e`` names a
+        ``generate`` flag (``--frames`` -> ``sim.frames`` in the config file)."""
+        if e.source is None and isinstance(e.field, str) and e.field.startswith("--"):
+            return ConfigError(self.source, f"{self.field_name}.{e.field[2:].replace('-', '_')}", e.problem)
+        return e
+
     def plan_kwargs(self) -> dict:
         """The same, as :func:`sim.generate.build_plan`'s ``("generate", kwargs)``."""
         kw = self.generate_kwargs()
@@ -93,6 +101,7 @@ class StreamSpec:
     def to_json(self) -> dict:
         d = asdict(self)
         d.pop("source")
+        d.pop("field_name")
         d["stream"] = d.pop("scenario")
         d["disable"] = list(self.disable)
         return d
@@ -128,7 +137,7 @@ def stream_spec(d: dict, source: str | None = None, field_name: str = "sim") -> 
     for k in ("rig", "rules"):
         if kw.get(k) is not None and not Path(kw[k]).is_file():
             raise ConfigError(source, f"{field_name}.{k}", f"expected a {k} file, got {d[k]!r} (not found)")
-    spec = StreamSpec(scenario=sc, disable=disable, source=source, **kw)
+    spec = StreamSpec(scenario=sc, disable=disable, source=source, field_name=field_name, **kw)
     try:  # the scenario loads (name, file, fields, disabled groups), as generate would load it
         from .randomize.frames import load as load_scenario
 

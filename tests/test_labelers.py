@@ -347,3 +347,56 @@ def test_thing_and_stuff_layers(tmp_path):
     cols = camera_boxes(instance_geometry(sc), spec, np.eye(4), mask)
     assert cols["instance"] == [2] and cols["visible_box"] == [[10, 10, 14, 12]] and cols["pixels"] == [8]
     assert camera_boxes(instance_geometry(sc), spec, np.eye(4), mask, things_only=False)["instance"] == [1, 2]
+
+
+def test_hulls_come_from_the_prefab_mesh_and_are_shared_across_scenes(monkeypatch):
+    """Each instance's hull (the 2D labels' outline) has the volume and the projected extremes of
+    scipy's hull of that instance's own world vertices; it is computed once per prefab mesh and
+    reused by a later randomized scene with the same prefab meshes, with the same result as a
+    cold cache."""
+    from scipy.spatial import ConvexHull
+
+    from sim.labelers import _geometry as G
+    from sim.randomize.scenario import ScenarioRun, load_scenario
+
+    from sim.registry import load_scene
+
+    town = load_scene("town", 0)
+    run = ScenarioRun(load_scenario("dr-town").without(["shape"]), 7)  # new placements, same prefab meshes
+    from segmentation.demo import _rig
+
+    derived = [run.derive(town, _rig(32), (it, it, 0), {}, {})[0] for it in (0, 1)]
+    calls = []
+    real = G._hull_indices
+    monkeypatch.setattr(G, "_hull_indices", lambda v: calls.append(len(v)) or real(v))
+    monkeypatch.setattr(G, "_HULL_CACHE", {})
+
+    def hulls(scene):
+        g = G.instance_geometry(scene)
+        return g, {iid: g.hull(iid) for iid in range(1, g.count + 1) if g.vrange[iid, 1] > g.vrange[iid, 0]}
+
+    g0, h0 = hulls(derived[0])
+    first = len(calls)
+    g1, h1 = hulls(derived[1])
+    assert first > 0 and len(calls) - first < first / 4  # the second scene reused the first one's prefab hulls
+    rng = np.random.default_rng(0)
+    for g, h in ((g0, h0), (g1, h1)):
+        for iid in rng.choice(sorted(h), min(60, len(h)), replace=False):
+            v = g.instance_vertices(iid)
+            hv, edges = h[iid]
+            try:
+                ref = ConvexHull(v)
+            except Exception:  # flat: the mesh itself stands in
+                assert len(hv) == len(v)
+                continue
+            assert ConvexHull(hv).volume == pytest.approx(ref.volume, rel=1e-5, abs=1e-9)
+            for axis in range(3):  # the same extremes along every axis (the box labels)
+                assert hv[:, axis].min() == v[:, axis].min() and hv[:, axis].max() == v[:, axis].max()
+            assert edges.min() >= 0 and edges.max() < len(hv)
+    monkeypatch.setattr(G, "_HULL_CACHE", {})  # cold: the same hulls
+    derived[1].world_mesh()._label_geometry = None
+    _, cold = hulls(derived[1])
+    assert cold.keys() == h1.keys()
+    for iid in h1:
+        np.testing.assert_array_equal(cold[iid][0], h1[iid][0])
+        np.testing.assert_array_equal(cold[iid][1], h1[iid][1])

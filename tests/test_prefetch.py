@@ -141,13 +141,14 @@ def test_a_prefetched_setup_error_is_raised_where_the_serial_run_raises_it(tmp_p
 def test_policy_concurrent_serial_and_auto_by_cpu_count(monkeypatch):
     import os
 
+    from sim import cpuload
     from sim.generation.plan import Plan
 
     def plan():
         return Plan(header={}, jobs=[], seed=0, backend="embree", batch=1, sampler_for=None, motion=None,
                     finish=lambda records: {})
 
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))  # an idle machine
+    monkeypatch.setattr(cpuload, "other_load", lambda: 0.0)  # an idle machine
     for cpus, mode, want in ((2, "concurrent", True), (2, "serial", False), (2, "auto", True),  # 2 idle vCPUs: on
                              (1, "auto", False), (8, "auto", True), (8, "serial", False)):
         monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=cpus: set(range(n)))
@@ -156,9 +157,9 @@ def test_policy_concurrent_serial_and_auto_by_cpu_count(monkeypatch):
         assert p.concurrent() is want, (cpus, mode)
         monkeypatch.setenv("SIMGEN_SETUP", "serial" if want else "concurrent")
         assert p.concurrent() is want  # decided once per run
-    monkeypatch.setattr(os, "getloadavg", lambda: (7.5, 7.5, 7.5))  # 8 CPUs, none idle
+    monkeypatch.setattr(cpuload, "other_load", lambda: 6.5)  # 8 CPUs, none idle
     monkeypatch.setenv("SIMGEN_SETUP", "auto")
     assert plan().concurrent() is False
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 1.6, 1.6))  # 2 CPUs, none idle
+    monkeypatch.setattr(cpuload, "other_load", lambda: 0.6)  # 2 CPUs, none idle
     assert plan().concurrent() is False

@@ -454,3 +454,20 @@ def test_object_changes_in_generate_keep_moved_objects_off_the_road():
             if route_distance(base, c.pose[:2, 3]) < min(clear, d0) - 1e-6:
                 unguarded_hits += 1
     assert moved > 0 and unguarded_hits > 0  # without the scene's routes some would land on the road
+
+
+def test_random_appearance_json_is_the_base_appearance_fields():
+    """A frame's recorded appearance: the base Appearance fields as ``asdict`` gives them (the
+    drawn per-material / per-instance factors are in the frame's draws, not repeated here)."""
+    import json
+    from dataclasses import asdict, fields, replace
+
+    from sim.randomize.randomizers.appearance import RandomAppearance, as_random
+    from sim.sensors.camera import Appearance
+
+    base = replace(Appearance.default(), sky_zenith=(0.1, 0.2, 0.3), sun_intensity=0.7, seed=5)
+    a = replace(as_random(base), rgb_factors=(("brick", (1.0, 0.5, 0.25)),), inst_factors=tuple(np.linspace(0.5, 1.5, 1001)))
+    assert isinstance(a, RandomAppearance)
+    want = {f.name: asdict(a)[f.name] for f in fields(Appearance)}
+    assert json.dumps(a.to_json(), sort_keys=True) == json.dumps(want, sort_keys=True)
+    assert a.to_json() == base.to_json()

@@ -156,3 +156,29 @@ def test_custom_yaml(tmp_path):
 def test_spec_json_roundtrip():
     s = lidar_preset("os1-64", noise=True)
     assert LidarSpec.from_json(json.loads(json.dumps(s.to_json()))) == s
+
+
+def test_ray_pattern_is_cached_by_its_geometry_and_read_only():
+    """A per-frame noise draw (dr-town's lidar_noise) makes a new spec every frame: the writers,
+    the 3D-box labeler and the casters reuse one pattern, equal to the uncached formula; specs
+    whose rays differ get their own."""
+    from dataclasses import replace
+
+    from sim.labelers import boxes3d
+
+    base = lidar_preset("os1-64", columns=512)
+    specs = [replace(base, noise=replace(base.noise, range_sigma_m=0.01 * k)) for k in range(40)]
+    o0, d0 = specs[0].ray_pattern()
+    ref_o, ref_d = specs[0]._ray_pattern()
+    np.testing.assert_array_equal(o0, ref_o)
+    np.testing.assert_array_equal(d0, ref_d)
+    assert not o0.flags.writeable and not d0.flags.writeable
+    for s in specs[1:]:
+        o, d = s.ray_pattern()
+        assert o is o0 and d is d0
+    np.testing.assert_array_equal(specs[5].column_azimuth_deg(), base.column_azimuth_deg())
+    tilted = replace(base, elevation_deg=tuple(e + 1.0 for e in base.elevation_deg))
+    assert not np.array_equal(tilted.ray_pattern()[1], d0)
+    np.testing.assert_array_equal(tilted.ray_pattern()[1], tilted._ray_pattern()[1])
+    pats = {id(boxes3d._ray_pattern(s)) for s in specs}  # one labeler pattern, not one per frame
+    assert len(pats) == 1 and len(boxes3d._RAYS) <= 8

@@ -251,6 +251,7 @@ def test_policy(monkeypatch):
     """The worker is opt-in (SIMGEN_SETUP_WORKER=process); then concurrent forces it, serial
     never, auto with 4 usable CPUs and one idle (on 2 vCPUs the set-up thread alone, which auto
     uses there, did better); SIMGEN_SETUP_WORKER=thread leaves it all to the thread."""
+    from sim import cpuload
     from sim.errors import ConfigError
     from sim.generation.plan import Plan
 
@@ -265,7 +266,7 @@ def test_policy(monkeypatch):
     for cpus, load, mode, want in ((2, 0.0, "auto", False), (8, 0.3, "auto", True), (8, 7.6, "auto", False),
                                    (2, 4.0, "concurrent", True), (8, 0.0, "serial", False)):
         monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=cpus: set(range(n)))
-        monkeypatch.setattr(os, "getloadavg", lambda v=load: (v, v, v))
+        monkeypatch.setattr(cpuload, "other_load", lambda v=load: max(0.0, v - 1.0))
         monkeypatch.setenv("SIMGEN_SETUP", mode)
         p = plan()
         assert p.forked_setup() is want, (cpus, load, mode)

@@ -285,3 +285,17 @@ def test_seg_train_mixes_streamed_sim_and_resumes_the_stream(tmp_path):
     done = train_run(cfg, tmp_path / "run", progress=False, echo=False)
     assert done.step == 4 and done.metrics["selection"]["train"] == {"real": 8, "sim": 0}
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["stream"]["stream_items"] == 8
+
+
+def test_a_plan_error_names_the_config_field_not_the_generate_flag():
+    """The stream's generate run is planned from the config: a refusal there (here the plan's
+    memory check on sim.frames) names the file and the config's field, not ``--frames``."""
+    from sim.errors import ConfigError
+    from sim.frame_sources import frame_source_spec
+    from sim.stream import FrameStream
+
+    for field_name in ("sim", "data.sim"):
+        spec = frame_source_spec({"stream": "dr-town", "mode": "random", "frames": 10 ** 9}, "cfg.yaml", field_name)
+        with pytest.raises(ConfigError) as e:
+            FrameStream(spec).plan
+        assert str(e.value).startswith(f"cfg.yaml: {field_name}.frames: expected a frame count whose plan"), str(e.value)

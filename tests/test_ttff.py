@@ -280,6 +280,8 @@ def test_gl_probe_started_ahead_is_the_one_used(monkeypatch):
 def test_setup_mode_switch(monkeypatch):
     import os
 
+    from sim import cpuload
+
     from sim.errors import ConfigError
     from sim.backends import concurrent_setup
 
@@ -289,9 +291,9 @@ def test_setup_mode_switch(monkeypatch):
     assert concurrent_setup() is True
     monkeypatch.setenv("SIMGEN_SETUP", "auto")  # concurrent only with a second CPU to spare
     n = len(os.sched_getaffinity(0))
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    monkeypatch.setattr(cpuload, "other_load", lambda: 0.0)
     assert concurrent_setup() is (n >= 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (n + 3.0, 1.0, 1.0))
+    monkeypatch.setattr(cpuload, "other_load", lambda: n + 2.0)
     assert concurrent_setup() is False
     monkeypatch.setenv("SIMGEN_SETUP", "fast")
     with pytest.raises(ConfigError, match="SIMGEN_SETUP: expected auto, serial or concurrent, got 'fast'"):

@@ -126,10 +126,11 @@ def concurrent_setup(min_cpus: int = 2) -> bool:
     renderers are made, a first run's GL probe while its scene is built, and a first run's
     built-in scene in a forked child while Warp and MuJoCo are imported: :mod:`sim.prebuild`).
     ``SIMGEN_SETUP=concurrent`` or ``serial``, or ``auto`` (the default): concurrent when there
-    are at least ``min_cpus`` usable CPUs and a second one is idle (1-minute load average below the
-    usable CPU count minus 0.5). On a busy machine the second thread finds no free CPU and only
-    adds GIL hand-offs (measured on 2 CPUs at load average 4: serial reached the first frame
-    ~0.5 s sooner). The results are the same either way."""
+    are at least ``min_cpus`` usable CPUs and a second one is idle: other processes keep fewer
+    than the usable CPU count minus 1.5 busy (:func:`sim.cpuload.other_load`; this process's own
+    load, e.g. an earlier run of it, does not count). On a busy machine the second thread finds
+    no free CPU and only adds GIL hand-offs (measured on 2 CPUs at load average 4: serial reached
+    the first frame ~0.5 s sooner). The results are the same either way."""
     import os
 
     v = os.environ.get("SIMGEN_SETUP", "").strip().lower() or "auto"
@@ -140,10 +141,9 @@ def concurrent_setup(min_cpus: int = 2) -> bool:
     n = usable_cpus()
     if n < max(2, min_cpus):
         return False
-    try:
-        return os.getloadavg()[0] < n - 0.5
-    except OSError:  # pragma: no cover  (no load average on this platform)
-        return True
+    from .. import cpuload
+
+    return cpuload.other_load() < n - 1.5
 
 
 def get_raycaster_staged(scene: Scene, backend: str = "auto", device=None) -> RaycasterBase:

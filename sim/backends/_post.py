@@ -354,9 +354,7 @@ _pattern_lock = threading.Lock()
 def pattern(spec: LidarSpec, device) -> Pattern:
     """The flattened ``spec.ray_pattern()`` as float32 Warp arrays on ``device`` (cached by the
     fields the pattern depends on: a per-frame noise draw, a new spec each frame, reuses it)."""
-    key = (tuple(spec.elevation_deg), spec.columns, spec.azimuth_start_deg, spec.azimuth_step_deg,
-           spec.azimuth_offset_deg, spec.column_shift, spec.beam_origin_offset_m, tuple(spec.lidar_to_sensor),
-           str(device))
+    key = (spec.pattern_key(), str(device))
     with _pattern_lock:
         pat = _pattern_cache.get(key)
         if pat is None:

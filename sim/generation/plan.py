@@ -85,8 +85,8 @@ class Plan:
     def concurrent(self) -> bool:
         """Whether the next randomized scene is set up and the image effects run beside the frames
         being made (:mod:`sim.generation.prefetch`): :func:`sim.backends.concurrent_setup`, decided
-        once for the run (its ``auto`` reads the load average, which a long run's own threads
-        would raise: 2 usable CPUs or more and one idle). On 2 vCPUs it shortened a 48-frame
+        once for the run (its ``auto``: 2 usable CPUs or more and one that other processes leave
+        idle; the run's own threads, which would raise the machine's load, do not count). On 2 vCPUs it shortened a 48-frame
         dr-town run by ~9 % (4.7 -> 4.3 s median over 11 rounds on a quiet box, 2026-12-18;
         session 8 had measured no gain) and was not slower on a busy box, where ``auto`` leaves it off
         anyway (tests/benchmarks/RESULTS.md, issue 15)."""

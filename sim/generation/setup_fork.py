@@ -62,8 +62,8 @@ def forkable() -> bool:
 def enabled() -> bool:
     """Whether a run's next randomized contexts are set up in a forked worker: the worker is
     ``process`` (``SIMGEN_SETUP_WORKER=process``, opt-in), the platform :func:`forkable` and set-up concurrent (``SIMGEN_SETUP=concurrent``;
-    under ``auto`` at least 4 usable CPUs and the 1-minute load average below their count minus
-    0.5; the set-up thread, :meth:`~sim.generation.plan.Plan.concurrent`, needs 2). On 2 vCPUs
+    under ``auto`` at least 4 usable CPUs and other processes keeping fewer than their count minus
+    1.5 busy; the set-up thread, :meth:`~sim.generation.plan.Plan.concurrent`, needs 2). On 2 vCPUs
     the worker took ~0.3 CPU s per forked scene off the main thread but cost ~0.3-0.7 CPU s more
     in all (the fork's copy-on-write page faults in the child, pickling, taking the result up)
     and shortened the run by ~4 % at best (the set-up thread alone: ~9 %): the renders already

@@ -50,6 +50,7 @@ class InstanceGeometry:
     names: list[str]
     prefabs: list[str]
     thing: np.ndarray = None
+    prefab_parts: dict = field(default_factory=dict, repr=False)  # prefab name -> its parts (for the hulls)
     _hulls: dict = field(default_factory=dict, repr=False)
     _prefab_hulls: dict = field(default_factory=dict, repr=False)
 
@@ -67,17 +68,24 @@ class InstanceGeometry:
         projects to the same silhouette hull and box extremes as the whole mesh, and clipped at a
         plane it keeps the same vertices, so the 2D labels can use it instead of the mesh.
 
-        Computed once per prefab: an instance's mesh is its prefab's mesh under the affine map
-        ``pose @ scale`` (same vertices in the same order), and an affine map takes the hull's
-        vertices to the hull's vertices, so the indices found on the first instance of a prefab
-        (same vertex and face counts) serve every other one."""
+        Computed once per prefab mesh: an instance's mesh is its prefab's mesh (the parts under
+        their transforms, in the prefab's frame) under the affine map ``pose @ scale`` (same
+        vertices in the same order), and an affine map takes the hull's vertices to the hull's
+        vertices, so the indices found on the prefab's own vertices serve every instance, in
+        every scene with that prefab mesh (cached by its content: a randomized scene per
+        iteration shares most prefabs with the last one)."""
         got = self._hulls.get(iid)
         if got is None:
             a, b = self.vrange[iid]
             key = (self.prefabs[iid], int(b - a), int(self.frange[iid, 1] - self.frange[iid, 0]))
             rel = self._prefab_hulls.get(key)
             if rel is None:
-                rel = self._prefab_hulls[key] = _hull_indices(self.vertices[a:b])
+                canon = _prefab_vertices(self.prefab_parts.get(self.prefabs[iid]))
+                if canon is not None and len(canon) == b - a:
+                    rel = _cached_hull(canon)
+                else:  # (no parts known: the instance's own vertices)
+                    rel = _hull_indices(self.vertices[a:b])
+                self._prefab_hulls[key] = rel
             if rel[0] is None:  # flat or degenerate: the mesh itself
                 got = (self.vertices[a:b], self.instance_edges(iid) - a)
             else:
@@ -103,6 +111,35 @@ class InstanceGeometry:
         """(8, 3) world corners of the box of instance ``iid``."""
         s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
         return self.center[iid] + (s * self.size[iid] / 2) @ self.rotation[iid].T
+
+
+_HULL_CACHE: dict = {}  # blake2b of a prefab's vertices -> _hull_indices of them
+_HULL_CACHE_MAX = 4096
+
+
+def _prefab_vertices(parts) -> np.ndarray | None:
+    """(N, 3) float64 vertices of a prefab in its own frame: each part's under its transform, in
+    the order :meth:`~sim.scene.Scene.world_mesh` lists an instance's (None without parts)."""
+    if not parts:
+        return None
+    vs = [p.mesh.vertices @ p.transform[:3, :3].T + p.transform[:3, 3] for p in parts]
+    return np.ascontiguousarray(np.concatenate(vs), np.float64)
+
+
+def _cached_hull(v: np.ndarray):
+    import hashlib
+
+    key = hashlib.blake2b(v.tobytes(), digest_size=16).digest()
+    got = _HULL_CACHE.get(key)
+    if got is None:
+        got = _hull_indices(v)
+        for a in got:
+            if a is not None:
+                a.setflags(write=False)  # shared by every scene with this prefab mesh
+        if len(_HULL_CACHE) >= _HULL_CACHE_MAX:
+            _HULL_CACHE.clear()
+        got = _HULL_CACHE.setdefault(key, got)
+    return got
 
 
 def _hull_indices(v: np.ndarray):
@@ -179,7 +216,8 @@ def _build(scene, wm) -> InstanceGeometry:
             layer[iid] = int(np.argmax(np.bincount(fl))) if len(fl) else 0
     thing_ids = np.array(sorted(scene.layers.thing_ids()), np.int64)
     return InstanceGeometry(V, wm.faces, vr, fr, center, size, rot, layer, names, prefabs,
-                            thing=np.isin(layer, thing_ids) & (np.arange(n + 1) > 0))
+                            thing=np.isin(layer, thing_ids) & (np.arange(n + 1) > 0),
+                            prefab_parts={name: pf.parts for name, pf in scene.prefabs.items()})
 
 
 def yaw_of(R: np.ndarray) -> float:

@@ -29,7 +29,7 @@ from ._format import M_DECIMALS, ROT_DECIMALS, SHARE_DECIMALS, ints, q
 from ._geometry import instance_geometry
 
 BOX_TOLERANCE_M = 1e-3  # points within 1 mm of a face count as inside (float32 points lie on the faces)
-_RAYS: dict[int, object] = {}
+_RAYS: dict[tuple, object] = {}
 _RAYS_LOCK = threading.Lock()
 
 
@@ -44,7 +44,7 @@ class _Pattern:
 
     def __init__(self, spec):
         o, d = spec.ray_pattern()
-        self.spec, self.o, self.d = spec, o, d
+        self.o, self.d = o, d
         az = np.arctan2(d[..., 1], d[..., 0])
         self.col_az = np.angle(np.exp(1j * az).mean(axis=0))
         self.az_dev = float(np.abs(np.angle(np.exp(1j * (az - self.col_az[None])))).max())
@@ -85,12 +85,15 @@ _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-
 
 
 def _ray_pattern(spec) -> _Pattern:
-    """The spec's :class:`_Pattern` (cached)."""
+    """The spec's :class:`_Pattern`, cached by ``spec.pattern_key()`` (a few entries, ~2.4 MB each
+    for an OS1-64 x 512: specs with the same rays share one, and none is kept alive by the cache)."""
+    key = spec.pattern_key()
     with _RAYS_LOCK:
-        hit = _RAYS.get(id(spec))
-        if hit is None or hit.spec is not spec:
-            hit = _Pattern(spec)
-            _RAYS[id(spec)] = hit
+        hit = _RAYS.get(key)
+        if hit is None:
+            if len(_RAYS) >= 8:
+                _RAYS.clear()
+            hit = _RAYS[key] = _Pattern(spec)
     return hit
 
 

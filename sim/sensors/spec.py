@@ -24,12 +24,17 @@ the distance from the beam origin to the hit. For sensors with n = 0 it is the p
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError
+
+_PATTERNS: dict = {}  # LidarSpec.pattern_key() -> (origins, directions), read-only
+_PATTERNS_LOCK = threading.Lock()
+_AZIMUTHS: dict = {}  # LidarSpec.pattern_key() -> column azimuths (deg), read-only
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,16 @@ class LidarSpec:
 
     def column_azimuth_deg(self) -> np.ndarray:
         """(W,) azimuth of each column in the *sensor* frame (mean over its rows), degrees in (-180, 180]."""
+        key = self.pattern_key()
+        az = _AZIMUTHS.get(key)
+        if az is None:
+            if len(_AZIMUTHS) >= 16:
+                _AZIMUTHS.clear()
+            az = _AZIMUTHS[key] = self._column_azimuth_deg()
+            az.setflags(write=False)
+        return az.copy()
+
+    def _column_azimuth_deg(self) -> np.ndarray:
         _, d = self.ray_pattern()
         z = np.exp(1j * np.arctan2(d[..., 1], d[..., 0])).mean(axis=0)
         a = np.degrees(np.angle(z))
@@ -159,8 +174,31 @@ class LidarSpec:
     def row_elevation_deg(self) -> np.ndarray:
         return np.asarray(self.elevation_deg, float)
 
+    def pattern_key(self) -> tuple:
+        """The fields :meth:`ray_pattern` depends on (a hashable tuple): specs that differ only in
+        other fields (noise, range limits, name) share one pattern."""
+        return (tuple(self.elevation_deg), self.columns, self.azimuth_start_deg, self.azimuth_step_deg,
+                None if self.azimuth_offset_deg is None else tuple(self.azimuth_offset_deg),
+                None if self.column_shift is None else tuple(self.column_shift), self.beam_origin_offset_m,
+                tuple(self.lidar_to_sensor))
+
     def ray_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        """Ray origins and unit directions in the sensor frame, each (H, W, 3) float64."""
+        """Ray origins and unit directions in the sensor frame, each (H, W, 3) float64, read-only:
+        cached by :meth:`pattern_key` (a per-frame noise draw makes a new spec each frame; writers,
+        labelers and casters read the same pattern)."""
+        key = self.pattern_key()
+        pat = _PATTERNS.get(key)
+        if pat is None:
+            o, d = self._ray_pattern()
+            o.setflags(write=False)
+            d.setflags(write=False)
+            with _PATTERNS_LOCK:
+                if len(_PATTERNS) >= 16:
+                    _PATTERNS.clear()
+                pat = _PATTERNS.setdefault(key, (o, d))
+        return pat
+
+    def _ray_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         el = np.deg2rad(np.asarray(self.elevation_deg, float))[:, None]
         enc = np.deg2rad(self.azimuth_start_deg + self.encoder_columns() * self.azimuth_step_deg)
         off = np.zeros((self.rows, 1)) if self.azimuth_offset_deg is None else \

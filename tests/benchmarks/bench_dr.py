@@ -14,6 +14,12 @@ one-off set-up) are done before any timing, and the in-memory
 compiled-model cache and the idle GL contexts are emptied before each run, so every run pays what
 a fresh process pays (neutral: the town's model from the on-disk cache; dr-town: a new model per
 randomized scene, its first renderer on a new GL context).
+
+``--task placerec``: the place-recognition demo's sim capture instead (``placerec demo-mix``'s
+sim side: town seed 0, traversals sim_a..sim_d driven with the noise-free OS1-64 at 512
+columns, a scan every 2 m, ``--frames`` per traversal, default 60); there each traversal is a
+randomized scene (scope ``traversal``) and the neutral run derives one per traversal too (its
+conditions' object changes), and there is no camera.
 """
 from __future__ import annotations
 
@@ -34,12 +40,15 @@ def _children_cpu() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=48)
+    ap.add_argument("--task", choices=("seg", "placerec"), default="seg")
+    ap.add_argument("--frames", type=int, default=None, help="seg: frames (48); placerec: per traversal (60)")
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--scenario", default="dr-town")
     ap.add_argument("--frames-per-iteration", type=int, default=None, help="override the scenario's")
     a = ap.parse_args()
+    if a.frames is None:
+        a.frames = 48 if a.task == "seg" else 60
     scenario = a.scenario if a.frames_per_iteration is None else {"extends": a.scenario,
                                                                   "frames_per_iteration": a.frames_per_iteration}
     from segmentation.demo import _rig, _rules
@@ -48,6 +57,25 @@ def main() -> None:
 
     town = load_scene("town", 0)
     rig = _rig(a.size)
+    if a.task == "placerec":
+        from placerec.demo import INTERVAL_M, SIM_TRAVERSALS
+        from placerec.demo import _rig as _pr_rig
+        from sim.capture.rig import rig_from_dict
+        from sim.generate import generate_placerec
+
+        pr_rig = rig_from_dict(_pr_rig(False, 512))
+
+        def run(out, sc):
+            generate_placerec("town", list(SIM_TRAVERSALS), out, rig=pr_rig, scenario=sc, frames=a.frames,
+                              capture={"mode": "distance", "interval": INTERVAL_M}, seed=22, scene_seed=0,
+                              progress=False)
+        what = f"placerec: {len(SIM_TRAVERSALS)} traversals x {a.frames} frames, OS1-64 x 512"
+        n_frames = len(SIM_TRAVERSALS) * a.frames
+    else:
+        def run(out, sc):
+            generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
+        what = f"seg: {a.frames} frames, {a.size}x{a.size} camera"
+        n_frames = a.frames
     import sim.backends.mujoco_render.mjcf as mjcf
     from sim.backends import get_raycaster, gl, resolve_backend
     from sim.backends.mujoco_render import MujocoRenderer  # (imports outside the timing)
@@ -69,7 +97,7 @@ def main() -> None:
                 mjcf._CACHE.clear()  # as in a fresh process
                 getattr(gl, "free_idle_contexts", lambda: None)()  # ... which has no GL context to reuse
                 t, c, m, k = time.perf_counter(), time.process_time(), time.thread_time(), _children_cpu()
-                generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
+                run(out, sc)
                 times[name].append(time.perf_counter() - t)
                 cpu[name].append(time.process_time() - c + _children_cpu() - k)  # + forked set-up workers'
 
@@ -77,13 +105,13 @@ def main() -> None:
                 shutil.rmtree(out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"load average {os.getloadavg()[0]:.2f}; {a.frames} frames, {a.size}x{a.size} camera, "
-          f"frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}")
+    fpi = f", frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}" if a.task == "seg" else ""
+    print(f"load average {os.getloadavg()[0]:.2f}; {what}{fpi}")
     best = {k: min(v) for k, v in times.items()}
     best_cpu = {k: min(v) for k, v in cpu.items()}
     best_main = {k: min(v) for k, v in main.items()}
     for k, v in best.items():
-        print(f"{k:>12}: {v:7.1f} s  {a.frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s, main thread {best_main[k]:.2f} s)")
+        print(f"{k:>12}: {v:7.1f} s  {n_frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s, main thread {best_main[k]:.2f} s)")
     print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x wall, "
           f"{best_cpu['neutral'] / best_cpu[a.scenario]:.2f}x CPU (target >= 0.8x)")
 

@@ -9,7 +9,7 @@ scene materials (a new scene per iteration).
 from __future__ import annotations
 
 import colorsys
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +43,9 @@ class RandomAppearance(Appearance):
         return super().instance_factors(n)
 
     def to_json(self) -> dict:
-        d = asdict(self)
-        return {f.name: d[f.name] for f in fields(Appearance)}
+        """:meth:`Appearance.to_json` of the base fields (the drawn factors are in the frame's
+        draws; ``asdict`` of the whole object deep-copied ~1,000 of them per frame, ~6 ms)."""
+        return Appearance.to_json(Appearance(**{f.name: getattr(self, f.name) for f in fields(Appearance)}))
 
 
 def as_random(app: Appearance) -> RandomAppearance:

@@ -94,7 +94,7 @@ class LidarNoise(Randomizer):
         pts, nrm = scans.points.copy(), scans.normal.copy()
         lab, ins, hit = scans.label.copy(), scans.instance.copy(), scans.hit.copy()
         if frac > 0:
-            o, d = _ray_pattern(spec)
+            o, d = spec.ray_pattern()  # (cached: a new spec every frame, the same pattern)
             n0 = spec.beam_origin_offset_m
             o, d = o.reshape(-1, 3), d.reshape(-1, 3)
             flat = [a.reshape(N, H * W, *a.shape[3:]) for a in (rng_, pts, nrm, inten, lab, ins, hit)]
@@ -120,25 +120,3 @@ class LidarNoise(Randomizer):
             hit[:, rows] = False
             values["lost_rows"] = sorted(int(r) for r in rows)
         return replace(scans, range=rng_, points=pts, normal=nrm, intensity=inten, label=lab, instance=ins, hit=hit)
-
-
-_PATTERNS: dict = {}
-
-
-def _ray_pattern(spec) -> tuple[np.ndarray, np.ndarray]:
-    """``spec.ray_pattern()`` (sensor-frame (H, W, 3) float64 origins / unit directions, read-only),
-    cached by the fields it depends on: ``lidar_noise`` makes a new spec every frame (its noise
-    terms), the pattern stays the same."""
-    key = (tuple(spec.elevation_deg), spec.columns, spec.azimuth_start_deg, spec.azimuth_step_deg,
-           None if spec.azimuth_offset_deg is None else tuple(spec.azimuth_offset_deg),
-           None if spec.column_shift is None else tuple(spec.column_shift), spec.beam_origin_offset_m,
-           tuple(spec.lidar_to_sensor))
-    pat = _PATTERNS.get(key)
-    if pat is None:
-        o, d = spec.ray_pattern()
-        o.setflags(write=False)
-        d.setflags(write=False)
-        if len(_PATTERNS) >= 8:
-            _PATTERNS.clear()
-        pat = _PATTERNS[key] = (o, d)
-    return pat
