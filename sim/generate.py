@@ -87,7 +87,8 @@ def generate(scene, mode: str = "random", rig=None, frames: int | None = 10, out
     plan = _plan_generate(scene, mode, rig, frames, seed, scene_seed=scene_seed, rules=rules, route=route,
                           vehicle=vehicle, capture=capture, laps=laps, motion_distortion=motion_distortion,
                           distortion_groups=distortion_groups, appearance=appearance, backend=backend, batch=batch,
-                          scenario=scenario, disable=disable, poses=poses, frame_format=fmt, labelers=labelers)
+                          scenario=scenario, disable=disable, poses=poses, frame_format=fmt, labelers=labelers,
+                          progress=progress)
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
     _write_scenario(plan, out)
@@ -125,7 +126,8 @@ def generate_placerec(scene, traversals=("train", "gallery", "q1", "q2", "q3"), 
     plan = _plan_placerec(scene, traversals, rig=rig, route=route, vehicle=vehicle, capture=capture, frames=frames,
                           seed=seed, scene_seed=scene_seed, laps=laps, pose_error=pose_error,
                           motion_distortion=motion_distortion, distortion_groups=distortion_groups, backend=backend,
-                          batch=batch, scenario=scenario, disable=disable, frame_format=fmt, labelers=labelers)
+                          batch=batch, scenario=scenario, disable=disable, frame_format=fmt, labelers=labelers,
+                          progress=progress)
     out = _execute(plan, out, overwrite=overwrite, progress=progress, workers=workers, ray_address=ray_address,
                    gpus_per_worker=gpus_per_worker)
     _write_scenario(plan, out)

@@ -193,3 +193,21 @@ def test_motion_distortion_casts_each_group_from_its_own_pose():
     cols = (np.arange(100, 140)[None, :] + np.asarray(spec.column_shift)[:, None]) % 512
     r = np.arange(64)[:, None]
     assert np.allclose(d1, d0[r, cols]) and np.allclose(o1, o0[r, cols])
+
+
+def test_a_long_drive_grows_its_record_and_shows_progress_with_the_same_states(monkeypatch, capsys):
+    """The step record starts small and grows (a preallocation of ~20x the expected steps made a
+    100,000-lap request fail inside NumPy); a long drive shows a bar of the metres driven. Neither
+    changes a state."""
+    import sim.capture.vehicle as V
+
+    route = Route(RECT, closed=True)
+    ref = drive(route, VehicleParams(), laps=1.5)
+    monkeypatch.setattr(V, "REC_CHUNK", 100)  # grown many times
+    monkeypatch.setattr(V, "PROGRESS_MIN_STEPS", 10)
+    got = drive(route, VehicleParams(), laps=1.5, progress=True)
+    assert len(ref.t) > 1000 and "driving" in capsys.readouterr().err
+    for k in ("t", "x", "y", "z", "yaw", "pitch", "v", "steer", "s_route", "lateral", "dist"):
+        np.testing.assert_array_equal(getattr(got, k), getattr(ref, k))
+    drive(route, VehicleParams(), laps=1.5)  # no bar unless asked for
+    assert capsys.readouterr().err == ""

@@ -190,10 +190,14 @@ def _pose_batch(x, y, z, yaw, pitch) -> np.ndarray:
     return T
 
 
+REC_CHUNK = 1 << 14  # steps of the first record block (doubled when full)
+PROGRESS_MIN_STEPS = 20_000  # a drive this long (about 10-20 s of planning) shows a progress bar
+
+
 def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.0,
           distance_m: float | None = None, start_m: float = 0.0, start_from_rest: bool = False,
           max_time_s: float | None = None, until_s: float | None = None,
-          until_m: float | None = None) -> Trajectory:
+          until_m: float | None = None, progress: bool = False) -> Trajectory:
     """Drive ``route`` with the kinematic bicycle model and pure pursuit.
 
     The car starts on the (offset) route at arc length ``start_m``, heading along it, at the
@@ -201,7 +205,8 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
     route length; an open route ends where it ends). Deterministic: no randomness.
     ``until_s`` / ``until_m`` stop early, after the first step at or past that time / distance:
     the states up to there are exactly those of the full drive (a prefix), so capturing the first
-    N frames does not depend on how far the car drives after them.
+    N frames does not depend on how far the car drives after them. ``progress``: a bar of the
+    metres driven when the drive is long (:data:`PROGRESS_MIN_STEPS`; ~1 ms a step in Python).
     """
     params = (params or VehicleParams()).validate()
     base = route
@@ -244,8 +249,14 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
     if start_from_rest and not route.closed and v_target(start_m, 0.0) == 0:
         raise ConfigError(None, "route", "the route's speed profile is 0 at the start")
     limit_t = max_time_s if max_time_s is not None else 20.0 * total / max(min(prof_v.max(), params.max_speed_mps), 0.1) + 600
-    n_est = int(limit_t / dt) + 2
-    rec = np.empty((n_est, 10))
+    n_est = int(limit_t / dt) + 2  # the most steps (a stuck car stops there)
+    rec = np.empty((min(n_est, REC_CHUNK), 10))  # grown as the car drives (n_est is ~20x the expected)
+    goal = min(total, until_m) if until_m is not None else total
+    bar = None
+    if progress and goal / max(params.max_speed_mps, 1e-3) / dt >= PROGRESS_MIN_STEPS:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(math.ceil(goal)), desc="driving", unit="m")
     s_prog = float(start_m)  # unwrapped progress along the followed route
     dist = 0.0
     t = 0.0
@@ -268,8 +279,12 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
         steer = float(np.clip(math.atan2(2.0 * L * math.sin(alpha), ld_act), -dmax, dmax))
         zz = float(follow.position(s_prog)[2])
         pitch = -math.atan(float(follow.grade(s_prog)))
+        if i == len(rec):
+            rec = np.concatenate([rec, np.empty((min(len(rec), n_est - len(rec)), 10))])
         rec[i] = (t, x, y, zz, yaw, pitch, v, steer, s_prog, dist)
         i += 1
+        if bar is not None and i % 1024 == 0:
+            bar.update(min(int(dist), bar.total) - bar.n)
         if dist >= total - 1e-9 or i >= n_est or (until_s is not None and t >= until_s) \
                 or (until_m is not None and dist >= until_m):
             break
@@ -301,6 +316,9 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
         t += h
         if v < 1e-6 and vt < 1e-6:  # stopped for good
             break
+    if bar is not None:
+        bar.update(bar.total - bar.n)
+        bar.close()
     rec = rec[:i]
     lat = base.project(rec[:, 1:3])[1]
     s_route = np.mod(rec[:, 8], follow.length) if follow.closed else rec[:, 8]

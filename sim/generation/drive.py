@@ -26,15 +26,41 @@ def _drive_setup(scene, rig: Rig, route, vehicle, capture):
 
 
 
+STEP_BYTES = 400  # a drive's memory per simulation step: the record, the trajectory's arrays, interpolation copies
+
+
+def check_drive(route, params, capture, frames, laps: float, drives: int = 1) -> None:
+    """Refuse, before driving, ``drives`` drives of ``laps`` laps (at most ``frames`` captures
+    each) whose plan or trajectory would not fit the memory limit (:mod:`sim.budget`), from lower
+    estimates: the car at its top speed all the way."""
+    from ..budget import check_memory, check_plan
+
+    total = laps * route.length if route.closed else min(laps, 1.0) * route.length
+    duration = total / max(params.max_speed_mps, 1e-3)
+    if capture.mode == "time":
+        n = int(max(0.0, duration - capture.offset) // capture.interval) + 1
+    else:
+        n = int(max(0.0, total - capture.offset) // capture.interval) + 1
+    if frames is not None and n > frames:  # the drive stops after the last requested capture
+        n = frames
+        end = capture.offset + (frames - 1) * capture.interval + 1.0
+        duration = min(duration, end if capture.mode == "time" else end / max(params.max_speed_mps, 1e-3))
+    what = f"{laps:g} laps of route '{route.name}' ({route.length:.0f} m)" + (f" x {drives} traversals" if drives > 1 else "")
+    check_plan(n * drives, f"{what}: about {n * drives:,} frames", field="--laps")
+    steps = duration / params.dt_s
+    check_memory(steps * drives * STEP_BYTES, None, "--laps", "a drive whose trajectory fits",
+                 f"{what}: {steps * drives:,.0f} simulation steps of {params.dt_s:g} s")
+
+
 def _drive_jobs(ctx: _Context, route, params, capture, frames, *, first_frame: int, laps: float,
-                pose_error=None, pose_error_seed: int = 0, start_m: float = 0.0) -> list[_Job]:
+                pose_error=None, pose_error_seed: int = 0, start_m: float = 0.0, progress: bool = False) -> list[_Job]:
     from ..capture.vehicle import capture_times, drive
 
     until = {}
     if frames is not None:  # drive only as far as the last requested capture (plus a margin)
         end = capture.offset + (frames - 1) * capture.interval
         until = {"until_s": end + 1.0} if capture.mode == "time" else {"until_m": end + 2.0}
-    traj = drive(route, params, laps=laps, start_m=start_m, **until)
+    traj = drive(route, params, laps=laps, start_m=start_m, progress=progress, **until)
     ctx.traj = traj
     times = capture_times(traj, capture, max_frames=frames)
     if len(times) == 0:

@@ -168,6 +168,18 @@ def _check_seed(seed, field="--seed") -> int:
     return int(seed)
 
 
+MAX_LAPS = 1e6  # as a training config's sim.laps (sim.schemas)
+
+
+def _check_laps(laps, field="--laps") -> float:
+    import math
+
+    if isinstance(laps, bool) or not isinstance(laps, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(laps) or not 0 < laps <= MAX_LAPS:
+        raise ConfigError(None, field, f"expected a number of laps in (0, {MAX_LAPS:g}], got {laps!r}")
+    return float(laps)
+
+
 def _check_frames(frames, field="--frames") -> int | None:
     if frames is None:
         return None

@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import (_check_frames, _check_seed, _portable_scene, _rig, _scene, _scene_json, default_rules,
+from .drive import _drive_jobs, _drive_setup, _drive_stats, check_drive
+from .inputs import (_check_frames, _check_laps, _check_seed, _portable_scene, _rig, _scene, _scene_json, default_rules,
                      early_gl_probe, early_scene_build, load_rules, sensor_seed)
 from .plan import Plan, _Context, _Job
 
@@ -16,10 +16,11 @@ from .plan import Plan, _Context, _Job
 def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scene_seed: int, rules, route,
                    vehicle, capture, laps: float, motion_distortion: bool, distortion_groups: int, appearance,
                    backend: str, batch: int, scenario=None, disable=None, poses=None,
-                   frame_format: dict | None = None, labelers: list[str] | None = None) -> Plan:
+                   frame_format: dict | None = None, labelers: list[str] | None = None, progress: bool = False) -> Plan:
     """The :class:`Plan` of :func:`generate` (same arguments; ``frame_format``: the checked
     ``dataset.json["frame_format"]`` of :func:`~sim.generation.inputs._frame_format`, None for v1;
-    ``labelers``: the checked :func:`sim.labelers.parse_labelers` list, None = all)."""
+    ``labelers``: the checked :func:`sim.labelers.parse_labelers` list, None = all; ``progress``:
+    a progress bar for a long drive, :func:`sim.capture.vehicle.drive`)."""
     from ..sensors.camera import Appearance
 
     scene_arg = scene
@@ -30,6 +31,8 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
                           else f"--poses goes with --mode poses (not {mode})")
     seed = _check_seed(seed)
     frames = _check_frames(frames)
+    if mode == "drive":
+        laps = _check_laps(laps)
     if frames is not None and mode == "random":  # exactly this many (drive: at most; poses: the file's)
         from ..budget import check_plan  # the plan fits in memory (10**8 frames: minutes of silence, ~27 GB)
         check_plan(frames)
@@ -101,11 +104,12 @@ def _plan_generate(scene, mode: str, rig, frames: int | None, seed: int, *, scen
         sampler_for = None
     else:
         r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
+        check_drive(r, params, capture, frames, laps)
         config.update({"route": {"name": r.name, "source": r.source, "closed": r.closed,
                                  "length_m": r.length, "points": r.points.tolist()},
                        "vehicle": params.to_json(), "capture": capture.to_json(), "laps": float(laps),
                        "motion_distortion": {"enabled": bool(motion_distortion), "groups": int(distortion_groups)}})
-        jobs = _drive_jobs(ctx, r, params, capture, frames, first_frame=0, laps=laps)
+        jobs = _drive_jobs(ctx, r, params, capture, frames, first_frame=0, laps=laps, progress=progress)
         finish = _drive_stats
         sampler_for = None
     config["appearance"] = "random per frame (Appearance.from_seed of (seed, frame))" if vary else app.to_json()

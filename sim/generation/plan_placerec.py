@@ -9,8 +9,8 @@ import numpy as np
 
 from ..capture.rig import Rig, RigSensor
 from ..errors import ConfigError
-from .drive import _drive_jobs, _drive_setup, _drive_stats
-from .inputs import (_check_frames, _check_seed, _portable_scene, _rig, _scene, _scene_json, early_gl_probe,
+from .drive import _drive_jobs, _drive_setup, _drive_stats, check_drive
+from .inputs import (_check_frames, _check_laps, _check_seed, _portable_scene, _rig, _scene, _scene_json, early_gl_probe,
                      early_scene_build, sensor_seed)
 from .plan import Plan, _Context, _Job
 
@@ -18,15 +18,16 @@ from .plan import Plan, _Context, _Job
 def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: int | None, seed: int,
                    scene_seed: int, laps: float, pose_error, motion_distortion: bool, distortion_groups: int,
                    backend: str, batch: int, scenario=None, disable=None, frame_format: dict | None = None,
-                   labelers: list[str] | None = None) -> Plan:
-    """The :class:`Plan` of :func:`generate_placerec` (same arguments; ``frame_format`` and
-    ``labelers`` as :func:`~sim.generation.plan_generate._plan_generate`)."""
+                   labelers: list[str] | None = None, progress: bool = False) -> Plan:
+    """The :class:`Plan` of :func:`generate_placerec` (same arguments; ``frame_format``,
+    ``labelers`` and ``progress`` (long drives) as :func:`~sim.generation.plan_generate._plan_generate`)."""
     from ..capture.traversals import (PoseErrorModel, Traversal, apply_object_changes, default_traversals,
                                      traversal_seed, traversals_from_config)
     from ..capture.vehicle import VehicleParams
 
     frames = _check_frames(frames)
     seed = _check_seed(seed)
+    laps = _check_laps(laps)
     if isinstance(pose_error, dict):
         pose_error = PoseErrorModel.from_dict(pose_error)
     if isinstance(traversals, (str, Path)) and str(traversals).endswith((".yaml", ".yml")):
@@ -63,6 +64,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
         run = ScenarioRun(scenario, seed) if scenario.randomizers else None
     rig = _rig(rig, "drive")
     r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
+    check_drive(r, params, capture, frames, laps, len(travs))
     jobs: list[_Job] = []
     reports = []
     travs_given = list(travs)  # the recipe's (a worker applies the scenario itself)
@@ -86,7 +88,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
                                "max_speed_mps": params.max_speed_mps * tr.speed_scale,
                                "max_lat_accel_mps2": params.max_lat_accel_mps2 * tr.speed_scale ** 2}).validate()
         jobs += _drive_jobs(ctx, r, p_i, capture, frames, first_frame=len(jobs), laps=laps,
-                            pose_error=tr.pose_error, pose_error_seed=tr.seed, start_m=tr.start_m)
+                            pose_error=tr.pose_error, pose_error_seed=tr.seed, start_m=tr.start_m, progress=progress)
     config = {"mode": "placerec", "frames": frames, "seed": int(seed),
               "route": {"name": r.name, "source": r.source, "closed": r.closed, "length_m": r.length,
                         "points": r.points.tolist()},

@@ -72,6 +72,23 @@ CASES = [
     BadCase("bounds-placerec-demo-frames", "bounds", ("placerec", "demo", "--frames", "100000000", "--out", "{tmp}/o"),
             "--frames: expected at most 740 (frames per traversal: one lap of the 1479 m town loop, one every 2 m), "
             "got 100000000"),
+    # session 10: --laps -1 / nan / 0 were reported as "<config>: distance_m: nothing to drive", and --laps 100000
+    # ended in a NumPy traceback (the drive's step record preallocated 2 TiB)
+    BadCase("bounds-placerec-laps-negative", "bounds", ("generate-placerec", "--traversals", "train", "--laps", "-1",
+                                                         "--out", "{tmp}/o", "--quiet"),
+            "--laps: expected a number of laps in (0, 1e+06], got -1.0"),
+    BadCase("bounds-generate-laps-nan", "bounds", ("generate", "--mode", "drive", "--laps", "nan", "--out", "{tmp}/o",
+                                                    "--quiet"),
+            "--laps: expected a number of laps in (0, 1e+06], got nan"),
+    BadCase("bounds-placerec-laps-plan", "bounds", ("generate-placerec", "--traversals", "train,q1", "--laps", "100000",
+                                                     "--out", "{tmp}/o", "--quiet"),
+            "--laps: expected a frame count whose plan (made before the first frame) fits within the memory limit of "
+            "1.0 GB (SIMGEN_MEMORY_LIMIT=1G), got 100000 laps of route 'loop'", env={"SIMGEN_MEMORY_LIMIT": "1G"},
+            slow=True),
+    BadCase("bounds-placerec-laps-drive", "bounds", ("generate-placerec", "--traversals", "train", "--laps", "300",
+                                                      "--out", "{tmp}/o", "--quiet"),
+            "--laps: expected a drive whose trajectory fits within the memory limit of 1.0 GB (SIMGEN_MEMORY_LIMIT=1G), "
+            "got 300 laps of route 'loop'", env={"SIMGEN_MEMORY_LIMIT": "1G"}, slow=True),
     BadCase("bounds-limit-env-bad", "bounds", ("lidar", "--sensor", "os1-64", "--out", "{tmp}/o"),
             "SIMGEN_MEMORY_LIMIT: expected a positive size such as 8G or 500M, got 'lots'",
             env={"SIMGEN_MEMORY_LIMIT": "lots"}),
