@@ -211,3 +211,29 @@ def test_a_long_drive_grows_its_record_and_shows_progress_with_the_same_states(m
         np.testing.assert_array_equal(getattr(got, k), getattr(ref, k))
     drive(route, VehicleParams(), laps=1.5)  # no bar unless asked for
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_scalar_route_lookups_and_the_fast_linspace_equal_numpy_bit_for_bit(closed):
+    """The vehicle model's per-step helpers (Route.position1 / grade1, vehicle._linspace41, the
+    periodic interpolation tables) give exactly NumPy's values: the drive's states do not move."""
+    import sim.capture.vehicle as V
+
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(0, 80, (12, 2)), rng.uniform(0, 3, 12)]
+    r = Route(pts, closed=closed)
+    L = r.length
+    s = np.concatenate([rng.uniform(-2 * L, 3 * L, 4000), r._s, r._s + 1e-12, [0.0, -0.0, L, -L, 1e-300, -1e-17]])
+    want_p, want_g = r.position(s), r.grade(s)
+    for k, v in enumerate(s):
+        assert r.position1(v) == tuple(want_p[k]) and r.grade1(v) == want_g[k], v
+    for lo, hi in rng.uniform(-1e3, 1e3, (2000, 2)).tolist() + [(5.0, 5.0), (0.1, 0.1 + 1e-15), (-0.0, 0.0)]:
+        np.testing.assert_array_equal(V._linspace41(lo, hi), np.linspace(lo, hi, 41))
+    xp = np.sort(rng.uniform(0, L, 50))
+    fp = rng.uniform(0, 10, 50)
+    x = rng.uniform(-L, 2 * L, 500)
+    xs = xp % L
+    order = np.argsort(xs)
+    XP = np.concatenate((xs[order][-1:] - L, xs[order], xs[order][:1] + L))
+    FP = np.concatenate((fp[order][-1:], fp[order], fp[order][:1]))
+    np.testing.assert_array_equal(np.interp(np.mod(x, L) % L, XP, FP), np.interp(np.mod(x, L), xp, fp, period=L))

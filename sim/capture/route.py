@@ -6,6 +6,7 @@ it (the demo's short drive). The vehicle model in :mod:`sim.capture.vehicle` dri
 """
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from dataclasses import dataclass
@@ -63,14 +64,40 @@ class Route:
         return float(self._s[-1])
 
     def _wrap(self, s):
-        s = np.asarray(s, float)
-        return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
+        s = np.asarray(s, float)  # (np.minimum/maximum: np.clip's values, without its per-call checks)
+        return np.mod(s, self.length) if self.closed else np.minimum(np.maximum(s, 0.0), self.length)
 
     def _locate(self, s):
         s = self._wrap(s)
-        k = np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self._seg) - 1)
+        k = np.minimum(np.maximum(np.searchsorted(self._s, s, side="right") - 1, 0), len(self._seg) - 1)
         f = (s - self._s[k]) / self._seglen[k]
         return k, f
+
+    def locate1(self, s: float) -> tuple[int, float]:
+        """(segment, fraction along it) of one arc length ``s`` (m): :meth:`_locate` for a Python
+        float, with the same float operations (``%`` is NumPy's ``mod`` for floats, ``bisect``
+        its ``searchsorted``) at a fraction of its per-call cost (the vehicle model calls it a few
+        times per 10 ms step)."""
+        tab = self.__dict__.get("_tab1")
+        if tab is None:
+            tab = self._tab1 = (self._s.tolist(), self._seglen.tolist(), self._verts.tolist(), self._seg.tolist())
+        S, lens = tab[0], tab[1]
+        s = float(s)
+        L = S[-1]
+        s = s % L if self.closed else min(max(s, 0.0), L)
+        k = min(max(bisect.bisect_right(S, s) - 1, 0), len(lens) - 1)
+        return k, (s - S[k]) / lens[k]
+
+    def position1(self, s: float) -> tuple[float, float, float]:
+        """:meth:`position` of one arc length, as Python floats (the same values)."""
+        k, f = self.locate1(s)
+        v, d = self._tab1[2][k], self._tab1[3][k]
+        return v[0] + f * d[0], v[1] + f * d[1], v[2] + f * d[2]
+
+    def grade1(self, s: float) -> float:
+        """:meth:`grade` of one arc length (the same value)."""
+        k, _ = self.locate1(s)
+        return self._tab1[3][k][2] / self._tab1[1][k]
 
     def position(self, s) -> np.ndarray:
         """(..., 3) world position at arc length ``s`` (m)."""

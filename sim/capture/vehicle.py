@@ -232,14 +232,24 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
     period = follow.length if follow.closed else None
     fan = np.linspace(0.0, 1.0, 9)
 
+    if period is not None:  # np.interp(..., period=period)'s tables, made once (it sorts them every call)
+        xp = np.asarray(prof_s, np.float64) % period
+        order = np.argsort(xp)
+        xp, fp = xp[order], np.asarray(prof_v)[order]
+        XP = np.concatenate((xp[-1:] - period, xp, xp[0:1] + period))
+        FP = np.concatenate((fp[-1:], fp, fp[0:1]))
+
     def v_target(s: float, ahead: float) -> float:
         """The slowest planned speed over [s, s + ahead]."""
         ss = s + ahead * fan
-        ss = np.mod(ss, follow.length) if follow.closed else np.clip(ss, 0.0, follow.length)
-        return float(np.interp(ss, prof_s, prof_v, period=period).min())
+        if follow.closed:
+            return float(np.interp(np.mod(ss, follow.length) % period, XP, FP).min())
+        return float(np.interp(np.clip(ss, 0.0, follow.length), prof_s, prof_v).min())
+
+    lk_lo, lk_hi = params.lookahead_min_m, params.lookahead_max_m
 
     def lookahead(v: float) -> float:
-        return float(np.clip(params.lookahead_s * max(v, 0.5), params.lookahead_min_m, params.lookahead_max_m))
+        return float(min(max(params.lookahead_s * max(v, 0.5), lk_lo), lk_hi))  # (= np.clip for numbers)
 
     v = 0.0
     if not start_from_rest:  # the planned speed at the start (a fixed point of the look-ahead)
@@ -272,13 +282,13 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
         vt = v_target(s_prog, v / params.speed_gain + Ld)
         if not follow.closed and total - dist > 0.05:
             vt = max(vt, 0.5)  # creep the last metres of an open route instead of stalling before its end
-        tx, ty = follow.position(s_prog + Ld)[:2]
+        tx, ty, _ = follow.position1(s_prog + Ld)
         alpha = math.atan2(ty - y, tx - x) - yaw
         alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
         ld_act = max(math.hypot(tx - x, ty - y), 1e-6)
-        steer = float(np.clip(math.atan2(2.0 * L * math.sin(alpha), ld_act), -dmax, dmax))
-        zz = float(follow.position(s_prog)[2])
-        pitch = -math.atan(float(follow.grade(s_prog)))
+        steer = float(min(max(math.atan2(2.0 * L * math.sin(alpha), ld_act), -dmax), dmax))
+        zz = follow.position1(s_prog)[2]
+        pitch = -math.atan(follow.grade1(s_prog))
         if i == len(rec):
             rec = np.concatenate([rec, np.empty((min(len(rec), n_est - len(rec)), 10))])
         rec[i] = (t, x, y, zz, yaw, pitch, v, steer, s_prog, dist)
@@ -327,9 +337,28 @@ def drive(route: Route, params: VehicleParams | None = None, *, laps: float = 1.
                       lateral=lat, dist=rec[:, 9], route=follow, params=params)
 
 
+_WINDOW_OFFSETS: dict = {}  # window -> np.linspace(-0.3 window, window, 121)
+_AR41 = np.arange(41, dtype=np.float64)
+
+
+def _linspace41(lo: float, hi: float) -> np.ndarray:
+    """``np.linspace(lo, hi, 41)`` by NumPy's own steps (arange * step + start, the end set to
+    ``hi``) without its per-call overhead; the same values."""
+    step = (hi - lo) / 40
+    if step == 0 or not math.isfinite(step):
+        return np.linspace(lo, hi, 41)
+    y = _AR41 * step
+    y += lo
+    y[-1] = hi
+    return y
+
+
 def _local_project(route: Route, x: float, y: float, s_prog: float, window: float = 15.0) -> float:
     """Progress (unwrapped arc length) of the closest point within ``s_prog +- window``."""
-    ss = s_prog + np.linspace(-window * 0.3, window, 121)
+    off = _WINDOW_OFFSETS.get(window)
+    if off is None:
+        off = _WINDOW_OFFSETS[window] = np.linspace(-window * 0.3, window, 121)
+    ss = s_prog + off
     if not route.closed:
         ss = np.clip(ss, 0.0, route.length)
     pts = route.position(ss)
@@ -337,7 +366,7 @@ def _local_project(route: Route, x: float, y: float, s_prog: float, window: floa
     k = int(np.argmin(d2))
     # refine on the segment between neighbours
     lo, hi = ss[max(k - 1, 0)], ss[min(k + 1, len(ss) - 1)]
-    fine = np.linspace(lo, hi, 41)
+    fine = _linspace41(lo, hi)
     pts = route.position(fine)
     d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
     return float(max(fine[int(np.argmin(d2))], s_prog - window * 0.3))
