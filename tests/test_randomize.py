@@ -471,3 +471,57 @@ def test_random_appearance_json_is_the_base_appearance_fields():
     want = {f.name: asdict(a)[f.name] for f in fields(Appearance)}
     assert json.dumps(a.to_json(), sort_keys=True) == json.dumps(want, sort_keys=True)
     assert a.to_json() == base.to_json()
+
+
+def test_placerec_traversals_are_derived_when_they_start_with_the_same_bytes(tmp_path, monkeypatch):
+    """generate-placerec derives the first traversal's randomized scene at plan time, checks every
+    later one's placements then (before anything is written), and derives the later ones when
+    they start: on the set-up thread beside the frames where set-up runs concurrently. Serial and
+    concurrent runs write the same bytes."""
+    import hashlib
+    import threading
+
+    from sim.capture.rig import rig_from_dict
+    from sim.errors import ConfigError
+    from sim.generate import generate_placerec
+    from sim.randomize.frames import ContextDR
+    from sim.randomize.scenario import ScenarioRun
+
+    trees = {**ALL_SCENE["trees"], "scope": "traversal"}
+    sc = {"name": "p", "randomizers": {"oc": {"type": "object_changes"}, "trees": trees, "noise": {"type": "lidar_noise"}}}
+    rig = rig_from_dict({"name": "l", "sensors": [GEN_RIG["sensors"][0]]})
+    where: list = []
+    real = ContextDR.prepare
+
+    def spy(self, ctx):
+        if not self.derived:
+            where.append((self.traversal, threading.current_thread().name))
+        return real(self, ctx)
+    monkeypatch.setattr(ContextDR, "prepare", spy)
+
+    def run(mode):
+        monkeypatch.setenv("SIMGEN_SETUP", mode)
+        where.clear()
+        out = generate_placerec(make_town(), ["train", "q1", "q2"], tmp_path / mode, rig=rig, frames=3, seed=4,
+                                capture={"mode": "distance", "interval": 6.0}, scenario=sc, progress=False,
+                                backend="embree")
+        files = sorted(p for p in out.rglob("*") if p.is_file())
+        return {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}, list(where)
+    serial, w_serial = run("serial")
+    conc, w_conc = run("concurrent")
+    assert serial == conc
+    assert [t for t, _ in w_serial] == [0, 1, 2] and {n for _, n in w_serial} == {"MainThread"}
+    assert w_conc[0] == (0, "MainThread") and {n for t, n in w_conc if t > 0} == {"simgen-prefetch_0"}
+    checked = []
+    real_check = ScenarioRun.check_placements
+
+    def failing(self, scene, rig, wheres, env):
+        checked.extend(w[2] for w in wheres)
+        if any(w[2] == 2 for w in wheres):
+            raise ConfigError(None, "scenario", "trees: fitted 0 of 4 (traversal 2)")
+        return real_check(self, scene, rig, wheres, env)
+    monkeypatch.setattr(ScenarioRun, "check_placements", failing)
+    with pytest.raises(ConfigError, match="traversal 2"):
+        generate_placerec(make_town(), ["train", "q1", "q2"], tmp_path / "fail", rig=rig, frames=3, seed=4,
+                          capture={"mode": "distance", "interval": 6.0}, scenario=sc, progress=False, backend="embree")
+    assert checked == [1, 2] and not (tmp_path / "fail").exists()

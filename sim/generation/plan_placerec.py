@@ -78,11 +78,14 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
                              else s.spec, s.rig_from_sensor, s.outputs) for s in rig.sensors]
         rig_i = Rig(sensors, rig.name, dict(rig.vehicle), rig.source)
         dr = None
-        if run is not None:  # its scene and rig (a scene copy shares the prefabs: cheap)
-            sc, rig_i = run.derive(sc, rig_i, (0, 0, i), {"route": r}, dr_rec)
-            dr = ContextDR(run, 0, i, sc, rig_i, tr.appearance(), env={"route": r}, record=dr_rec, lazy=False,
-                           derived=True)
+        if run is not None:  # its scene and rig: derived when the traversal starts (the next one on the
+            env = {"route": r}  # set-up thread, sim.generation.prefetch); the first one now
+            dr = ContextDR(run, 0, i, sc, rig_i, tr.appearance(), env=env, record=dr_rec)
+            if i > 0:  # ... and every later one's placements now: one that cannot fit fails before any write
+                run.check_placements(sc, rig_i, [(0, 0, i)], env)
         ctx = _Context(name=tr.name, index=i, scene=sc, rig=rig_i, appearance=tr.appearance(), dr=dr)
+        if dr is not None and i == 0:
+            dr.prepare(ctx)
         ctx.sensor_seeds = {s.name: sensor_seed(seed, k, i) for k, s in enumerate(rig_i.sensors)}
         p_i = VehicleParams(**{**params.to_json(), "lane_offset_m": params.lane_offset_m + tr.lane_offset_m,
                                "max_speed_mps": params.max_speed_mps * tr.speed_scale,

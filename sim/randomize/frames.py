@@ -127,18 +127,6 @@ def bind_generate(scenario, seed: int, scene, rig, ctx, jobs: list, appearance):
     return scene, jobs
 
 
-def bind_traversal(run: ScenarioRun, index: int, scene, rig, trav, appearance, route) -> tuple:
-    """A placerec traversal with the scenario bound: (traversal after the drive hooks, its scene
-    and rig after the scene/rig hooks, the ContextDR). Derived at once (traversals are few and a
-    scene copy shares its prefabs)."""
-    rec: dict = {}
-    env = {"route": route}
-    trav = run.drive(trav, (0, 0, index), env, rec)
-    sc, rg = run.derive(scene, rig, (0, 0, index), env, rec)
-    dr = ContextDR(run, 0, index, sc, rg, appearance, env=env, record=rec, lazy=False, derived=True)
-    return trav, sc, rg, dr
-
-
 def cast_chunk(ctx, jobs: list, poses: np.ndarray, motion: dict | None, effects_pool=None) -> dict[str, list]:
     """Like :func:`sim.generate._cast_chunk`'s sensor loop, with the scenario's per-frame hooks.
     ``jobs``: the chunk's jobs (consecutive frames of ``ctx``), ``poses``: their world_from_rig.

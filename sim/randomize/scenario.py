@@ -275,21 +275,23 @@ class ScenarioRun:
                 except ConfigError as e:
                     raise ConfigError(e.source, e.field, f"iteration {where[1]} (frames {where[0]}...): {e.problem}") from None
                 recs[r.label] = {**vals, **({"report": rep} if rep else {})}
-            if last >= 0 and not env and len(self._placed) < self._PLACED_MAX:
+            if last >= 0 and len(self._placed) < self._PLACED_MAX:
                 key = tuple((r.label, self.index(r, *where)) for r in hooks[:last + 1])
-                self._placed[key] = (scene, rig, sc, recs)
+                self._placed[key] = (scene, rig, sc, recs, env)
 
     _PLACED_MAX = 4  # each kept result holds a scene (its instances; the prefabs are shared)
 
     def _placed_prefix(self, scene, rig, hooks, where, env):
         """(scene, records) that :meth:`check_placements` kept for the first of ``hooks`` at the
-        stream indices of ``where``, from this scene and rig, taken out (used once); else None."""
-        if not self._placed or env:
+        stream indices of ``where``, from this scene, rig and ``env`` (the same objects, or no env
+        either time), taken out (used once); else None."""
+        if not self._placed:
             return None
         for key in list(self._placed):
             if tuple((r.label, self.index(r, *where)) for r in hooks[:len(key)]) == key:
                 hit = self._placed.get(key)
-                if hit is not None and hit[0] is scene and hit[1] is rig and self._placed.pop(key, None):
+                if (hit is not None and hit[0] is scene and hit[1] is rig and (hit[4] is env or not (hit[4] or env))
+                        and self._placed.pop(key, None)):
                     return hit[2], hit[3]  # (pop: taken once, also when two threads derive it)
         return None
 
