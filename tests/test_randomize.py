@@ -525,3 +525,31 @@ def test_placerec_traversals_are_derived_when_they_start_with_the_same_bytes(tmp
         generate_placerec(make_town(), ["train", "q1", "q2"], tmp_path / "fail", rig=rig, frames=3, seed=4,
                           capture={"mode": "distance", "interval": 6.0}, scenario=sc, progress=False, backend="embree")
     assert checked == [1, 2] and not (tmp_path / "fail").exists()
+
+
+def test_a_randomizer_with_two_hooks_of_a_frame_draws_once_and_gives_both_the_same_stream(monkeypatch):
+    """lidar_noise acts on the spec and on the scan of each frame: its values are drawn once per
+    frame, and both hooks get the values and the generator (state after the draw, same seed
+    sequence) a fresh draw would give; the run still pickles."""
+    import pickle
+
+    from sim.randomize.base import stream
+    from sim.randomize.scenario import ScenarioRun, load_scenario
+
+    run = ScenarioRun(load_scenario({"name": "n", "randomizers": {"noise": {"type": "lidar_noise"}}}), 3)
+    r = run.rs[0]
+    calls = []
+    real = type(r).draw
+    monkeypatch.setattr(type(r), "draw", lambda self, rng: calls.append(1) or real(self, rng))
+    for frame in (0, 1, 0, 5):
+        v1, g1 = run.draws(r, (frame, 0, 0))
+        v1["lost_rows"] = [1]  # a hook adds to its values: not to the kept ones
+        v2, g2 = run.draws(r, (frame, 0, 0))
+        fresh = stream(run.seed, r.label, frame)
+        want = real(r, fresh)
+        assert {k: v for k, v in v1.items() if k != "lost_rows"} == v2 == want
+        assert g2.random(4).tolist() == fresh.random(4).tolist()
+        assert g2.bit_generator.seed_seq.spawn_key == fresh.bit_generator.seed_seq.spawn_key
+    assert len(calls) == 3  # frames 0, 1, 5 (frame 0 again: kept)
+    again = pickle.loads(pickle.dumps(run))
+    assert again.draws(again.rs[0], (2, 0, 0))[0] == real(r, stream(run.seed, r.label, 2))

@@ -31,6 +31,7 @@ capture seed) -- see :mod:`sim.randomize.base`.
 from __future__ import annotations
 
 import copy
+import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,15 @@ class ScenarioRun:
         self.rs = scenario.randomizers
         self.released: list = []  # finished contexts whose derived scenes are still held (sim.randomize.frames)
         self._placed: dict = {}  # check_placements' results that derive takes up (a few, see there)
+        self._drawn: dict = {}  # (label, scope index) -> (values, generator state after the draw): the last 64
+        self._drawn_lock = threading.Lock()
+
+    def __getstate__(self) -> dict:  # (picklable: the draw cache and its lock stay behind)
+        return {k: v for k, v in self.__dict__.items() if k not in ("_drawn", "_drawn_lock")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._drawn, self._drawn_lock = {}, threading.Lock()
 
     def has(self, hook: str, kinds=None) -> bool:
         return bool(self._each(hook, kinds))
@@ -227,8 +237,23 @@ class ScenarioRun:
         return {"frame": frame, "iteration": iteration, "traversal": traversal, "dataset": 0}[r.scope]
 
     def draws(self, r: Randomizer, where: tuple[int, int, int]):
-        rng = stream(self.seed, r.label, self.index(r, *where))
-        return r.draw(rng), rng
+        """(values, the generator after drawing them) of ``r`` at ``where``'s scope index. A
+        randomizer with several hooks of one frame (``lidar_noise``: the spec and the scan) draws
+        once: the values are kept (copied out) with the generator's state after the draw, which a
+        fresh stream of the same seed is set to, so every call gets the same values and stream."""
+        key = (r.label, self.index(r, *where))
+        rng = stream(self.seed, *key)
+        with self._drawn_lock:  # (the image hooks draw on the effects thread)
+            hit = self._drawn.get(key)
+        if hit is not None:
+            rng.bit_generator.state = hit[1]
+            return copy.deepcopy(hit[0]), rng
+        vals = r.draw(rng)
+        with self._drawn_lock:
+            if len(self._drawn) >= 64:
+                self._drawn.pop(next(iter(self._drawn)))
+            self._drawn[key] = (copy.deepcopy(vals), rng.bit_generator.state)
+        return vals, rng
 
     def _each(self, hook: str, kinds=None):
         """The randomizers with ``hook``; with ``kinds`` (sensor kinds), only those acting on them."""
