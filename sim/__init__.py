@@ -11,6 +11,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from . import cpuload as _cpuload  # (its first reading: the set-up policy measures other processes' load from here)
 from .errors import ConfigError, SimgenError
 from .layers import Layer, LayerTable
 from .registry import list_scenes, load_scene, register_scene

@@ -43,9 +43,10 @@ def _loadavg_others() -> float:
 
 def other_load() -> float:
     """CPUs (0..CPU count) that other processes kept busy over the window since the previous call
-    (or this module's import); a window under :data:`MIN_WINDOW_S` reuses the last figure, one over
-    :data:`MAX_WINDOW_S` is measured afresh over :data:`PROBE_S` (a short sleep). Without
-    ``/proc``: the 1-minute load average less one."""
+    (or this module's import, with :mod:`sim`); a window under :data:`MIN_WINDOW_S` reuses the last
+    figure (or, with none yet, waits for the rest of that window), one over :data:`MAX_WINDOW_S` is
+    measured afresh over :data:`PROBE_S` (a short sleep). Without ``/proc``: the 1-minute load
+    average less one."""
     try:
         hz = os.sysconf("SC_CLK_TCK")
         with _lock:
@@ -61,6 +62,9 @@ def other_load() -> float:
                 rate = _last.get("rate")
                 if rate is not None and now - rate[0] <= MAX_WINDOW_S:
                     return rate[1]
+                time.sleep(MIN_WINDOW_S - (now - prev[0]))  # no figure yet: wait for a window worth measuring
+                now = time.monotonic()
+                busy, own = _ticks()
             dt = now - prev[0]
             if dt <= 0:
                 return _loadavg_others()

@@ -86,3 +86,21 @@ def test_a_busy_process_beside_this_one_is_seen_and_this_one_is_not():
         child.wait()
     assert busy >= 0.5, busy
     assert busy > quiet - 0.5, (quiet, busy)
+
+
+def test_a_first_reading_too_soon_waits_for_a_window_worth_measuring(fake):
+    slept = []
+    real_sleep = cpuload.time.sleep
+
+    def sleep(s):
+        slept.append(s)
+        real_sleep(s)
+        fake(0.0, others=0.0)  # (the fake clock moved by the sleep itself)
+    cpuload.time.sleep = sleep
+    try:
+        fake(0.05, others=1.0)
+        got = cpuload.other_load()
+    finally:
+        cpuload.time.sleep = real_sleep
+    assert slept and slept[0] == pytest.approx(cpuload.MIN_WINDOW_S - 0.05)
+    assert got == pytest.approx(1.0 * 0.05 / cpuload.MIN_WINDOW_S, abs=0.02)  # the whole window's figure
