@@ -15,7 +15,7 @@ import os
 import threading
 import time
 
-MIN_WINDOW_S = 0.2   # shorter windows reuse the last rate (ticks are 10 ms apart per CPU)
+MIN_WINDOW_S = 0.1   # shorter windows reuse the last rate (ticks are 10 ms apart per CPU)
 MAX_WINDOW_S = 60.0  # older readings are stale: measure afresh over PROBE_S
 PROBE_S = 0.1
 
@@ -44,7 +44,7 @@ def _loadavg_others() -> float:
 def other_load() -> float:
     """CPUs (0..CPU count) that other processes kept busy over the window since the previous call
     (or this module's import, with :mod:`sim`); a window under :data:`MIN_WINDOW_S` reuses the last
-    figure (or, with none yet, waits for the rest of that window), one over :data:`MAX_WINDOW_S` is
+    figure (or, with none yet, waits for the rest of that window: the first decision of a command comes ~0.2 s after the import), one over :data:`MAX_WINDOW_S` is
     measured afresh over :data:`PROBE_S` (a short sleep). Without ``/proc``: the 1-minute load
     average less one."""
     try:
