@@ -48,6 +48,10 @@ class DataConfig:
         if isinstance(self.sim, dict) and "stream" in self.sim:  # streamed sim (segmentation.stream_mix)
             from sim.frame_sources import frame_source_spec
             self.sim = frame_source_spec(self.sim, source, "data.sim").to_json()
+            if self.real is None:  # (the stream is mixed into real batches; it was "train.batch: ... 0 items")
+                raise ConfigError(source, "data.real", "missing: a streamed sim (data.sim.stream) is mixed into the "
+                                  "real training images at its share; give a real dataset (or a generated sim "
+                                  "dataset folder as data.sim)")
         if isinstance(self.target, str):
             self.target = [self.target]
         if not isinstance(self.target, list) or not self.target or not all(isinstance(t, str) and t for t in self.target):

@@ -113,6 +113,9 @@ CASES = [
     seg("lr-nan", "train: {lr: .nan}\n", "c.yaml: train.lr: expected a finite number, got .nan"),
     seg("dropout-inf", "model: {dropout: .inf}\n", "c.yaml: model.dropout: expected a finite number, got .inf"),
     seg("size-string", "data: {sim: simdir, size: big}\n", "c.yaml: data.size: expected"),
+    # session 10: a streamed sim alone said "train.batch: batch 8 is larger than the training set (0 items)"
+    seg("stream-without-real", "data: {sim: {stream: dr-town, mode: random, share: 1.0}}\n",
+        "c.yaml: data.real: missing: a streamed sim (data.sim.stream) is mixed into the real training images"),
     seg("device-unknown", "{}\n", "--device: expected auto or a device of this machine (cpu", "--device", "gpu0"),
     seg("device-in-config", "train: {device: npu}\n", "c.yaml: train.device: expected auto or a device of this machine"),
     # session 8: refused up front instead of after a run (or a sweep's first cell) was trained
