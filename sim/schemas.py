@@ -133,6 +133,8 @@ RULES = Map({
 }, what="a mapping of capture rules")
 
 
+MAX_LAPS = 1e6  # laps of a drive: a training config's sim.laps and generate's --laps
+
 # -- streamed sim in training configs (sim.stream_spec; a trainer's ``sim:`` section) ------------
 STREAM = Map({
     "stream": OneOf((Str(nonempty=True), Map(values=AnyValue())),
@@ -142,7 +144,7 @@ STREAM = Map({
     "rules": Nullable(Str(nonempty=True)), "route": Nullable(Str(nonempty=True)),
     "capture": Nullable(Map({"mode": Str(choices=("time", "distance")), "interval": Num(0.0, 1e6, lo_open=True),
                              "offset": Num(0.0, 1e6)})),
-    "laps": Num(0.0, 1e6, lo_open=True), "disable": Nullable(NAMES), "frames_per_iteration": Nullable(Int(1, 1e9)),
+    "laps": Num(0.0, MAX_LAPS, lo_open=True), "disable": Nullable(NAMES), "frames_per_iteration": Nullable(Int(1, 1e9)),
     "backend": Str(choices=("auto", "warp", "embree")), "batch": Int(1, 4096), "group": Int(1, 4096),
     "block": Int(1, 4096), "workers": Int(0, 256), "prefetch": Int(1, 64),
 }, required=("stream",), what="a mapping {stream: SCENARIO, share, mode, rig, seed, ...}")

@@ -89,7 +89,7 @@ class StreamSpec:
         """``e`` from planning the run, naming this config's field where ``e`` names a
         ``generate`` flag (``--frames`` -> ``sim.frames`` in the config file)."""
         if e.source is None and isinstance(e.field, str) and e.field.startswith("--"):
-            return ConfigError(self.source, f"{self.field_name}.{e.field[2:].replace('-', '_')}", e.problem)
+            return ConfigError(self.source, _config_field(e.field, self.field_name), e.problem)
         return e
 
     def plan_kwargs(self) -> dict:
@@ -113,6 +113,14 @@ def _path(v: str | None, source: str | None) -> str | None:
         return v
     p = Path(source).parent / v
     return str(p) if p.exists() else v
+
+
+def _config_field(flag, field_name: str) -> str:
+    """The config field standing for a ``generate`` flag (or an unnamed scenario problem):
+    ``--scenario`` / None -> ``sim.stream``, ``--scene-seed`` -> ``sim.scene_seed``."""
+    if flag in (None, "--scenario"):
+        return f"{field_name}.stream"
+    return f"{field_name}.{str(flag).lstrip('-').replace('-', '_')}"
 
 
 def stream_spec(d: dict, source: str | None = None, field_name: str = "sim") -> StreamSpec:
@@ -146,8 +154,7 @@ def stream_spec(d: dict, source: str | None = None, field_name: str = "sim") -> 
         if e.field == "disable":  # the config's disable list, not the scenario file's
             raise ConfigError(source, f"{field_name}.disable", e.problem) from None
         if e.source is None:  # a name/flag-level problem: name the config field instead of --scenario
-            raise ConfigError(source, f"{field_name}.stream" if e.field in (None, "--scenario") else
-                              f"{field_name}.{str(e.field).lstrip('-')}", e.problem) from None
+            raise ConfigError(source, _config_field(e.field, field_name), e.problem) from None
         raise
     if spec.mode == "random" and spec.group > 1:
         raise ConfigError(source, f"{field_name}.group", "random-mode frames are independent poses: "

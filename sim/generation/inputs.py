@@ -8,6 +8,7 @@ import numpy as np
 
 from ..capture.rig import Rig, default_rig
 from ..errors import ConfigError
+from ..schemas import MAX_LAPS
 
 
 def sensor_seed(seed: int, sensor_index: int, traversal_index: int = 0) -> int:
@@ -166,9 +167,6 @@ def _check_seed(seed, field="--seed") -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
         raise ConfigError(None, field, f"expected an integer in 0..{MAX_SEED} (32-bit), got {seed!r}")
     return int(seed)
-
-
-MAX_LAPS = 1e6  # as a training config's sim.laps (sim.schemas)
 
 
 def _check_laps(laps, field="--laps") -> float:

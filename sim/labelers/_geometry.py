@@ -20,6 +20,7 @@ its edges. Its projection has the same extremes and the same convex outline as t
 """
 from __future__ import annotations
 
+import hashlib
 import threading
 from dataclasses import dataclass, field
 
@@ -127,8 +128,6 @@ def _prefab_vertices(parts) -> np.ndarray | None:
 
 
 def _cached_hull(v: np.ndarray):
-    import hashlib
-
     key = hashlib.blake2b(v.tobytes(), digest_size=16).digest()
     got = _HULL_CACHE.get(key)
     if got is None:

@@ -33,8 +33,23 @@ import numpy as np
 from ..errors import ConfigError
 
 _PATTERNS: dict = {}  # LidarSpec.pattern_key() -> (origins, directions), read-only
-_PATTERNS_LOCK = threading.Lock()
 _AZIMUTHS: dict = {}  # LidarSpec.pattern_key() -> column azimuths (deg), read-only
+_CACHE_LOCK = threading.Lock()
+
+
+def _cached(table: dict, key: tuple, make):
+    """``table[key]``, made by ``make()`` (read-only arrays) the first time; the table holds the
+    last 16 ray patterns' entries."""
+    got = table.get(key)
+    if got is None:
+        got = make()
+        for a in (got if isinstance(got, tuple) else (got,)):
+            a.setflags(write=False)
+        with _CACHE_LOCK:
+            if len(table) >= 16:
+                table.clear()
+            got = table.setdefault(key, got)
+    return got
 
 
 @dataclass(frozen=True)
@@ -155,14 +170,7 @@ class LidarSpec:
 
     def column_azimuth_deg(self) -> np.ndarray:
         """(W,) azimuth of each column in the *sensor* frame (mean over its rows), degrees in (-180, 180]."""
-        key = self.pattern_key()
-        az = _AZIMUTHS.get(key)
-        if az is None:
-            if len(_AZIMUTHS) >= 16:
-                _AZIMUTHS.clear()
-            az = _AZIMUTHS[key] = self._column_azimuth_deg()
-            az.setflags(write=False)
-        return az.copy()
+        return _cached(_AZIMUTHS, self.pattern_key(), self._column_azimuth_deg).copy()
 
     def _column_azimuth_deg(self) -> np.ndarray:
         _, d = self.ray_pattern()
@@ -186,17 +194,7 @@ class LidarSpec:
         """Ray origins and unit directions in the sensor frame, each (H, W, 3) float64, read-only:
         cached by :meth:`pattern_key` (a per-frame noise draw makes a new spec each frame; writers,
         labelers and casters read the same pattern)."""
-        key = self.pattern_key()
-        pat = _PATTERNS.get(key)
-        if pat is None:
-            o, d = self._ray_pattern()
-            o.setflags(write=False)
-            d.setflags(write=False)
-            with _PATTERNS_LOCK:
-                if len(_PATTERNS) >= 16:
-                    _PATTERNS.clear()
-                pat = _PATTERNS.setdefault(key, (o, d))
-        return pat
+        return _cached(_PATTERNS, self.pattern_key(), self._ray_pattern)
 
     def _ray_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         el = np.deg2rad(np.asarray(self.elevation_deg, float))[:, None]
