@@ -381,3 +381,71 @@ def test_derive_takes_up_the_placement_check_and_gives_the_same_scene():
     calls.clear()
     run.derive(make_town(), None, (0, 3, 0), {}, {})  # another (equal) base scene: not served it
     assert calls == ["trees", "dis"] and len(run._placed) == 1
+
+
+def test_placement_checks_of_traversals_at_one_scope_index_are_each_taken_up():
+    """generate-placerec checks every traversal's placements at iteration 0 (the same scope
+    indices) with its own env and rig: each traversal's derive is served its own check (the
+    cache held only the last one, so the others ran the placement hooks twice), and equals a
+    fresh derive."""
+    town = make_town()
+    sc = load_scenario({"randomizers": PLACE})
+    calls = []
+    for r in sc.randomizers:
+        f = r.scene
+        object.__setattr__(r, "scene", lambda *a, f=f, lab=r.label: (calls.append(lab), f(*a))[1])
+    run = ScenarioRun(sc, 4)
+    envs = [{"route": None} for _ in range(3)]
+    for t, env in enumerate(envs):
+        run.check_placements(town, None, [(0, 0, t)], env)
+    calls.clear()
+    for t, env in enumerate(envs):
+        rec: dict = {}
+        got, _ = run.derive(town, None, (0, 0, t), env, rec)
+        fresh_rec: dict = {}
+        n = len(calls)
+        fresh, _ = ScenarioRun(sc, 4).derive(town, None, (0, 0, t), env, fresh_rec)
+        assert len(calls) == n + 2  # the fresh one ran both placements ...
+        assert rec == fresh_rec
+        assert [(i.name, i.pose.tobytes()) for i in got.instances] == [(i.name, i.pose.tobytes()) for i in fresh.instances]
+        del calls[n:]
+    assert calls == []  # ... the checked run none
+
+
+def test_copied_draws_equal_deepcopy_and_share_nothing_mutable():
+    """ScenarioRun's draw cache copies values with _copy_values: equal to copy.deepcopy's copy
+    (same types), and changing the copy's lists or dicts leaves the kept values as they were."""
+    import copy
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from sim.randomize.scenario import _copy_values
+
+    leaves = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=4)
+    values = st.recursive(leaves, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=3), c, max_size=4)
+                          | st.tuples(c, c), max_leaves=20)
+
+    def mutate(v):
+        if isinstance(v, dict):
+            for x in v.values():
+                mutate(x)
+            v["__new"] = 1
+        elif isinstance(v, list):
+            for x in v:
+                mutate(x)
+            v.append("__new")
+        elif isinstance(v, tuple):
+            for x in v:
+                mutate(x)
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.dictionaries(st.text(max_size=5), values, max_size=6))
+    def check(d):
+        ref = copy.deepcopy(d)
+        got = _copy_values(d)
+        assert got == ref and repr(got) == repr(ref)
+        mutate(got)
+        assert d == ref and repr(d) == repr(ref)
+
+    check()

@@ -217,13 +217,15 @@ class ScenarioRun:
         self._placed: dict = {}  # check_placements' results that derive takes up (a few, see there)
         self._drawn: dict = {}  # (label, scope index) -> (values, generator state after the draw): the last 64
         self._drawn_lock = threading.Lock()
+        self._each_cache: dict = {}
 
     def __getstate__(self) -> dict:  # (picklable: the draw cache and its lock stay behind)
-        return {k: v for k, v in self.__dict__.items() if k not in ("_drawn", "_drawn_lock")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_drawn", "_drawn_lock", "_each_cache")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._drawn, self._drawn_lock = {}, threading.Lock()
+        self._each_cache = {}
 
     def has(self, hook: str, kinds=None) -> bool:
         return bool(self._each(hook, kinds))
@@ -247,17 +249,23 @@ class ScenarioRun:
             hit = self._drawn.get(key)
         if hit is not None:
             rng.bit_generator.state = hit[1]
-            return copy.deepcopy(hit[0]), rng
+            return _copy_values(hit[0]), rng
         vals = r.draw(rng)
         with self._drawn_lock:
             if len(self._drawn) >= 64:
                 self._drawn.pop(next(iter(self._drawn)))
-            self._drawn[key] = (copy.deepcopy(vals), rng.bit_generator.state)
+            self._drawn[key] = (_copy_values(vals), rng.bit_generator.state)
         return vals, rng
 
     def _each(self, hook: str, kinds=None):
-        """The randomizers with ``hook``; with ``kinds`` (sensor kinds), only those acting on them."""
-        return [r for r in self.rs if hook in r.hooks() and (kinds is None or r.acts_on(kinds))]
+        """The randomizers with ``hook``; with ``kinds`` (sensor kinds), only those acting on them
+        (a new list; the answer is kept per hook and kinds: every frame asks the same)."""
+        key = (hook, None if kinds is None else frozenset(kinds))
+        hit = self._each_cache.get(key)
+        if hit is None:
+            hit = self._each_cache[key] = tuple(r for r in self.rs if hook in r.hooks()
+                                                and (kinds is None or r.acts_on(kinds)))
+        return list(hit)
 
     def derive(self, scene, rig, where: tuple[int, int, int], env: dict, record: dict):
         """The scene and rig of one iteration/traversal: every scene hook, then every rig hook
@@ -301,7 +309,8 @@ class ScenarioRun:
                     raise ConfigError(e.source, e.field, f"iteration {where[1]} (frames {where[0]}...): {e.problem}") from None
                 recs[r.label] = {**vals, **({"report": rep} if rep else {})}
             if last >= 0 and len(self._placed) < self._PLACED_MAX:
-                key = tuple((r.label, self.index(r, *where)) for r in hooks[:last + 1])
+                # (keyed by the inputs too: placerec's traversals share the iteration-scope indices)
+                key = (tuple((r.label, self.index(r, *where)) for r in hooks[:last + 1]), id(scene), id(rig), id(env))
                 self._placed[key] = (scene, rig, sc, recs, env)
 
     _PLACED_MAX = 4  # each kept result holds a scene (its instances; the prefabs are shared)
@@ -313,7 +322,7 @@ class ScenarioRun:
         if not self._placed:
             return None
         for key in list(self._placed):
-            if tuple((r.label, self.index(r, *where)) for r in hooks[:len(key)]) == key:
+            if tuple((r.label, self.index(r, *where)) for r in hooks[:len(key[0])]) == key[0]:
                 hit = self._placed.get(key)
                 if (hit is not None and hit[0] is scene and hit[1] is rig and (hit[4] is env or not (hit[4] or env))
                         and self._placed.pop(key, None)):
@@ -348,6 +357,19 @@ class ScenarioRun:
 
     def scan(self, scans, where, env, record):
         return self._chain("scan", scans, where, env, record, kinds=("lidar",))
+
+
+def _copy_values(v):
+    """A copy of drawn values (dicts and lists of plain values, as ``Randomizer.draw`` returns):
+    what ``copy.deepcopy`` gives them, without its memo bookkeeping (every hook of every frame
+    copies them)."""
+    if isinstance(v, dict):
+        return {k: _copy_values(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_copy_values(x) for x in v]
+    if v is None or isinstance(v, (str, int, float)):  # (immutable; bool is an int)
+        return v
+    return copy.deepcopy(v)
 
 
 def show(scenario: Scenario, samples: int = 3, seed: int = 0) -> str:
