@@ -335,9 +335,12 @@ _OPTIONAL_MODULES = {"torch": "train", "torchvision": "train", "timm": "train", 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    ok = False
     try:
         _check_seed_flags(args)
-        return int(args.fn(args) or 0)
+        rc = int(args.fn(args) or 0)
+        ok = rc == 0
+        return rc
     except SimgenError as e:
         line = " ".join(p.strip() for p in _as_flag(e, args).splitlines() if p.strip())  # one line, always
         print(f"simgen: error: {line}", file=sys.stderr)
@@ -361,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simgen: error: {os_error_line(e)}", file=sys.stderr)
         return 2
     finally:
-        _close_process_group()
+        _close_process_group(ok)
 
 
 def _check_seed_flags(args) -> None:
@@ -390,11 +393,22 @@ def _as_flag(e: SimgenError, args) -> str:
     return str(e)
 
 
-def _close_process_group() -> None:
-    """Leave a torch.distributed group a trainer joined under torchrun (:mod:`sim.ddp`)."""
+def _close_process_group(ok: bool = False) -> None:
+    """Leave a torch.distributed group a trainer joined under torchrun (:mod:`sim.ddp`). After a
+    command that succeeded, first a barrier: no rank tears its group down (its worker threads,
+    its connections) while another still has a collective or a send to it in flight (PyTorch's
+    advice for a clean exit). After a failure there is none: the other ranks may be waiting in
+    another collective, and a barrier would hang them; a barrier whose peer has already left is
+    ignored."""
     dist = sys.modules.get("torch.distributed")
-    if dist is not None and dist.is_available() and dist.is_initialized():
-        dist.destroy_process_group()
+    if dist is None or not dist.is_available() or not dist.is_initialized():
+        return
+    if ok:
+        try:
+            dist.barrier()
+        except Exception:  # (a rank that failed has left: nothing to wait for)
+            pass
+    dist.destroy_process_group()
 
 
 if __name__ == "__main__":
