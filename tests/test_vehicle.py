@@ -237,3 +237,55 @@ def test_scalar_route_lookups_and_the_fast_linspace_equal_numpy_bit_for_bit(clos
     XP = np.concatenate((xs[order][-1:] - L, xs[order], xs[order][:1] + L))
     FP = np.concatenate((fp[order][-1:], fp[order], fp[order][:1]))
     np.testing.assert_array_equal(np.interp(np.mod(x, L) % L, XP, FP), np.interp(np.mod(x, L), xp, fp, period=L))
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_projection_of_point_runs_equals_every_segment_bit_for_bit_and_shapely(closed):
+    """Route.project measures runs of points against candidate segments only: the same arc
+    lengths and offsets, to the bit, as project_all (every segment), for routes of random shape,
+    trajectory-like runs, scattered points, points on vertices and exact ties (integer grids: a
+    point equidistant from two segments gets the first, as argmin over all does); and shapely's
+    distance to the polyline as the independent reference of |offset|."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=60, deadline=None)
+    @given(st.integers(0, 2**32 - 1), st.integers(2, 60), st.booleans())
+    def check(seed, n, grid):
+        g = np.random.default_rng(seed)
+        if grid:  # integer vertices and points: many exact ties
+            pts = g.integers(-6, 7, (n, 2)).astype(float)
+        else:
+            pts = np.cumsum(g.normal(0, 5, (n, 2)), axis=0)
+        if np.linalg.norm(np.diff(pts, axis=0), axis=1).max(initial=0) < 1e-6:
+            return
+        try:
+            r = Route(pts, closed=closed)
+        except ConfigError:
+            return
+        walk = np.cumsum(g.normal(0, 0.4, (300, 2)), axis=0) + pts[0]
+        scat = g.uniform(pts.min(0) - 10, pts.max(0) + 10, (200, 2))
+        on = r.points[:, :2]
+        Q = np.concatenate([walk, scat, on, np.round(scat)])
+        a, b = r.project(Q), r.project_all(Q)
+        assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
+        line = LineString(np.vstack([r.points[:, :2], r.points[:1, :2]]) if closed else r.points[:, :2])
+        ref = np.array([line.distance(Point(p)) for p in Q[::7]])
+        assert np.allclose(np.abs(a[1][::7]), ref, atol=1e-9)
+
+    check()
+    town_like = Route(np.c_[np.linspace(0, 300, 744), 20 * np.sin(np.linspace(0, 9, 744))], closed=closed)
+    Q = np.cumsum(np.random.default_rng(1).normal(0, 0.3, (1600, 2)), axis=0)
+    a, b = town_like.project(Q), town_like.project_all(Q)
+    assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
+
+
+def test_a_point_past_a_corner_on_a_segments_line_gets_its_side_of_the_next_segment():
+    """Exactly on the line of its closest segment, past that segment's end (the closest route
+    point is the corner): its offset is the distance to the corner with the side of the segment
+    after the corner (it used to be 0: the cross product with its own segment is 0)."""
+    r = Route(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), closed=False)
+    for f in (r.project, r.project_all):
+        s, d = f(np.array([[12.0, 0.0], [8.0, 0.0], [10.0, 12.0], [5.0, 1.0]]))
+        assert s.tolist() == [10.0, 8.0, 20.0, 5.0]
+        assert d.tolist() == [-2.0, 0.0, 2.0, 1.0]  # right of the segment after the corner; on; past the end: left

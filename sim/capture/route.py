@@ -19,6 +19,9 @@ from ..scene import route_looks_closed
 
 __all__ = ["Route", "load_route", "resample_route", "poses_along_route"]
 
+_PROJECT_RUN = 64    # Route.project: points measured together against their candidate segments
+_PROJECT_FIRST = 8   # ... after the run's bound from the segments nearest the run's box
+
 
 @dataclass
 class Route:
@@ -57,6 +60,7 @@ class Route:
         self._seglen = np.linalg.norm(seg[:, :2], axis=1)  # horizontal length drives s
         self._seglen = np.maximum(self._seglen, 1e-12)
         self._s = np.concatenate([[0.0], np.cumsum(self._seglen)])
+        self._boxes = None  # the segments' horizontal bounding boxes (project), made on first use
 
     @property
     def length(self) -> float:
@@ -123,7 +127,75 @@ class Route:
 
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest route point to each of ``xy`` (..., 2): (arc length s, signed lateral distance
-        d, + = left of the direction of travel), measured horizontally."""
+        d, + = left of the direction of travel), measured horizontally. The first closest segment
+        wins a tie. Points go in runs of :data:`_PROJECT_RUN` (a trajectory's are near each other):
+        each run is measured only against the segments whose bounding box can hold its closest
+        point, with the same arithmetic as against all of them (:meth:`project_all`), so the
+        answer is the same to the bit."""
+        xy = np.asarray(xy, float)
+        shp = xy.shape[:-1]
+        P = xy.reshape(-1, 2)
+        M = len(self._seg)
+        if len(P) * M <= 4 * _PROJECT_RUN * _PROJECT_FIRST or not np.isfinite(P).all():
+            return self.project_all(xy)
+        if self._boxes is None:
+            A, B = self._verts[:-1, :2], self._verts[1:, :2]
+            self._boxes = (np.minimum(A, B), np.maximum(A, B))
+        lo, hi = self._boxes
+        best_s = np.empty(len(P))
+        best_d = np.empty(len(P))
+        for a in range(0, len(P), _PROJECT_RUN):
+            Q = P[a:a + _PROJECT_RUN]
+            q0, q1 = Q.min(0), Q.max(0)
+            # squared distance from the run's box to each segment's box: at most the distance of
+            # any point of the run to any point of the segment
+            gap = np.maximum(np.maximum(lo - q1, q0 - hi), 0.0)
+            lb = (gap * gap).sum(1)
+            first = np.argpartition(lb, _PROJECT_FIRST - 1)[:_PROJECT_FIRST] if M > _PROJECT_FIRST else np.arange(M)
+            _, _, d2 = self._nearest(Q, np.sort(first))
+            bound = float(d2.max())  # every point of the run has a segment this close
+            # (margins far above rounding: a segment left out is farther from every point than this)
+            cand = np.flatnonzero(lb <= bound * (1 + 1e-6) + 1e-9)
+            k, f, d2 = self._nearest(Q, cand)
+            best_s[a:a + len(Q)] = self._s[k] + f * self._seglen[k]
+            best_d[a:a + len(Q)] = self._side(Q, k, f, d2) * np.sqrt(d2)
+        return best_s.reshape(shp), best_d.reshape(shp)
+
+    def _nearest(self, Q: np.ndarray, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per point of Q (n, 2): (index of the first closest of the segments ``ks`` (ascending),
+        its clamped fraction, the squared distance), each term as :meth:`project_all` computes it."""
+        A = self._verts[ks, :2]
+        D = self._seg[ks, :2]
+        L2 = self._seglen[ks] ** 2
+        rel = Q[:, None, :] - A[None]
+        f = np.clip((rel * D[None]).sum(-1) / L2[None], 0.0, 1.0)
+        c = A[None] + f[..., None] * D[None]
+        dist2 = ((Q[:, None, :] - c) ** 2).sum(-1)
+        j = np.argmin(dist2, axis=1)
+        r = np.arange(len(Q))
+        return ks[j], f[r, j], dist2[r, j]
+
+    def _side(self, Q: np.ndarray, k: np.ndarray, f: np.ndarray, d2: np.ndarray) -> np.ndarray:
+        """+1 / -1: left / right of segment k of each point of Q; 0 on the route. A point off
+        the route but on the line of its closest segment (past that segment's end: the closest
+        point is a vertex) takes its side of the segment beyond that vertex, else left."""
+        rel = Q - self._verts[k, :2]
+        D = self._seg[k, :2]
+        side = np.sign(D[:, 0] * rel[:, 1] - D[:, 1] * rel[:, 0])
+        odd = np.flatnonzero((side == 0) & (d2 > 0))
+        if odd.size:
+            n = len(self._seg)
+            nb = np.where(f[odd] >= 1.0, k[odd] + 1, k[odd] - 1)  # the segment on the far side of the vertex
+            ok = (nb >= 0) & (nb < n) if not self.closed else np.ones(len(nb), bool)
+            nb %= n
+            r2 = Q[odd] - self._verts[nb, :2]
+            D2 = self._seg[nb, :2]
+            s2 = np.where(ok, np.sign(D2[:, 0] * r2[:, 1] - D2[:, 1] * r2[:, 0]), 0.0)
+            side[odd] = np.where(s2 == 0, 1.0, s2)
+        return side
+
+    def project_all(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`project` measured against every segment (O(points x segments)): the reference."""
         xy = np.asarray(xy, float)
         shp = xy.shape[:-1]
         P = xy.reshape(-1, 2)
@@ -141,10 +213,8 @@ class Route:
             k = np.argmin(dist2, axis=1)
             r = np.arange(len(Q))
             fk = f[r, k]
-            rk = rel[r, k]
-            cross = D[k, 0] * rk[:, 1] - D[k, 1] * rk[:, 0]
             best_s[a:a + 4096] = self._s[k] + fk * self._seglen[k]
-            best_d[a:a + 4096] = np.sign(cross) * np.sqrt(dist2[r, k])
+            best_d[a:a + 4096] = self._side(Q, k, fk, dist2[r, k]) * np.sqrt(dist2[r, k])
         return best_s.reshape(shp), best_d.reshape(shp)
 
     def resampled(self, spacing: float) -> np.ndarray:
