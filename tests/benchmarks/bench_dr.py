@@ -15,6 +15,9 @@ compiled-model cache and the idle GL contexts are emptied before each run, so ev
 a fresh process pays (neutral: the town's model from the on-disk cache; dr-town: a new model per
 randomized scene, its first renderer on a new GL context).
 
+``--rounds N``: N neutral / dr pairs, back to back; the table is the best of each, then each
+pair's ratio and their median (on a shared box the pairs spread by +-0.05-0.08).
+
 ``--task placerec``: the place-recognition demo's sim capture instead (``placerec demo-mix``'s
 sim side: town seed 0, traversals sim_a..sim_d driven with the noise-free OS1-64 at 512
 columns, a scan every 2 m, ``--frames`` per traversal, default 60); there each traversal is a
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -114,6 +118,11 @@ def main() -> None:
         print(f"{k:>12}: {v:7.1f} s  {n_frames / v:6.2f} frames/s  (CPU {best_cpu[k]:.1f} s, main thread {best_main[k]:.2f} s)")
     print(f"speed ratio {a.scenario} / neutral: {best['neutral'] / best[a.scenario]:.2f}x wall, "
           f"{best_cpu['neutral'] / best_cpu[a.scenario]:.2f}x CPU (target >= 0.8x)")
+    if a.rounds > 1:  # each round's neutral / dr pair ran back to back: its ratio, and their spread
+        pw = sorted(n / d for n, d in zip(times["neutral"], times[a.scenario]))
+        pc = sorted(n / d for n, d in zip(cpu["neutral"], cpu[a.scenario]))
+        print(f"per round: wall {', '.join(f'{r:.2f}' for r in pw)} (median {statistics.median(pw):.2f}x), "
+              f"CPU {', '.join(f'{r:.2f}' for r in pc)} (median {statistics.median(pc):.2f}x)")
 
 
 if __name__ == "__main__":
