@@ -289,3 +289,25 @@ def test_a_point_past_a_corner_on_a_segments_line_gets_its_side_of_the_next_segm
         s, d = f(np.array([[12.0, 0.0], [8.0, 0.0], [10.0, 12.0], [5.0, 1.0]]))
         assert s.tolist() == [10.0, 8.0, 20.0, 5.0]
         assert d.tolist() == [-2.0, 0.0, 2.0, 1.0]  # right of the segment after the corner; on; past the end: left
+
+
+def test_drive_budget_counts_each_traversals_own_top_speed(monkeypatch):
+    """check_drive's lower estimate drives each traversal at its own top speed (the vehicle's
+    times the traversal's speed scale, as generate-placerec drives it): steps and time-mode frames
+    scale with 1 / speed_scale, distance-mode frames do not."""
+    import sim.budget as B
+    from sim.generation.drive import STEP_BYTES, check_drive
+
+    got = {}
+    monkeypatch.setattr(B, "check_memory", lambda nbytes, *a, **k: got.__setitem__("bytes", nbytes))
+    monkeypatch.setattr(B, "check_plan", lambda n, *a, **k: got.__setitem__("frames", n))
+    r = Route(np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]), closed=True)  # 400 m
+    p = VehicleParams(max_speed_mps=10.0, dt_s=0.05)
+    dist = CaptureSchedule(mode="distance", interval=2.0)
+    check_drive(r, p, dist, None, 1.0, 2, [1.0, 2.0])
+    assert got["frames"] == 2 * 201
+    assert got["bytes"] == pytest.approx((40.0 + 20.0) / 0.05 * STEP_BYTES)
+    check_drive(r, p, dist, None, 1.0, 2)  # no scales: both at the vehicle's own speed
+    assert got["bytes"] == pytest.approx(2 * 40.0 / 0.05 * STEP_BYTES)
+    check_drive(r, p, CaptureSchedule(mode="time", interval=1.0), None, 1.0, 2, [1.0, 2.0])
+    assert got["frames"] == 41 + 21

@@ -29,27 +29,35 @@ def _drive_setup(scene, rig: Rig, route, vehicle, capture):
 STEP_BYTES = 400  # a drive's memory per simulation step: the record, the trajectory's arrays, interpolation copies
 
 
-def check_drive(route, params, capture, frames, laps: float, drives: int = 1) -> None:
+def check_drive(route, params, capture, frames, laps: float, drives: int = 1, speed_scales=None) -> None:
     """Refuse, before driving, ``drives`` drives of ``laps`` laps (at most ``frames`` captures
     each) whose plan or trajectory would not fit the memory limit (:mod:`sim.budget`), from lower
-    estimates: the car at its top speed all the way."""
+    estimates: the car at its top speed all the way (``params``' times each drive's
+    ``speed_scales`` entry, as its traversal drives it; default 1)."""
     from ..budget import check_memory, check_plan
 
+    scales = [1.0] * drives if speed_scales is None else [float(x) for x in speed_scales]
     total = laps * route.length if route.closed else min(laps, 1.0) * route.length
-    duration = total / max(params.max_speed_mps, 1e-3)
-    if capture.mode == "time":
-        n = int(max(0.0, duration - capture.offset) // capture.interval) + 1
-    else:
-        n = int(max(0.0, total - capture.offset) // capture.interval) + 1
-    if frames is not None and n > frames:  # the drive stops after the last requested capture
-        n = frames
-        end = capture.offset + (frames - 1) * capture.interval + 1.0
-        duration = min(duration, end if capture.mode == "time" else end / max(params.max_speed_mps, 1e-3))
+    n_all = 0
+    steps = 0.0
+    for sc in scales:
+        vmax = max(params.max_speed_mps * sc, 1e-3)
+        duration = total / vmax
+        if capture.mode == "time":
+            n = int(max(0.0, duration - capture.offset) // capture.interval) + 1
+        else:
+            n = int(max(0.0, total - capture.offset) // capture.interval) + 1
+        if frames is not None and n > frames:  # the drive stops after the last requested capture
+            n = frames
+            end = capture.offset + (frames - 1) * capture.interval + 1.0
+            duration = min(duration, end if capture.mode == "time" else end / vmax)
+        n_all += n
+        steps += duration / params.dt_s
+    drives = len(scales)
     what = f"{laps:g} laps of route '{route.name}' ({route.length:.0f} m)" + (f" x {drives} traversals" if drives > 1 else "")
-    check_plan(n * drives, f"{what}: about {n * drives:,} frames", field="--laps")
-    steps = duration / params.dt_s
-    check_memory(steps * drives * STEP_BYTES, None, "--laps", "a drive whose trajectory fits",
-                 f"{what}: {steps * drives:,.0f} simulation steps of {params.dt_s:g} s")
+    check_plan(n_all, f"{what}: about {n_all:,} frames", field="--laps")
+    check_memory(steps * STEP_BYTES, None, "--laps", "a drive whose trajectory fits",
+                 f"{what}: {steps:,.0f} simulation steps of {params.dt_s:g} s")
 
 
 def _drive_jobs(ctx: _Context, route, params, capture, frames, *, first_frame: int, laps: float,

@@ -64,14 +64,15 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
         run = ScenarioRun(scenario, seed) if scenario.randomizers else None
     rig = _rig(rig, "drive")
     r, params, capture = _drive_setup(scene, rig, route, vehicle, capture)
-    check_drive(r, params, capture, frames, laps, len(travs))
+    travs_given = list(travs)  # the recipe's (a worker applies the scenario itself)
+    dr_recs: list[dict] = [{} for _ in travs]
+    if run is not None:  # the scenario's lane / speed / pose-error draws for each traversal
+        travs = [run.drive(tr, (0, 0, i), {"route": r}, dr_recs[i]) for i, tr in enumerate(travs)]
+    check_drive(r, params, capture, frames, laps, len(travs), [tr.speed_scale for tr in travs])
     jobs: list[_Job] = []
     reports = []
-    travs_given = list(travs)  # the recipe's (a worker applies the scenario itself)
     for i, tr in enumerate(travs):
-        dr_rec: dict = {}
-        if run is not None:  # the scenario's lane / speed / pose-error draws for this traversal
-            tr = travs[i] = run.drive(tr, (0, 0, i), {"route": r}, dr_rec)
+        dr_rec = dr_recs[i]
         sc, rep = (apply_object_changes(scene, tr.objects, tr.seed, r) if tr.objects.enabled else (scene, {}))
         reports.append(rep)
         sensors = [RigSensor(s.name, s.kind, replace(s.spec, noise=tr.noise_for(s.spec.noise)) if s.kind == "lidar"
