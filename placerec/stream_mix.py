@@ -73,7 +73,7 @@ class StreamMixSampler:
     of the streamed items and they are exchanged (:class:`sim.stream_ranks.SharedItems`)."""
 
     def __init__(self, real: PanoramaSet, stream, threshold: float, P: int, K: int, share: float, seed: int = 0,
-                 ctx=None):
+                 ctx=None, source: str | None = None):
         self.P, self.K, self.share = int(P), int(K), float(share)
         self.stream, self.ctx = stream, ctx
         self.pos = positive_lists(real.positions, threshold)
@@ -93,7 +93,7 @@ class StreamMixSampler:
         self.batch_index = 0
         from sim.stream_ranks import StreamCursor
         self.cursor = StreamCursor(stream, ctx, field="sim.frames",
-                                   unit=f"items of {self.K} frame{'s' * (self.K != 1)}")
+                                   unit=f"items of {self.K} frame{'s' * (self.K != 1)}", source=source)
 
     @property
     def consumed(self) -> int:
@@ -161,6 +161,6 @@ def streaming_sampler(real: PanoramaSet, cfg, ctx=None) -> tuple[PanoramaSet, St
             raise ConfigError(cfg.source, "sim.laps" if spec.mode == "drive" else "sim.frames",
                               f"the stream has {have} items of {b.K} frames, the run consumes {need}: "
                               "drive more laps, give more frames or lower the share")
-    smp = StreamMixSampler(real, stream, cfg.data.pos_threshold_m, b.P, b.K, spec.share, seed=tc.seed, ctx=ctx)
-    smp.cursor.source = cfg.source  # a short stream's refusal names the config file
+    smp = StreamMixSampler(real, stream, cfg.data.pos_threshold_m, b.P, b.K, spec.share, seed=tc.seed, ctx=ctx,
+                           source=cfg.source)  # (a short stream's refusal names the config file)
     return smp.train_set, smp

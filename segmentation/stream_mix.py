@@ -67,14 +67,15 @@ class StreamSegBatches:
     generator seeded per step (both domains). ``ctx``: the run's :class:`sim.ddp.DistContext`
     (None: one process)."""
 
-    def __init__(self, real_ds, stream, batch: int, share: float, seed: int, flip: bool = False, ctx=None):
+    def __init__(self, real_ds, stream, batch: int, share: float, seed: int, flip: bool = False, ctx=None,
+                 source: str | None = None):
         self.real_ds, self.stream, self.ctx = real_ds, stream, ctx
         self.batch, self.share, self.seed, self.flip = int(batch), float(share), int(seed), bool(flip)
         if self.share < 1.0 and len(real_ds) == 0:
             raise ConfigError(None, "mix.real", "a sim share below 1 needs real training items")
         self.step = 0
         from sim.stream_ranks import StreamCursor
-        self.cursor = StreamCursor(stream, ctx, field="data.sim.frames", unit="frames")
+        self.cursor = StreamCursor(stream, ctx, field="data.sim.frames", unit="frames", source=source)
 
     @property
     def consumed(self) -> int:
@@ -92,9 +93,8 @@ class StreamSegBatches:
         if fs.frames is None:
             fs = fs.with_frames(max(1, sim_in_prefix(int(total_steps) * cfg.train.batch, fs.share)))
         stream = opener(fs, cfg.data.target, cfg.data.size, cfg.source)
-        out = cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip, ctx)
-        out.cursor.source = cfg.source  # a short stream's refusal names the config file
-        return out
+        # (source: a short stream's refusal names the config file)
+        return cls(real_ds, stream, cfg.train.batch, fs.share, cfg.seed, cfg.train.flip, ctx, source=cfg.source)
 
     def n_sim(self, step: int) -> int:
         B = self.batch
