@@ -258,3 +258,10 @@ def test_both_stream_mixers_end_through_the_one_cursor_with_one_message():
     st["stream_items"] = 2
     again.load_state_dict(st)
     assert again.cursor.take(1)[0][0]["index"] == 2 and again.consumed == 3
+    # built for a config file, the refusal names it
+    smp = StreamMixSampler(_real_pr(), _counted(n=1), threshold=1.5, P=4, K=1, share=0.5, seed=3, source="pr.yaml")
+    seg = StreamSegBatches(_RealSeg(), _counted(n=1, transform=_seg_pair), batch=4, share=0.5, seed=1, source="seg.yaml")
+    for draw, name in ((smp, "pr.yaml: sim.frames: "), (lambda: next(seg), "seg.yaml: data.sim.frames: ")):
+        with pytest.raises(ConfigError) as e:
+            draw()
+        assert str(e.value).startswith(name)
