@@ -135,6 +135,31 @@ def test_cast_rays_matches_brute_force(backend, seed):
     assert np.array_equal(h2.hit[robust & (t_ref < 1.99)], hit_ref[robust & (t_ref < 1.99)])
 
 
+@pytest.mark.parametrize("backend", ["warp", "embree"])
+def test_cast_layers_is_cast_rays_t_and_layer_bit_for_bit(backend):
+    """cast_layers (the capture rules' ground queries) gives cast_rays' t and layer arrays, bit
+    for bit, on float32 rays (hits, misses, max_t); no rays and bad input as cast_rays has them."""
+    scene = random_scene(3)
+    rc = get_raycaster(scene, backend, WARP_DEVICE if backend == "warp" else None)
+    rng = np.random.default_rng(7)
+    o = np.column_stack([rng.uniform(-14, 14, (900, 2)), rng.uniform(0.2, 4.0, 900)]).astype(np.float32)
+    d = rng.normal(size=(900, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    d[:100] = (0.0, 0.0, -1.0)
+    for max_t in (np.inf, 2.0):
+        h = rc.cast_rays(o, d, max_t)
+        t, lay = rc.cast_layers(o, d, max_t)
+        assert t.dtype == h.t.dtype and lay.dtype == h.layer.dtype
+        assert t.tobytes() == h.t.tobytes() and lay.tobytes() == h.layer.tobytes()
+        assert 0 < np.isfinite(t).sum() < len(t)
+    t, lay = rc.cast_layers(o[:0], d[:0])
+    assert t.shape == lay.shape == (0,)
+    bad = o.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(sim.errors.ConfigError, match="finite"):
+        rc.cast_layers(bad, d)
+
+
 # -- (b) analytic scenes ------------------------------------------------------------------------
 def _sphere_scene(radius: float, subdivisions: int) -> Scene:
     s = Scene("sphere")

@@ -242,6 +242,23 @@ class RaycasterBase:
             t, face = self.trace(o, d, max_t)
         return self.hits_from(t, face)
 
+    def cast_layers(self, origins: np.ndarray, dirs: np.ndarray, max_t: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cast_rays`' ``t`` (float32, inf = no hit) and ``layer`` (uint16, 0 = none) alone,
+        the same values, for float32 (M, 3) origins and unit directions (many small batches: the
+        capture rules' ground queries skip the normals, instances and float64 checks)."""
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(dirs, np.float32)
+        if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape or not (np.isfinite(o).all() and np.isfinite(d).all()):
+            h = self.cast_rays(origins, dirs, max_t)  # (its checks raise the error)
+            return h.t, h.layer
+        lab = np.zeros(len(o), np.uint16)
+        if len(o) == 0 or self.n_faces == 0:
+            return np.full(len(o), np.inf, np.float32), lab
+        t, face = self.trace(o, d, float(min(max_t, FLOAT32_MAX)))
+        hit = face >= 0
+        lab[hit] = self.face_layer[face[hit]]
+        return np.where(hit, t, np.inf).astype(np.float32), lab
+
     def hits_from(self, t: np.ndarray, face: np.ndarray) -> RayHits:
         hit = face >= 0
         f = np.where(hit, face, 0)

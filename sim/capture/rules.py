@@ -105,14 +105,20 @@ class PoseSampler:
         dist = np.full(n, np.inf)
         travelled = np.zeros(n)
         active = np.arange(n)
-        down = np.array([0.0, 0.0, -1.0])
+        down = np.zeros((n, 3), np.float32)
+        down[:, 2] = -1.0
+        lean = hasattr(self.caster, "cast_layers")  # (cast_rays' t and layers, without the rest)
         for _ in range(max_layers):
             if active.size == 0:
                 break
-            h = self.caster.cast_rays(o[active], np.broadcast_to(down, (active.size, 3)), self._depth + 1e3)
-            t = np.asarray(h.t, float)
-            hit = np.asarray(h.hit, bool)
-            gnd = hit & np.isin(np.asarray(h.layer), self.ground_ids)
+            if lean:
+                t32, lay = self.caster.cast_layers(o[active], down[:active.size], self._depth + 1e3)
+            else:
+                h = self.caster.cast_rays(o[active], down[:active.size], self._depth + 1e3)
+                t32, lay = h.t, h.layer
+            t = np.asarray(t32, float)
+            hit = np.isfinite(t)
+            gnd = hit & np.isin(np.asarray(lay), self.ground_ids)
             dist[active[gnd]] = travelled[active[gnd]] + t[gnd]
             cont = hit & ~gnd
             nxt = active[cont]
