@@ -134,8 +134,12 @@ class PoseSampler:
         P = np.asarray(poses, float).reshape(-1, 4, 4) @ self.rig_from_view
         d = np.einsum("nij,mj->nmi", P[:, :3, :3], self._view_dirs).reshape(-1, 3)
         o = np.repeat(P[:, :3, 3], len(self._view_dirs), axis=0)
-        h = self.caster.cast_rays(o, d, self.rules.view.max_distance)
-        lab = np.where(np.asarray(h.hit, bool), np.asarray(h.layer), 0).astype(np.uint16)
+        if hasattr(self.caster, "cast_layers"):  # (unit directions as cast_rays makes them)
+            d = d / np.linalg.norm(d, axis=1, keepdims=True)
+            lab = self.caster.cast_layers(o, d, self.rules.view.max_distance)[1].astype(np.uint16)
+        else:
+            h = self.caster.cast_rays(o, d, self.rules.view.max_distance)
+            lab = np.where(np.asarray(h.hit, bool), np.asarray(h.layer), 0).astype(np.uint16)
         return lab.reshape(len(P), self.rules.view.height, self.rules.view.width)
 
     @staticmethod
