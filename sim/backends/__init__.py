@@ -8,7 +8,8 @@
 ==========  ===========================================================================
 
 Both implement ``cast(spec, poses, seed=0, pose_offset=0) -> ScanBatch``,
-``cast_rays(origins, dirs, max_t) -> RayHits``, ``closest_point(points, max_dist)``,
+``cast_rays(origins, dirs, max_t) -> RayHits`` (and its ``t`` and ``layer`` alone:
+``cast_layers``), ``closest_point(points, max_dist)``,
 ``set_instance_pose(instance_id, pose)`` and ``instance_pose(instance_id)``, and share one
 post-processing step (:mod:`sim.backends._post`), so a ray with the same hit gets the same range,
 intensity, labels and noise whichever backend traced it.
