@@ -195,26 +195,19 @@ class Route:
         return side
 
     def project_all(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`project` measured against every segment (O(points x segments)): the reference."""
+        """:meth:`project` measured against every segment (O(points x segments)): the reference
+        its candidate pruning is tested against."""
         xy = np.asarray(xy, float)
         shp = xy.shape[:-1]
         P = xy.reshape(-1, 2)
-        A = self._verts[:-1, :2]
-        D = self._seg[:, :2]
-        L2 = (self._seglen ** 2)
+        every = np.arange(len(self._seg))
         best_s = np.empty(len(P))
         best_d = np.empty(len(P))
         for a in range(0, len(P), 4096):  # chunk: (chunk, segments) matrices
             Q = P[a:a + 4096]
-            rel = Q[:, None, :] - A[None]
-            f = np.clip((rel * D[None]).sum(-1) / L2[None], 0.0, 1.0)
-            c = A[None] + f[..., None] * D[None]
-            dist2 = ((Q[:, None, :] - c) ** 2).sum(-1)
-            k = np.argmin(dist2, axis=1)
-            r = np.arange(len(Q))
-            fk = f[r, k]
-            best_s[a:a + 4096] = self._s[k] + fk * self._seglen[k]
-            best_d[a:a + 4096] = self._side(Q, k, fk, dist2[r, k]) * np.sqrt(dist2[r, k])
+            k, f, d2 = self._nearest(Q, every)
+            best_s[a:a + 4096] = self._s[k] + f * self._seglen[k]
+            best_d[a:a + 4096] = self._side(Q, k, f, d2) * np.sqrt(d2)
         return best_s.reshape(shp), best_d.reshape(shp)
 
     def resampled(self, spacing: float) -> np.ndarray:
