@@ -395,15 +395,16 @@ def _as_flag(e: SimgenError, args) -> str:
 
 def _close_process_group(ok: bool = False) -> None:
     """Leave a torch.distributed group a trainer joined under torchrun (:mod:`sim.ddp`). After a
-    command that succeeded, first a barrier: no rank tears its group down (its worker threads,
-    its connections) while another still has a collective or a send to it in flight (PyTorch's
-    advice for a clean exit). After a failure there is none: the other ranks may be waiting in
-    another collective, and a barrier would hang them; a barrier whose peer has already left is
-    ignored."""
+    command that succeeded on gloo (CPU ranks), first a barrier: no rank tears its group down (its
+    worker threads, its connections) while another still has a collective or a send to it in
+    flight (PyTorch's advice for a clean exit). After a failure there is none: the other ranks
+    may be waiting in another collective, and a barrier would hang them; a barrier whose peer has
+    already left is ignored. Not on NCCL, whose watchdog aborts a rank whose barrier outlasts its
+    timeout (10 min), e.g. while rank 0 alone evaluates after training."""
     dist = sys.modules.get("torch.distributed")
     if dist is None or not dist.is_available() or not dist.is_initialized():
         return
-    if ok:
+    if ok and dist.get_backend() == "gloo":
         try:
             dist.barrier()
         except Exception:  # (a rank that failed has left: nothing to wait for)

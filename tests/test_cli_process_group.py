@@ -1,5 +1,5 @@
 """The CLI leaves a torch.distributed group cleanly: a barrier, then destroy, after a command that
-succeeded; destroy alone after one that failed (a barrier could hang ranks waiting elsewhere).
+succeeded on gloo; destroy alone after one that failed (a barrier could hang ranks waiting elsewhere).
 A stand-in ``torch.distributed`` module records the calls (no torch, no processes)."""
 from __future__ import annotations
 
@@ -12,11 +12,15 @@ from sim import cli
 
 
 class FakeDist(types.ModuleType):
-    def __init__(self, barrier_error: Exception | None = None):
+    def __init__(self, barrier_error: Exception | None = None, backend: str = "gloo"):
         super().__init__("torch.distributed")
         self.calls: list[str] = []
         self.up = True
         self.barrier_error = barrier_error
+        self.backend = backend
+
+    def get_backend(self):
+        return self.backend
 
     def is_available(self):
         return True
@@ -49,6 +53,12 @@ def test_success_waits_for_every_rank_then_destroys(fake):
     assert d.calls == ["barrier", "destroy"]
     cli._close_process_group(True)  # nothing joined any more: nothing to do
     assert d.calls == ["barrier", "destroy"]
+
+
+def test_nccl_destroys_without_a_barrier(fake):
+    d = fake(backend="nccl")  # (its watchdog would abort a rank waiting out rank 0's evaluation)
+    cli._close_process_group(True)
+    assert d.calls == ["destroy"]
 
 
 def test_failure_destroys_without_a_barrier(fake):
