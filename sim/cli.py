@@ -404,12 +404,38 @@ def _close_process_group(ok: bool = False) -> None:
     dist = sys.modules.get("torch.distributed")
     if dist is None or not dist.is_available() or not dist.is_initialized():
         return
+    rank = dist.get_rank()
     if ok and dist.get_backend() == "gloo":
         try:
             dist.barrier()
         except Exception:  # (a rank that failed has left: nothing to wait for)
             pass
     dist.destroy_process_group()
+    if ok and rank > 0:
+        _exit_now(0)
+
+
+def _exit_now(code: int) -> None:
+    """End a rank other than 0 that finished its command: standard streams flushed, the set-up
+    cache's background writes finished, the atexit handlers run, then ``os._exit`` -- no
+    interpreter finalization. There, now and then (in 1 of 5 full test runs on this 2-core box, 1 of
+    3 the day before; never in ~20 runs of the test alone), a gloo rank 1 aborted with ``terminate called without
+    an active exception``: a native thread still joinable when a C++ object holding it was
+    destroyed, after the rank had done all its work (torchrun then failed the run). Such a rank
+    writes no files (rank 0 writes every output), so nothing is left unwritten."""
+    import atexit
+    import os
+
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except Exception:
+            pass
+    cache = sys.modules.get("sim.cache")
+    if cache is not None:
+        cache.flush()
+    atexit._run_exitfuncs()
+    os._exit(code)
 
 
 if __name__ == "__main__":

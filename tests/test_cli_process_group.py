@@ -12,8 +12,9 @@ from sim import cli
 
 
 class FakeDist(types.ModuleType):
-    def __init__(self, barrier_error: Exception | None = None, backend: str = "gloo"):
+    def __init__(self, barrier_error: Exception | None = None, backend: str = "gloo", rank: int = 0):
         super().__init__("torch.distributed")
+        self.rank = rank
         self.calls: list[str] = []
         self.up = True
         self.barrier_error = barrier_error
@@ -21,6 +22,9 @@ class FakeDist(types.ModuleType):
 
     def get_backend(self):
         return self.backend
+
+    def get_rank(self):
+        return self.rank
 
     def is_available(self):
         return True
@@ -81,3 +85,23 @@ def test_main_passes_the_outcome(fake, capsys, tmp_path):
     assert cli.main(["generate", "--scene", "no-such-scene", "--frames", "1", "--out", str(tmp_path / "o")]) == 2
     assert "simgen: error:" in capsys.readouterr().err
     assert d.calls == ["destroy"]
+
+
+def test_a_finished_rank_other_than_0_exits_without_finalization(fake, monkeypatch):
+    """Rank 1 of a command that succeeded leaves through os._exit(0) after the destroy (flushed
+    streams, the set-up cache's writes and the atexit handlers first); rank 0, and any rank of a
+    failed command, returns normally."""
+    import atexit
+    import os
+
+    ran, exits = [], []
+    monkeypatch.setattr(atexit, "_run_exitfuncs", lambda: ran.append("atexit"))
+    monkeypatch.setattr(os, "_exit", lambda code: exits.append(code))
+    d = fake(rank=1)
+    cli._close_process_group(True)
+    assert d.calls == ["barrier", "destroy"] and ran == ["atexit"] and exits == [0]
+    for rank, ok in ((0, True), (1, False)):
+        ran.clear(), exits.clear()
+        d = fake(rank=rank)
+        cli._close_process_group(ok)
+        assert d.calls[-1] == "destroy" and ran == [] and exits == []
