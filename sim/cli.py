@@ -418,11 +418,12 @@ def _close_process_group(ok: bool = False) -> None:
 def _exit_now(code: int) -> None:
     """End a rank other than 0 that finished its command: standard streams flushed, the set-up
     cache's background writes finished, the atexit handlers run, then ``os._exit`` -- no
-    interpreter finalization. There, now and then (in 1 of 5 full test runs on this 2-core box, 1 of
-    3 the day before; never in ~20 runs of the test alone), a gloo rank 1 aborted with ``terminate called without
-    an active exception``: a native thread still joinable when a C++ object holding it was
-    destroyed, after the rank had done all its work (torchrun then failed the run). Such a rank
-    writes no files (rank 0 writes every output), so nothing is left unwritten."""
+    interpreter finalization. There, now and then (in 1 of 5 full test runs on this 2-core box, 1
+    of 3 the day before; never in ~20 runs of the test alone), a gloo rank 1 aborted with
+    ``terminate called without an active exception``: a native thread still joinable when a C++
+    object holding it was destroyed, after the rank had done all its work (torchrun then failed
+    the run). Such a rank writes no files (rank 0 writes every output), so nothing is left
+    unwritten."""
     import atexit
     import os
 

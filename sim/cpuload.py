@@ -44,9 +44,9 @@ def _loadavg_others() -> float:
 def other_load() -> float:
     """CPUs (0..CPU count) that other processes kept busy over the window since the previous call
     (or this module's import, with :mod:`sim`); a window under :data:`MIN_WINDOW_S` reuses the last
-    figure (or, with none yet, waits for the rest of that window: the first decision of a command comes ~0.2 s after the import), one over :data:`MAX_WINDOW_S` is
-    measured afresh over :data:`PROBE_S` (a short sleep). Without ``/proc``: the 1-minute load
-    average less one."""
+    figure (or, with none yet, waits for the rest of that window: the first decision of a command
+    comes ~0.2 s after the import), one over :data:`MAX_WINDOW_S` is measured afresh over
+    :data:`PROBE_S` (a short sleep). Without ``/proc``: the 1-minute load average less one."""
     try:
         hz = os.sysconf("SC_CLK_TCK")
         with _lock:

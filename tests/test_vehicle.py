@@ -304,10 +304,10 @@ def test_drive_budget_counts_each_traversals_own_top_speed(monkeypatch):
     r = Route(np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]), closed=True)  # 400 m
     p = VehicleParams(max_speed_mps=10.0, dt_s=0.05)
     dist = CaptureSchedule(mode="distance", interval=2.0)
-    check_drive(r, p, dist, None, 1.0, 2, [1.0, 2.0])
+    check_drive(r, p, dist, None, 1.0, [1.0, 2.0])
     assert got["frames"] == 2 * 201
     assert got["bytes"] == pytest.approx((40.0 + 20.0) / 0.05 * STEP_BYTES)
-    check_drive(r, p, dist, None, 1.0, 2)  # no scales: both at the vehicle's own speed
+    check_drive(r, p, dist, None, 1.0, [1.0, 1.0])  # both at the vehicle's own speed
     assert got["bytes"] == pytest.approx(2 * 40.0 / 0.05 * STEP_BYTES)
-    check_drive(r, p, CaptureSchedule(mode="time", interval=1.0), None, 1.0, 2, [1.0, 2.0])
+    check_drive(r, p, CaptureSchedule(mode="time", interval=1.0), None, 1.0, [1.0, 2.0])
     assert got["frames"] == 41 + 21

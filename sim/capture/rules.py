@@ -107,15 +107,11 @@ class PoseSampler:
         active = np.arange(n)
         down = np.zeros((n, 3), np.float32)
         down[:, 2] = -1.0
-        lean = hasattr(self.caster, "cast_layers")  # (cast_rays' t and layers, without the rest)
         for _ in range(max_layers):
             if active.size == 0:
                 break
-            if lean:
-                t32, lay = self.caster.cast_layers(o[active], down[:active.size], self._depth + 1e3)
-            else:
-                h = self.caster.cast_rays(o[active], down[:active.size], self._depth + 1e3)
-                t32, lay = h.t, h.layer
+            # (cast_rays' t and layers, without the rest)
+            t32, lay = self.caster.cast_layers(o[active], down[:active.size], self._depth + 1e3)
             t = np.asarray(t32, float)
             hit = np.isfinite(t)
             gnd = hit & np.isin(np.asarray(lay), self.ground_ids)
@@ -134,12 +130,8 @@ class PoseSampler:
         P = np.asarray(poses, float).reshape(-1, 4, 4) @ self.rig_from_view
         d = np.einsum("nij,mj->nmi", P[:, :3, :3], self._view_dirs).reshape(-1, 3)
         o = np.repeat(P[:, :3, 3], len(self._view_dirs), axis=0)
-        if hasattr(self.caster, "cast_layers"):  # (unit directions as cast_rays makes them)
-            d = d / np.linalg.norm(d, axis=1, keepdims=True)
-            lab = self.caster.cast_layers(o, d, self.rules.view.max_distance)[1].astype(np.uint16)
-        else:
-            h = self.caster.cast_rays(o, d, self.rules.view.max_distance)
-            lab = np.where(np.asarray(h.hit, bool), np.asarray(h.layer), 0).astype(np.uint16)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)  # (the unit directions cast_rays would make)
+        lab = self.caster.cast_layers(o, d, self.rules.view.max_distance)[1].astype(np.uint16)
         return lab.reshape(len(P), self.rules.view.height, self.rules.view.width)
 
     @staticmethod

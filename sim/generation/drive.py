@@ -29,14 +29,14 @@ def _drive_setup(scene, rig: Rig, route, vehicle, capture):
 STEP_BYTES = 400  # a drive's memory per simulation step: the record, the trajectory's arrays, interpolation copies
 
 
-def check_drive(route, params, capture, frames, laps: float, drives: int = 1, speed_scales=None) -> None:
-    """Refuse, before driving, ``drives`` drives of ``laps`` laps (at most ``frames`` captures
-    each) whose plan or trajectory would not fit the memory limit (:mod:`sim.budget`), from lower
-    estimates: the car at its top speed all the way (``params``' times each drive's
-    ``speed_scales`` entry, as its traversal drives it; default 1)."""
+def check_drive(route, params, capture, frames, laps: float, speed_scales=(1.0,)) -> None:
+    """Refuse, before driving, one drive per ``speed_scales`` entry, each of ``laps`` laps (at most
+    ``frames`` captures), whose plan or trajectory would not fit the memory limit
+    (:mod:`sim.budget`), from lower estimates: the car at its top speed all the way (``params``'
+    times the drive's speed scale, as its traversal drives it)."""
     from ..budget import check_memory, check_plan
 
-    scales = [1.0] * drives if speed_scales is None else [float(x) for x in speed_scales]
+    scales = [float(x) for x in speed_scales]
     total = laps * route.length if route.closed else min(laps, 1.0) * route.length
     n_all = 0
     steps = 0.0

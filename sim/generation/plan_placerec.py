@@ -68,7 +68,7 @@ def _plan_placerec(scene, traversals, *, rig, route, vehicle, capture, frames: i
     dr_recs: list[dict] = [{} for _ in travs]
     if run is not None:  # the scenario's lane / speed / pose-error draws for each traversal
         travs = [run.drive(tr, (0, 0, i), {"route": r}, dr_recs[i]) for i, tr in enumerate(travs)]
-    check_drive(r, params, capture, frames, laps, len(travs), [tr.speed_scale for tr in travs])
+    check_drive(r, params, capture, frames, laps, [tr.speed_scale for tr in travs])
     jobs: list[_Job] = []
     reports = []
     for i, tr in enumerate(travs):

@@ -1,10 +1,10 @@
 """The next context's set-up on a background thread while this context's frames are made.
 
 A scenario run makes one context per iteration (``generate --scenario``) or per traversal
-(``generate-placerec --scenario``), and every new randomized scene needs its own set-up: deriving the scene, its world mesh, the Embree caster
-(+ the Warp BVH of the clearance queries) and the MuJoCo model (~1.3 CPU s per scene on
-2 vCPUs, much of it native code that releases the GIL), then, in random mode, the poses of its
-first chunk (:mod:`sim.generation.pose_prefetch` samples the later ones ahead).
+(``generate-placerec --scenario``), and every new randomized scene needs its own set-up:
+deriving the scene, its world mesh, the Embree caster (+ the Warp BVH of the clearance queries)
+and the MuJoCo model (~1.3 CPU s per scene on 2 vCPUs, much of it native code that releases the
+GIL), then, in random mode, the poses of its first chunk (:mod:`sim.generation.pose_prefetch` samples the later ones ahead).
 :class:`Prefetch` runs that set-up for context i+1 on one set-up thread while context i casts
 and renders; only what needs this thread's GL context (the renderer's ``MjrContext``) is left
 to :func:`sim.generation.frames._prepare` when context i+1 starts. It runs where
