@@ -41,6 +41,25 @@ def test_continuous_samplers_match_scipy(spec, dist):
     assert x.min() >= lo and x.max() <= hi
 
 
+def test_normal_quantiles_of_an_array_are_the_per_element_ones():
+    """The truncated normal's quantiles, drawn for a whole array at once: bit for bit the
+    standard library's ``NormalDist().inv_cdf`` element by element (the values the sampler gave
+    before), -inf / inf at p <= 0 / p >= 1, and within 1e-12 of scipy's ``ndtri``."""
+    from statistics import NormalDist
+
+    from scipy import special
+
+    rng = np.random.default_rng(4)
+    p = np.concatenate([rng.random(20000), rng.random(500) * 1e-10, 1 - rng.random(500) * 1e-10,
+                        [0.0, 1.0, -0.5, 1.5, 0.5, 5e-324, np.nextafter(1.0, 0.0), 0.425, 0.575, 0.075]])
+    got = S._ndtri_many(p)
+    inside = (p > 0) & (p < 1)
+    want = np.array([NormalDist().inv_cdf(x) if 0 < x < 1 else (-np.inf if x <= 0 else np.inf) for x in p.tolist()])
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    np.testing.assert_allclose(got[inside], special.ndtri(p[inside]), rtol=1e-12, atol=1e-14)
+    assert S._ndtri_many(np.zeros(0)).shape == (0,)
+
+
 def test_discrete_samplers_chi_square():
     x = S.sampler_from_spec({"int_range": [3, 9]}).draw(_rng(), N)
     obs = np.bincount(x - 3, minlength=7)
@@ -471,6 +490,26 @@ def test_random_appearance_json_is_the_base_appearance_fields():
     want = {f.name: asdict(a)[f.name] for f in fields(Appearance)}
     assert json.dumps(a.to_json(), sort_keys=True) == json.dumps(want, sort_keys=True)
     assert a.to_json() == base.to_json()
+
+
+def test_material_factors_are_material_factor_of_each_name():
+    """The renderer's per-frame table of material factors: each row is ``material_factor`` of its
+    name (drawn factors, the first of a name winning as the linear search's; else the seeded jitter)."""
+    from dataclasses import replace
+
+    from sim.randomize.randomizers.appearance import as_random
+    from sim.sensors.camera import Appearance
+
+    base = replace(Appearance.default(), seed=7, material_jitter=0.2)
+    a = replace(as_random(base), rgb_factors=(("brick", (1.0, 0.5, 0.25)), ("leaf", (0.9, 1.1, 1.2)),
+                                              ("brick", (2.0, 2.0, 2.0))))
+    names = ["leaf", "asphalt", "brick", "zz-unknown", "brick"]
+    for app in (a, base, Appearance.default()):
+        got = app.material_factors(names)
+        assert got.shape == (5, 3) and got.dtype == np.float64
+        assert np.array_equal(got, np.stack([app.material_factor(n) for n in names]))
+    assert a.material_factors(["brick"]).tolist() == [[1.0, 0.5, 0.25]]
+    assert a.material_factors([]).shape == (0, 3)
 
 
 def test_placerec_traversals_are_derived_when_they_start_with_the_same_bytes(tmp_path, monkeypatch):

@@ -401,6 +401,42 @@ def test_batch_equals_single_casts(rscene, casters):
         np.testing.assert_array_equal(batch.poses, P)
 
 
+def test_cast_frames_equals_one_cast_per_frame(rscene, casters):
+    """Per-frame noise models (a scenario's lidar_noise) cast as one batch: each scan is the
+    one-pose cast of its own spec at its own noise key, bit for bit, spec included; specs that
+    differ in more than their noise (and one pose) take the per-frame casts."""
+    from dataclasses import replace
+
+    from sim.backends._common import same_but_noise
+
+    base = sim.lidar_preset("os1-64", columns=512, noise=True)
+    nm = base.noise
+    specs = [replace(base, noise=replace(nm, range_sigma_m=nm.range_sigma_m + 0.01 * k,
+                                         dropout_base=min(1.0, nm.dropout_base + 0.1 * k))) for k in range(4)]
+    assert same_but_noise(specs) and not same_but_noise([specs[0], sim.lidar_preset("os1-64", columns=1024)])
+    rng = np.random.default_rng(3)
+    P = np.stack([pose_from_xyzyaw(*rng.uniform(-5, 5, 2), 1.7, rng.uniform(0, 360)) for _ in range(4)])
+    offsets = [40, 41, 47, 100]  # (not consecutive: each frame keeps its own key)
+    mixed = [specs[0], sim.lidar_preset("os1-64", columns=512), specs[2]]
+    for rc in casters.values():
+        got = rc.cast_frames(specs, P, seed=5, pose_offsets=offsets)
+        assert len(got) == 4
+        for k in range(4):
+            one = rc.cast(specs[k], P[k:k + 1], seed=5, pose_offset=offsets[k])
+            assert got[k].spec is specs[k] and len(got[k]) == 1
+            for name in OUTPUTS:
+                assert np.array_equal(getattr(got[k], name), getattr(one, name)), (rc.backend, k, name)
+            np.testing.assert_array_equal(got[k].poses, P[k:k + 1])
+        assert not np.array_equal(got[0].hit, got[3].hit)  # the noise models did differ
+        for k, sc in enumerate(rc.cast_frames(mixed, P[:3], seed=5)):  # (default offsets 0, 1, 2)
+            one = rc.cast(mixed[k], P[k:k + 1], seed=5, pose_offset=k)
+            assert sc.spec is mixed[k] and np.array_equal(sc.range, one.range) and np.array_equal(sc.instance, one.instance)
+        with pytest.raises(sim.ConfigError, match="pose_offsets"):
+            rc.cast_frames(specs, P, pose_offsets=[1, 2])
+        with pytest.raises(sim.ConfigError, match="specs"):
+            rc.cast_frames(specs[:2], P)
+
+
 # -- (g) Ouster beam-origin offset -------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["warp", "embree"])
 def test_beam_origin_offset_convention(backend):

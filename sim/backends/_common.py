@@ -65,6 +65,26 @@ def check_rays(origins, dirs) -> tuple[np.ndarray, np.ndarray]:
     return (np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d / n, np.float32))
 
 
+def frame_offsets(pose_offsets, n: int) -> list[int]:
+    """:meth:`RaycasterBase.cast_frames`' noise offsets as ints (default ``0 .. n - 1``)."""
+    if pose_offsets is None:
+        return list(range(n))
+    offs = [int(o) for o in pose_offsets]
+    if len(offs) != n:
+        raise ConfigError(None, "pose_offsets", f"expected one offset per pose ({n}), got {len(offs)}")
+    return offs
+
+
+def same_but_noise(specs: list[LidarSpec]) -> bool:
+    """Whether every spec is the first one with another noise model alone (the other fields
+    the very same objects, as ``dataclasses.replace(spec, noise=...)`` leaves them)."""
+    from dataclasses import fields
+
+    s0 = specs[0]
+    names = [f.name for f in fields(s0) if f.name != "noise"]
+    return all(type(s) is type(s0) and all(getattr(s, n) is getattr(s0, n) for n in names) for s in specs[1:])
+
+
 def check_poses(poses) -> np.ndarray:
     """(N, 4, 4) float64 world_from_sensor poses (a single (4, 4) pose becomes N = 1)."""
     P = np.asarray(poses, np.float64)
@@ -279,6 +299,18 @@ class RaycasterBase:
         pieces with matching offsets reproduces the whole batch).
         """
         raise NotImplementedError
+
+    def cast_frames(self, specs: list[LidarSpec], poses, seed: int = 0, pose_offsets=None) -> list[ScanBatch]:
+        """One scan per pose, each with its own spec (one LiDAR whose noise model changes from
+        frame to frame, e.g. under a scenario's ``lidar_noise``): scan ``k`` is the one-scan batch
+        ``cast(specs[k], poses[k:k + 1], seed, pose_offsets[k])`` returns, bit for bit (default
+        offsets: ``0 .. len(poses) - 1``). This default makes those calls; a backend may trace
+        them as one batch."""
+        P = check_poses(poses)
+        offs = frame_offsets(pose_offsets, len(P))
+        if len(specs) != len(P):
+            raise ConfigError(None, "specs", f"expected one spec per pose ({len(P)}), got {len(specs)}")
+        return [self.cast(sp, P[k:k + 1], seed=seed, pose_offset=offs[k])[0] for k, sp in enumerate(specs)]
 
     def closest_point(self, points, max_dist: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """Distance (m, float32; inf if none within ``max_dist``) from each world point (M, 3)

@@ -12,7 +12,9 @@ packed face records and the world directions of the first kernel reused). Large 
 Results do not depend on the thread count or the chunking. (Chunks much smaller than ~16k rays
 lose parallel efficiency to the per-call work embreex does with the GIL held.) A cast with fewer
 chunks than threads (one pose of <= ``chunk_rays`` rays: a streamed frame with its own noise
-spec) is cut into one sector per thread. The trace hands embreex the chunk's slice of the ``t``
+spec) is cut into one sector per thread; a scenario's chunk of frames whose specs differ in
+their noise alone is one batch (:meth:`EmbreeRaycaster.cast_frames`: each pose finished with its
+own noise parameters and key). The trace hands embreex the chunk's slice of the ``t``
 buffer as ``dists``, which embreex writes in place; only its face ids are copied.
 
 What embreex (4.4) offers and does not (so the scans' trace goes around it, see _embree_packets): ``EmbreeScene.run`` loops ``rtcIntersect1`` over the
@@ -30,6 +32,7 @@ import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 import warp as wp
@@ -39,7 +42,7 @@ from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _embree_fast, _embree_packets, _post, usable_cpus
-from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses
+from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, frame_offsets, check_poses, same_but_noise
 
 
 class _RayBuffer:
@@ -188,6 +191,24 @@ class EmbreeRaycaster(RaycasterBase):
 
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
+        return self._cast(spec, P, seed, [_post.scan_params(spec, seed, pose_offset)] * len(P))
+
+    def cast_frames(self, specs: list[LidarSpec], poses, seed: int = 0, pose_offsets=None) -> list[ScanBatch]:
+        """:meth:`RaycasterBase.cast_frames` as one batch (its chunks spread over the thread pool)
+        when the specs differ in their noise models alone: pose ``k`` is finished with its own
+        spec's parameters and noise key (``pose_offsets[k]``), so every scan is the one a cast of
+        its own would return (results do not depend on the chunking)."""
+        P = check_poses(poses)
+        offs = frame_offsets(pose_offsets, len(P))
+        if len(specs) != len(P) or len(P) < 2 or not same_but_noise(specs):
+            return super().cast_frames(specs, P, seed, offs)
+        # the kernel keys pose p's noise by pose_offset + p
+        sb = self._cast(specs[0], P, seed, [_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))])
+        return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
+
+    def _cast(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch:
+        """The scans of ``spec``'s rays from poses ``P``, pose ``p`` finished with ``prms[p]``
+        (its :class:`~sim.backends._post.ScanParams`: range limits, noise model and key)."""
         R = spec.n_rays
         total = len(P) * R
         cpu = self._cpu
@@ -195,7 +216,6 @@ class EmbreeRaycaster(RaycasterBase):
             self._build()
             t_start = time.perf_counter()
             out = _post.ScanArrays.empty(total, cpu)
-            prm = _post.scan_params(spec, seed, pose_offset)
             pat = _post.pattern(spec, cpu)
             Pw = _post.poses_array(P, cpu)
             max_t = _post.max_ray_t(spec)
@@ -222,7 +242,7 @@ class EmbreeRaycaster(RaycasterBase):
                 t2 = time.perf_counter()
                 wp.launch(_post.finish_records_kernel, dim=n, device=cpu,
                           inputs=[p, k0, pat.origins, pat.directions, order, buf.wt[s:s + n],
-                                  buf.wf[s:s + n], buf.wd[s:s + n], self._recs, prm, out.struct])
+                                  buf.wf[s:s + n], buf.wd[s:s + n], self._recs, prms[p], out.struct])
                 t3 = time.perf_counter()
                 with self._stats_lock:
                     stats["prep_s"] += t1 - t0

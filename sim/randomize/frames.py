@@ -145,21 +145,22 @@ def cast_chunk(ctx, jobs: list, poses: np.ndarray, motion: dict | None, effects_
             P = np.stack([run.pose(s, P[k], dr.where(j.frame), dr.env, recs[k]) for k, j in enumerate(jobs)])
         if s.kind == "lidar":
             sseed = ctx.sensor_seeds[s.name]
-            out = []
-            for k, j in enumerate(jobs):
-                spec = run.lidar_spec(s.spec, dr.where(j.frame), dr.env, recs[k]) if run.has("lidar_spec") else s.spec
-                if motion and motion.get("enabled") and ctx.traj is not None:
-                    from ..capture.vehicle import cast_with_motion
+            # (each frame's hooks draw from that frame's own streams: the specs of all frames can
+            # be drawn before any is cast, and the chunk cast as one batch)
+            specs = [run.lidar_spec(s.spec, dr.where(j.frame), dr.env, recs[k]) if run.has("lidar_spec") else s.spec
+                     for k, j in enumerate(jobs)]
+            if motion and motion.get("enabled") and ctx.traj is not None:
+                from ..capture.vehicle import cast_with_motion
 
-                    Tm = s.rig_from_sensor
-                    sc = cast_with_motion(ctx.caster, spec, lambda tt, T=Tm: ctx.traj.poses(tt) @ T, j.t,
-                                          groups=motion.get("groups", 64),
-                                          seed=int(np.random.SeedSequence([sseed, j.frame]).generate_state(1)[0]))
-                else:  # noise keyed by (sensor seed, frame index), as in an undisturbed run
-                    sc = ctx.caster.cast(spec, P[k:k + 1], seed=sseed, pose_offset=j.frame)[0]
-                if run.has("scan"):
-                    sc = run.scan(sc, dr.where(j.frame), dr.env, recs[k])
-                out.append(sc)
+                Tm = s.rig_from_sensor
+                out = [cast_with_motion(ctx.caster, spec, lambda tt, T=Tm: ctx.traj.poses(tt) @ T, j.t,
+                                        groups=motion.get("groups", 64),
+                                        seed=int(np.random.SeedSequence([sseed, j.frame]).generate_state(1)[0]))
+                       for spec, j in zip(specs, jobs)]
+            else:  # noise keyed by (sensor seed, frame index), as in an undisturbed run
+                out = ctx.caster.cast_frames(specs, P, seed=sseed, pose_offsets=[j.frame for j in jobs])
+            if run.has("scan"):
+                out = [run.scan(sc, dr.where(j.frame), dr.env, recs[k]) for k, (sc, j) in enumerate(zip(out, jobs))]
             raw[s.name] = out
         else:
             want = set(s.outputs)

@@ -167,7 +167,7 @@ class TruncatedNormal(Sampler):
             a, b = -b, -a
         pa, pb = _ndtr(a), _ndtr(b)
         u = rng.uniform(0.0, 1.0, n)
-        z = np.array([_ndtri(p) for p in (pa + u * (pb - pa)).tolist()], float)
+        z = _ndtri_many(pa + u * (pb - pa))
         x = self.mean + self.std * (-z if flip else z)
         return np.clip(x, self.min, self.max)
 
@@ -193,6 +193,25 @@ def _ndtri(p: float) -> float:
     if p >= 1.0:
         return math.inf
     return _STD_NORMAL.inv_cdf(p)
+
+
+try:  # the function NormalDist.inv_cdf returns (C where CPython has its accelerator)
+    from statistics import _normal_dist_inv_cdf as _INV_CDF
+except ImportError:  # pragma: no cover (another Python: the method, element by element)
+    _INV_CDF = None
+
+
+def _ndtri_many(p: np.ndarray) -> np.ndarray:
+    """:func:`_ndtri` of every element of a float64 array: the same values, without the method's
+    per-call checks (~5x faster for the 1,000 instance factors a frame draws)."""
+    p = np.asarray(p, np.float64)
+    if _INV_CDF is None:
+        return np.array([_ndtri(x) for x in p.tolist()], float)
+    out = np.where(p <= 0.0, -math.inf, math.inf)
+    inside = ~((p <= 0.0) | (p >= 1.0))
+    mu, sigma = _STD_NORMAL._mu, _STD_NORMAL._sigma
+    out[inside] = [_INV_CDF(x, mu, sigma) for x in p[inside].tolist()]
+    return out
 
 
 @dataclass(frozen=True)

@@ -393,6 +393,10 @@ class Appearance:
         rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, _stable_hash(name), 1])
         return np.clip(1.0 + rng.normal(0.0, self.material_jitter, 3), 0.3, 1.7)
 
+    def material_factors(self, names) -> np.ndarray:
+        """(len(names), 3) :meth:`material_factor` of each material name, in order."""
+        return np.array([self.material_factor(nm) for nm in names], float).reshape(-1, 3)
+
     def instance_factors(self, n: int) -> np.ndarray:
         """(n + 1,) brightness factor per instance id (index 0 unused)."""
         if self.seed is None or self.instance_jitter == 0:

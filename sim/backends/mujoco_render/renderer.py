@@ -180,7 +180,7 @@ class MujocoRenderer:
         m = cs.model
         app = appearance
         names = cs.material_names
-        mat_factor = np.array([app.material_factor(nm) for nm in names]).reshape(-1, 3)
+        mat_factor = app.material_factors(names)
         inst_factor = app.instance_factors(len(self.scene.instances))
         variant_id = np.array([cs.material_variants[nm][app.texture_variant(nm, len(cs.material_variants[nm]))]
                                for nm in names], np.int64)

@@ -37,6 +37,16 @@ class RandomAppearance(Appearance):
                 return np.asarray(f, float)
         return super().material_factor(name)
 
+    def material_factors(self, names) -> np.ndarray:
+        """:meth:`material_factor` of every name, with one lookup table (the first factor given
+        for a name wins, as the linear search's)."""
+        table: dict = {}
+        for n, f in self.rgb_factors:
+            table.setdefault(n, f)
+        out = [np.asarray(table[nm], float) if nm in table else super(RandomAppearance, self).material_factor(nm)
+               for nm in names]
+        return np.array(out, float).reshape(-1, 3)
+
     def instance_factors(self, n: int) -> np.ndarray:
         if self.inst_factors is not None and len(self.inst_factors) == n + 1:
             return np.asarray(self.inst_factors, float)
@@ -126,7 +136,7 @@ class InstanceColor(Randomizer):
         n = len(env["scene"].instances)
         f = np.concatenate([[1.0], self.draw_many("value_scale", rng, n)])
         values["per_object"] = {"value_scale": summarize(f[1:])}
-        return replace(as_random(app), inst_factors=tuple(float(x) for x in f))
+        return replace(as_random(app), inst_factors=tuple(f.tolist()))
 
 
 @register
