@@ -42,7 +42,7 @@ from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _embree_fast, _embree_packets, _post, usable_cpus
-from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, frame_offsets, check_poses, same_but_noise
+from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses, frame_offsets, same_but_noise
 
 
 class _RayBuffer:
@@ -202,8 +202,9 @@ class EmbreeRaycaster(RaycasterBase):
         offs = frame_offsets(pose_offsets, len(P))
         if len(specs) != len(P) or len(P) < 2 or not same_but_noise(specs):
             return super().cast_frames(specs, P, seed, offs)
-        # the kernel keys pose p's noise by pose_offset + p
-        sb = self._cast(specs[0], P, seed, [_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))])
+        # (the kernel keys pose p's noise by pose_offset + p)
+        prms = [_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))]
+        sb = self._cast(specs[0], P, seed, prms)
         return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
 
     def _cast(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch:

@@ -203,7 +203,7 @@ except ImportError:  # pragma: no cover (another Python: the method, element by 
 
 def _ndtri_many(p: np.ndarray) -> np.ndarray:
     """:func:`_ndtri` of every element of a float64 array: the same values, without the method's
-    per-call checks (~5x faster for the 1,000 instance factors a frame draws)."""
+    per-call checks (~2x faster for the 1,000 instance factors a frame draws)."""
     p = np.asarray(p, np.float64)
     if _INV_CDF is None:
         return np.array([_ndtri(x) for x in p.tolist()], float)
