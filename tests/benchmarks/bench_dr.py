@@ -18,6 +18,8 @@ randomized scene, its first renderer on a new GL context).
 ``--rounds N``: N neutral / dr pairs, back to back; the table is the best of each, then each
 pair's ratio and their median (on a shared box the pairs spread by +-0.05-0.08).
 
+``--frame-format compact``: both runs write compact frames (:mod:`sim.io.compact`) instead of v1.
+
 ``--task placerec``: the place-recognition demo's sim capture instead (``placerec demo-mix``'s
 sim side: town seed 0, traversals sim_a..sim_d driven with the noise-free OS1-64 at 512
 columns, a scan every 2 m, ``--frames`` per traversal, default 60); there each traversal is a
@@ -50,6 +52,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--scenario", default="dr-town")
     ap.add_argument("--frames-per-iteration", type=int, default=None, help="override the scenario's")
+    ap.add_argument("--frame-format", choices=("v1", "compact"), default="v1", help="both runs' frame format")
     a = ap.parse_args()
     if a.frames is None:
         a.frames = 48 if a.task == "seg" else 60
@@ -72,12 +75,13 @@ def main() -> None:
         def run(out, sc):
             generate_placerec("town", list(SIM_TRAVERSALS), out, rig=pr_rig, scenario=sc, frames=a.frames,
                               capture={"mode": "distance", "interval": INTERVAL_M}, seed=22, scene_seed=0,
-                              progress=False)
+                              progress=False, frame_format=a.frame_format)
         what = f"placerec: {len(SIM_TRAVERSALS)} traversals x {a.frames} frames, OS1-64 x 512"
         n_frames = len(SIM_TRAVERSALS) * a.frames
     else:
         def run(out, sc):
-            generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False)
+            generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False,
+                     frame_format=a.frame_format)
         what = f"seg: {a.frames} frames, {a.size}x{a.size} camera"
         n_frames = a.frames
     import sim.backends.mujoco_render.mjcf as mjcf
@@ -110,7 +114,8 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     fpi = f", frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}" if a.task == "seg" else ""
-    print(f"load average {os.getloadavg()[0]:.2f}; {what}{fpi}")
+    fmt = "" if a.frame_format == "v1" else f", {a.frame_format} frames"
+    print(f"load average {os.getloadavg()[0]:.2f}; {what}{fpi}{fmt}")
     best = {k: min(v) for k, v in times.items()}
     best_cpu = {k: min(v) for k, v in cpu.items()}
     best_main = {k: min(v) for k, v in main.items()}
