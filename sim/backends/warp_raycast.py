@@ -9,6 +9,7 @@ thread pool (``threads``, default: the CPU count). Results do not depend on the 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _post
-from ._common import FLOAT32_MAX, RaycasterBase, check_poses
+from ._common import FLOAT32_MAX, RaycasterBase, check_poses, frame_offsets, same_but_noise
 from ._post import FaceData, ScanOut, ScanParams, closest_kernel, finish_ray
 
 wp.set_module_options({"enable_backward": False})
@@ -29,18 +30,22 @@ def scan_kernel(
     mesh: wp.uint64,
     start: int,
     max_t: float,
+    n_rays: int,
     poses: wp.array(dtype=wp.mat44),
     ray_o: wp.array(dtype=wp.vec3),
     ray_d: wp.array(dtype=wp.vec3),
     faces: FaceData,
-    prm: ScanParams,
+    prms: wp.array(dtype=ScanParams),
+    per_pose: int,
     out: ScanOut,
 ):
     """Flat ray ``i = start + tid`` = ray ``r`` of pose ``p``: transform the sensor-frame beam by
-    the pose, trace it to ``max_t`` (m from the beam origin) and finish it."""
+    the pose, trace it to ``max_t`` (m from the beam origin) and finish it with ``prms[0]``, or
+    with the pose's own ``prms[p]`` where ``per_pose`` (the frames of one LiDAR whose noise model
+    changes from frame to frame)."""
     i = start + wp.tid()
-    p = i // prm.n_rays
-    r = i - p * prm.n_rays
+    p = i // n_rays
+    r = i - p * n_rays
     T = poses[p]
     o = wp.transform_point(T, ray_o[r])
     d = wp.normalize(wp.transform_vector(T, ray_d[r]))
@@ -50,7 +55,10 @@ def scan_kernel(
     if q.result:
         t = q.t
         face = q.face
-    finish_ray(i, p, r, t, face, d, ray_o, ray_d, faces, prm, out)
+    k = int(0)
+    if per_pose != 0:
+        k = p
+    finish_ray(i, p, r, t, face, d, ray_o, ray_d, faces, prms[k], out)
 
 
 @wp.kernel
@@ -163,8 +171,9 @@ class WarpRaycaster(RaycasterBase):
                                   _empty_faces(self.device), prm, out.struct])
         else:
             max_t = _post.max_ray_t(spec)
-            self._launch(scan_kernel, total, lambda s: [self.mesh.id, s, max_t, Pw, pat.origins, pat.directions,
-                                                         self._faces, prm, out.struct])
+            prms = wp.array([prm], dtype=ScanParams, device=self.device)
+            self._launch(scan_kernel, total, lambda s: [self.mesh.id, s, max_t, spec.n_rays, Pw, pat.origins,
+                                                         pat.directions, self._faces, prms, 0, out.struct])
         if synchronize:
             wp.synchronize_device(self.device)
         return out
@@ -172,6 +181,29 @@ class WarpRaycaster(RaycasterBase):
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
         return self.cast_arrays(spec, P, seed, pose_offset).to_scan_batch(spec, P, seed)
+
+    def cast_frames(self, specs: list[LidarSpec], poses, seed: int = 0, pose_offsets=None) -> list[ScanBatch]:
+        """:meth:`RaycasterBase.cast_frames` as one launch when the specs differ in their noise
+        models alone (:func:`scan_kernel` with ``per_pose``: pose ``k`` finished with its own spec's
+        parameters and noise key), so every scan is the one a cast of its own would return."""
+        P = check_poses(poses)
+        offs = frame_offsets(pose_offsets, len(P))
+        if len(specs) != len(P) or len(P) < 2 or self.mesh is None or not same_but_noise(specs):
+            return super().cast_frames(specs, P, seed, offs)
+        spec = specs[0]
+        total = len(P) * spec.n_rays
+        out = _post.ScanArrays.empty(total, self.device)
+        # (the kernel keys pose p's noise by pose_offset + p)
+        prms = wp.array([_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))],
+                        dtype=ScanParams, device=self.device)
+        pat = _post.pattern(spec, self.device)
+        Pw = _post.poses_array(P, self.device)
+        max_t = _post.max_ray_t(spec)
+        self._launch(scan_kernel, total, lambda s: [self.mesh.id, s, max_t, spec.n_rays, Pw, pat.origins,
+                                                     pat.directions, self._faces, prms, 1, out.struct])
+        wp.synchronize_device(self.device)
+        sb = out.to_scan_batch(spec, P, seed)
+        return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
 
     def trace(self, origins: np.ndarray, dirs: np.ndarray, max_t: float) -> tuple[np.ndarray, np.ndarray]:
         M = len(origins)
