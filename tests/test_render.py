@@ -590,3 +590,39 @@ def test_export_refuses_ids_that_do_not_fit(tmp_path):
     f.instance = inst
     with pytest.raises(ConfigError, match="instance id 70000"):
         write_frames(tmp_path / "b", f)
+
+
+def _mujoco_sky(zenith, horizon, size: int) -> bytes:
+    """MuJoCo's own skybox gradient builtin (a one-texture model compiled): the reference."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    t = spec.add_texture()
+    t.name = "sky"
+    t.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    t.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    t.rgb1 = list(zenith)
+    t.rgb2 = list(horizon)
+    t.width = t.height = size
+    m = spec.compile()
+    return bytes(m.tex_data[: int(m.tex_width[0]) * int(m.tex_height[0]) * int(m.tex_nchannel[0])])
+
+
+def test_sky_texture_is_mujocos_gradient_builtin_byte_for_byte():
+    """The per-frame sky (every appearance draws new colours) is computed without compiling a
+    model: the same bytes as MuJoCo's builtin for random colours, colours on the byte grid
+    (k / 255, where a sum like alpha + (1 - alpha) rounding below 1 would show), equal, black,
+    white and the renderer's sizes."""
+    from sim.backends.mujoco_render.mjcf import _sky_data
+
+    rng = np.random.default_rng(11)
+    pairs = [((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), ((1.0, 1.0, 1.0), (0.0, 0.0, 0.0)),
+             ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0)), ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)), ((0.0,) * 3, (0.0,) * 3)]
+    pairs += [(tuple(rng.random(3)), tuple(rng.random(3))) for _ in range(150)]
+    pairs += [(tuple(rng.integers(0, 256, 3) / 255), tuple(rng.integers(0, 256, 3) / 255)) for _ in range(150)]
+    c = tuple(rng.random(3))
+    pairs.append((c, c))
+    for size in (64, 8, 5):
+        for z, h in pairs if size == 64 else pairs[:40]:
+            z, h = tuple(float(v) for v in z), tuple(float(v) for v in h)
+            assert _sky_data.__wrapped__(z, h, size) == _mujoco_sky(z, h, size), (size, z, h)

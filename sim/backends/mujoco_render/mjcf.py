@@ -456,17 +456,40 @@ def _procedural_mean(name: str, variant: int, size: int) -> float:
     return mean
 
 
+@functools.lru_cache(maxsize=4)
+def _sky_weights(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(alpha, 1 - alpha), each (3, size, size, 1) float64: the weight of the zenith colour in
+    every pixel of MuJoCo's skybox gradient builtin on a side face (right, left, front and back
+    are the same), the up face and the down face,
+    with the builtin's own arithmetic (``BuiltinCube`` and ``interp`` of MuJoCo's user_texture.cc:
+    normalized pixel coordinates, the elevation through ``asin`` / ``acos``, a sigmoid clamped to
+    [0, 1]; Python's ``math`` is the C library's). ``tests/test_render.py`` checks the bytes
+    against MuJoCo's own compile of the builtin."""
+    corr = 1.0 / math.sqrt(2)
+
+    def alpha(pos: float) -> float:
+        al = 0.5 * (1 + pos / math.sqrt(1 + pos * pos) / corr)
+        return 0.0 if al < 0 else (1.0 if al > 1 else al)
+
+    side, up, down = (np.empty((size, size)) for _ in range(3))
+    for r in range(size):
+        for c in range(size):
+            x = 2 * c / float(size - 1) - 1
+            y = 1 - 2 * r / float(size - 1)
+            elside = math.asin(y / math.sqrt(1 + x * x + y * y)) / (0.5 * math.pi)
+            elup = 1 - math.acos(1.0 / math.sqrt(1 + x * x + y * y)) / (0.5 * math.pi)
+            side[r, c], up[r, c], down[r, c] = alpha(elside), alpha(elup), alpha(-elup)
+    a = np.stack([side, up, down])[..., None]
+    return a, 1 - a
+
+
 @functools.lru_cache(maxsize=32)
 def _sky_data(zenith: tuple, horizon: tuple, size: int) -> bytes:
-    """Skybox texture bytes from MuJoCo's own gradient builtin (compiled in a tiny model)."""
-    mujoco = _mujoco()
-    spec = mujoco.MjSpec()
-    t = spec.add_texture()
-    t.name = "sky"
-    t.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
-    t.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
-    t.rgb1 = list(zenith)
-    t.rgb2 = list(horizon)
-    t.width = t.height = size
-    m = spec.compile()
-    return bytes(m.tex_data[: int(m.tex_width[0]) * int(m.tex_height[0]) * int(m.tex_nchannel[0])])
+    """Skybox texture bytes of MuJoCo's gradient builtin from ``zenith`` (its rgb1) to
+    ``horizon`` (its rgb2), each channel ``(mjtByte)(255 * (alpha * rgb1 + (1 - alpha) * rgb2))``
+    (a truncating cast), without compiling a model for it (a new sky every frame)."""
+    a, b = _sky_weights(int(size))
+    v = a * np.asarray(zenith, np.float64)
+    v += b * np.asarray(horizon, np.float64)
+    v *= 255
+    return v.astype(np.uint8)[[0, 0, 1, 2, 0, 0]].tobytes()  # faces right, left, up, down, front, back
