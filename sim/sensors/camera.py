@@ -298,6 +298,9 @@ _TOD = {
 }
 
 
+_CANON_FIELDS = ("sun_dir", "sun_color", "sun_intensity", "ambient", "sky_zenith", "sky_horizon")
+
+
 @dataclass(frozen=True)
 class Appearance:
     """How a scene looks (never what it is: labels and depth do not depend on it).
@@ -329,18 +332,21 @@ class Appearance:
         if self.time_of_day not in TIMES_OF_DAY:
             raise ConfigError(None, "appearance.time_of_day",
                               f"expected one of {', '.join(TIMES_OF_DAY)}, got {self.time_of_day!r}")
-        (el_lo, el_hi), sun_c, (i_lo, i_hi), amb, zen, hor = _TOD[self.time_of_day]
-        el, az = np.radians((el_lo + el_hi) / 2), np.radians(215.0)
-        canon = {"sun_dir": tuple(-np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])),
-                 "sun_color": sun_c, "sun_intensity": (i_lo + i_hi) / 2, "ambient": amb,
-                 "sky_zenith": zen, "sky_horizon": hor}
-        for name, v in canon.items():
-            if getattr(self, name) is None:
-                object.__setattr__(self, name, v)
+        if any(getattr(self, name) is None for name in _CANON_FIELDS):  # (a scenario's replace() sets them all)
+            (el_lo, el_hi), sun_c, (i_lo, i_hi), amb, zen, hor = _TOD[self.time_of_day]
+            el, az = np.radians((el_lo + el_hi) / 2), np.radians(215.0)
+            canon = {"sun_dir": tuple(-np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])),
+                     "sun_color": sun_c, "sun_intensity": (i_lo + i_hi) / 2, "ambient": amb,
+                     "sky_zenith": zen, "sky_horizon": hor}
+            for name, v in canon.items():
+                if getattr(self, name) is None:
+                    object.__setattr__(self, name, v)
         d = np.asarray(self.sun_dir, float)
-        if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) < 1e-9:
+        finite = d.shape == (3,) and bool(np.all(np.isfinite(d)))
+        norm = np.linalg.norm(d) if finite else 0.0
+        if not finite or norm < 1e-9:
             raise ConfigError(None, "appearance.sun_dir", f"expected a non-zero 3-vector, got {self.sun_dir!r}")
-        object.__setattr__(self, "sun_dir", tuple(float(v) for v in d / np.linalg.norm(d)))
+        object.__setattr__(self, "sun_dir", tuple(float(v) for v in d / norm))
         for name in ("sun_color", "ambient", "sky_zenith", "sky_horizon"):
             c = np.asarray(getattr(self, name), float)
             if c.shape != (3,) or not np.all((c >= 0) & (c <= 1)):
