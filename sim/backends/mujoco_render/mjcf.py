@@ -460,11 +460,11 @@ def _procedural_mean(name: str, variant: int, size: int) -> float:
 def _sky_weights(size: int) -> tuple[np.ndarray, np.ndarray]:
     """(alpha, 1 - alpha), each (3, size, size, 1) float64: the weight of the zenith colour in
     every pixel of MuJoCo's skybox gradient builtin on a side face (right, left, front and back
-    are the same), the up face and the down face,
-    with the builtin's own arithmetic (``BuiltinCube`` and ``interp`` of MuJoCo's user_texture.cc:
-    normalized pixel coordinates, the elevation through ``asin`` / ``acos``, a sigmoid clamped to
-    [0, 1]; Python's ``math`` is the C library's). ``tests/test_render.py`` checks the bytes
-    against MuJoCo's own compile of the builtin."""
+    are the same), the up face and the down face, with the builtin's own arithmetic
+    (``BuiltinCube`` and ``interp`` of MuJoCo's user_texture.cc: normalized pixel coordinates,
+    the elevation through ``asin`` / ``acos``, a sigmoid clamped to [0, 1]; Python's ``math`` is
+    the C library's). ``tests/test_render.py`` checks the bytes against MuJoCo's own compile of
+    the builtin."""
     corr = 1.0 / math.sqrt(2)
 
     def alpha(pos: float) -> float:
