@@ -435,6 +435,14 @@ def test_cast_frames_equals_one_cast_per_frame(rscene, casters):
             rc.cast_frames(specs, P, pose_offsets=[1, 2])
         with pytest.raises(sim.ConfigError, match="specs"):
             rc.cast_frames(specs[:2], P)
+    for backend, opts in (("warp", {"device": "cpu"}), ("embree", {})):  # an empty scene: every ray misses
+        rc = get_raycaster(Scene("empty"), backend, **opts)
+        got = rc.cast_frames(specs[:2], P[:2], seed=5, pose_offsets=offsets[:2])
+        for k in range(2):
+            one = rc.cast(specs[k], P[k:k + 1], seed=5, pose_offset=offsets[k])
+            assert got[k].spec is specs[k] and not got[k].hit.any()
+            for name in OUTPUTS:
+                assert np.array_equal(getattr(got[k], name), getattr(one, name)), (backend, k, name)
 
 
 # -- (g) Ouster beam-origin offset -------------------------------------------------------------------

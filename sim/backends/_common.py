@@ -3,7 +3,7 @@ instance poses, input checks and the :class:`RayHits` result of low-level querie
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -78,8 +78,6 @@ def frame_offsets(pose_offsets, n: int) -> list[int]:
 def same_but_noise(specs: list[LidarSpec]) -> bool:
     """Whether every spec is the first one with another noise model alone (the other fields
     the very same objects, as ``dataclasses.replace(spec, noise=...)`` leaves them)."""
-    from dataclasses import fields
-
     s0 = specs[0]
     names = [f.name for f in fields(s0) if f.name != "noise"]
     return all(type(s) is type(s0) and all(getattr(s, n) is getattr(s0, n) for n in names) for s in specs[1:])
@@ -304,13 +302,25 @@ class RaycasterBase:
         """One scan per pose, each with its own spec (one LiDAR whose noise model changes from
         frame to frame, e.g. under a scenario's ``lidar_noise``): scan ``k`` is the one-scan batch
         ``cast(specs[k], poses[k:k + 1], seed, pose_offsets[k])`` returns, bit for bit (default
-        offsets: ``0 .. len(poses) - 1``). This default makes those calls; a backend may trace
-        them as one batch."""
+        offsets: ``0 .. len(poses) - 1``). Specs that differ in their noise models alone are
+        traced as one batch where the backend can (:meth:`_cast_per_pose`), else frame by frame."""
         P = check_poses(poses)
         offs = frame_offsets(pose_offsets, len(P))
         if len(specs) != len(P):
             raise ConfigError(None, "specs", f"expected one spec per pose ({len(P)}), got {len(specs)}")
+        if len(P) > 1 and same_but_noise(specs):
+            from . import _post
+
+            sb = self._cast_per_pose(specs[0], P, seed, _post.frame_params(specs, seed, offs))
+            if sb is not None:
+                return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
         return [self.cast(sp, P[k:k + 1], seed=seed, pose_offset=offs[k])[0] for k, sp in enumerate(specs)]
+
+    def _cast_per_pose(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch | None:
+        """The scans of ``spec``'s rays from poses ``P`` (checked), pose ``p`` finished with
+        ``prms[p]`` (its :class:`~sim.backends._post.ScanParams`); None where the backend has no
+        such cast (:meth:`cast_frames` then casts frame by frame)."""
+        return None
 
     def closest_point(self, points, max_dist: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """Distance (m, float32; inf if none within ``max_dist``) from each world point (M, 3)

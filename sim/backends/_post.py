@@ -334,6 +334,13 @@ def scan_params(spec: LidarSpec, seed: int, pose_offset: int = 0) -> ScanParams:
     return prm
 
 
+def frame_params(specs: list[LidarSpec], seed: int, pose_offsets: list[int]) -> list[ScanParams]:
+    """The :class:`ScanParams` of each pose of a batch whose pose ``k`` is a frame of its own:
+    ``specs[k]``'s parameters, noise keyed by ``pose_offsets[k]`` (the kernels key pose ``p`` by
+    ``pose_offset + p``, so each holds ``pose_offsets[k] - k``)."""
+    return [scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, pose_offsets))]
+
+
 def max_ray_t(spec: LidarSpec) -> float:
     """Longest beam-origin-to-hit distance worth tracing (m)."""
     return float(spec.max_range - spec.beam_origin_offset_m)

@@ -13,8 +13,8 @@ Results do not depend on the thread count or the chunking. (Chunks much smaller 
 lose parallel efficiency to the per-call work embreex does with the GIL held.) A cast with fewer
 chunks than threads (one pose of <= ``chunk_rays`` rays: a streamed frame with its own noise
 spec) is cut into one sector per thread; a scenario's chunk of frames whose specs differ in
-their noise alone is one batch (:meth:`EmbreeRaycaster.cast_frames`: each pose finished with its
-own noise parameters and key). The trace hands embreex the chunk's slice of the ``t``
+their noise alone is one batch (:meth:`~sim.backends.RaycasterBase.cast_frames`: each pose
+finished with its own noise parameters and key). The trace hands embreex the chunk's slice of the ``t``
 buffer as ``dists``, which embreex writes in place; only its face ids are copied.
 
 What embreex (4.4) offers and does not (so the scans' trace goes around it, see _embree_packets): ``EmbreeScene.run`` loops ``rtcIntersect1`` over the
@@ -32,7 +32,6 @@ import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
 
 import numpy as np
 import warp as wp
@@ -42,7 +41,7 @@ from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _embree_fast, _embree_packets, _post, usable_cpus
-from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses, frame_offsets, same_but_noise
+from ._common import FLOAT32_MAX, PreparedGeometry, RaycasterBase, check_poses
 
 
 class _RayBuffer:
@@ -191,25 +190,13 @@ class EmbreeRaycaster(RaycasterBase):
 
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
-        return self._cast(spec, P, seed, [_post.scan_params(spec, seed, pose_offset)] * len(P))
+        return self._cast_per_pose(spec, P, seed, [_post.scan_params(spec, seed, pose_offset)] * len(P))
 
-    def cast_frames(self, specs: list[LidarSpec], poses, seed: int = 0, pose_offsets=None) -> list[ScanBatch]:
-        """:meth:`RaycasterBase.cast_frames` as one batch (its chunks spread over the thread pool)
-        when the specs differ in their noise models alone: pose ``k`` is finished with its own
-        spec's parameters and noise key (``pose_offsets[k]``), so every scan is the one a cast of
-        its own would return (results do not depend on the chunking)."""
-        P = check_poses(poses)
-        offs = frame_offsets(pose_offsets, len(P))
-        if len(specs) != len(P) or len(P) < 2 or not same_but_noise(specs):
-            return super().cast_frames(specs, P, seed, offs)
-        # (the kernel keys pose p's noise by pose_offset + p)
-        prms = [_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))]
-        sb = self._cast(specs[0], P, seed, prms)
-        return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
-
-    def _cast(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch:
+    def _cast_per_pose(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch:
         """The scans of ``spec``'s rays from poses ``P``, pose ``p`` finished with ``prms[p]``
-        (its :class:`~sim.backends._post.ScanParams`: range limits, noise model and key)."""
+        (its :class:`~sim.backends._post.ScanParams`: range limits, noise model and key); a
+        scenario's chunk of frames is one batch of chunks over the thread pool (results do not
+        depend on the chunking)."""
         R = spec.n_rays
         total = len(P) * R
         cpu = self._cpu

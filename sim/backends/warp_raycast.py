@@ -9,7 +9,6 @@ thread pool (``threads``, default: the CPU count). Results do not depend on the 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
 
 import numpy as np
 
@@ -19,7 +18,7 @@ from ..scan import ScanBatch
 from ..scene import Scene
 from ..sensors.spec import LidarSpec
 from . import _post
-from ._common import FLOAT32_MAX, RaycasterBase, check_poses, frame_offsets, same_but_noise
+from ._common import FLOAT32_MAX, RaycasterBase, check_poses
 from ._post import FaceData, ScanOut, ScanParams, closest_kernel, finish_ray
 
 wp.set_module_options({"enable_backward": False})
@@ -154,12 +153,20 @@ class WarpRaycaster(RaycasterBase):
             P = check_poses(poses)
             Pw = _post.poses_array(P, self.device)
             n_poses = len(P)
+        out = self._scan(spec, Pw, n_poses, [_post.scan_params(spec, seed, pose_offset)], out)
+        if synchronize:
+            wp.synchronize_device(self.device)
+        return out
+
+    def _scan(self, spec: LidarSpec, Pw: wp.array, n_poses: int, prms: list, out=None) -> "_post.ScanArrays":
+        """Launch the scans of ``spec`` from the ``n_poses`` poses ``Pw``, finished with
+        ``prms[0]`` (one :class:`~sim.backends._post.ScanParams`) or pose ``p`` with ``prms[p]``."""
         total = n_poses * spec.n_rays
         if out is None:
             out = _post.ScanArrays.empty(total, self.device)
         elif len(out.range) != total:
             raise ValueError(f"out holds {len(out.range)} rays, the cast needs {total}")
-        prm = _post.scan_params(spec, seed, pose_offset)
+        per_pose = len(prms) > 1
         pat = _post.pattern(spec, self.device)
         if self.mesh is None:  # empty scene: every ray misses
             face = wp.full(spec.n_rays, -1, dtype=wp.int32, device=self.device)
@@ -168,42 +175,23 @@ class WarpRaycaster(RaycasterBase):
             for p in range(n_poses):
                 wp.launch(_post.finish_kernel, dim=spec.n_rays, device=self.device,
                           inputs=[p, 0, Pw, pat.origins, pat.directions, order, t, face,
-                                  _empty_faces(self.device), prm, out.struct])
+                                  _empty_faces(self.device), prms[p if per_pose else 0], out.struct])
         else:
             max_t = _post.max_ray_t(spec)
-            prms = wp.array([prm], dtype=ScanParams, device=self.device)
+            pa = wp.array(prms, dtype=ScanParams, device=self.device)
             self._launch(scan_kernel, total, lambda s: [self.mesh.id, s, max_t, spec.n_rays, Pw, pat.origins,
-                                                         pat.directions, self._faces, prms, 0, out.struct])
-        if synchronize:
-            wp.synchronize_device(self.device)
+                                                         pat.directions, self._faces, pa, int(per_pose), out.struct])
         return out
 
     def cast(self, spec: LidarSpec, poses, seed: int = 0, pose_offset: int = 0) -> ScanBatch:
         P = check_poses(poses)
         return self.cast_arrays(spec, P, seed, pose_offset).to_scan_batch(spec, P, seed)
 
-    def cast_frames(self, specs: list[LidarSpec], poses, seed: int = 0, pose_offsets=None) -> list[ScanBatch]:
-        """:meth:`RaycasterBase.cast_frames` as one launch when the specs differ in their noise
-        models alone (:func:`scan_kernel` with ``per_pose``: pose ``k`` finished with its own spec's
-        parameters and noise key), so every scan is the one a cast of its own would return."""
-        P = check_poses(poses)
-        offs = frame_offsets(pose_offsets, len(P))
-        if len(specs) != len(P) or len(P) < 2 or self.mesh is None or not same_but_noise(specs):
-            return super().cast_frames(specs, P, seed, offs)
-        spec = specs[0]
-        total = len(P) * spec.n_rays
-        out = _post.ScanArrays.empty(total, self.device)
-        # (the kernel keys pose p's noise by pose_offset + p)
-        prms = wp.array([_post.scan_params(sp, seed, o - k) for k, (sp, o) in enumerate(zip(specs, offs))],
-                        dtype=ScanParams, device=self.device)
-        pat = _post.pattern(spec, self.device)
-        Pw = _post.poses_array(P, self.device)
-        max_t = _post.max_ray_t(spec)
-        self._launch(scan_kernel, total, lambda s: [self.mesh.id, s, max_t, spec.n_rays, Pw, pat.origins,
-                                                     pat.directions, self._faces, prms, 1, out.struct])
+    def _cast_per_pose(self, spec: LidarSpec, P: np.ndarray, seed: int, prms: list) -> ScanBatch:
+        """One launch: :func:`scan_kernel` with ``per_pose`` (see :meth:`RaycasterBase._cast_per_pose`)."""
+        out = self._scan(spec, _post.poses_array(P, self.device), len(P), prms)
         wp.synchronize_device(self.device)
-        sb = out.to_scan_batch(spec, P, seed)
-        return [replace(sb[k], spec=sp) for k, sp in enumerate(specs)]
+        return out.to_scan_batch(spec, P, seed)
 
     def trace(self, origins: np.ndarray, dirs: np.ndarray, max_t: float) -> tuple[np.ndarray, np.ndarray]:
         M = len(origins)
