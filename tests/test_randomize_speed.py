@@ -1,7 +1,8 @@
 """The fast paths of domain randomization (issue 15 speed) give what the plain code gives: the
 placement surface of a scene with instances appended (extended, not rebuilt), the vectorized
-per-material colour draw, and the renderer's appearance written straight into MuJoCo's geom
-buffer. Uses test_dataset's mini town."""
+per-material colour draw, the renderer's appearance written straight into MuJoCo's geom
+buffer, and the image effects' tone table and in-place fog (bit for bit the per-pixel arithmetic).
+Uses test_dataset's mini town."""
 import colorsys
 import sys
 from pathlib import Path
@@ -449,3 +450,86 @@ def test_copied_draws_equal_deepcopy_and_share_nothing_mutable():
         assert d == ref and repr(d) == repr(ref)
 
     check()
+
+
+def _camera_effects_per_pixel(rgb, values, rng, draw_wb):
+    """camera_effects' image arithmetic written per pixel, as it was before the tone table."""
+    import io
+
+    from PIL import Image
+
+    from sim.randomize.randomizers.camera import _blur
+
+    wb = 1.0 + draw_wb(rng)
+    angle = rng.uniform(0, np.pi)
+    out = []
+    for img in rgb:
+        x = img.astype(np.float32) / 255.0
+        x = x * (2.0 ** values["exposure_ev"]) * wb.astype(np.float32)
+        x = np.clip(x, 0, 1) ** (1.0 / values["gamma"])
+        x = _blur(x * 255.0, values["blur_px"], angle)
+        if values["noise_std"] > 0:
+            x = x + rng.normal(0, values["noise_std"], x.shape).astype(np.float32)
+        x = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+        if values["jpeg_quality"] < 100:
+            buf = io.BytesIO()
+            Image.fromarray(x).save(buf, format="JPEG", quality=int(values["jpeg_quality"]))
+            x = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+        out.append(x)
+    return np.stack(out)
+
+
+def test_camera_effects_tone_table_equals_the_per_pixel_arithmetic():
+    from sim.randomize.randomizers.camera import CameraEffects, _tone_table
+    from sim.sensors.camera import CameraSpec, Frames
+
+    fx = CameraEffects()
+    g = np.random.default_rng(7)
+    levels = np.arange(256, dtype=np.uint8)
+    for case in range(60):
+        values = {"exposure_ev": float(g.uniform(-3, 3)), "gamma": float(g.uniform(0.3, 3.0)),
+                  "blur_px": float(g.choice([0, 1, 2, 3, 5, 8])), "noise_std": float(g.choice([0, g.uniform(0, 9)])),
+                  "jpeg_quality": int(g.choice([100, int(g.integers(20, 100))]))}
+        if case == 0:  # the edges: levels clipped at both ends, no effect but the tone curve
+            values.update(exposure_ev=2.5, gamma=1.0, blur_px=0, noise_std=0.0, jpeg_quality=100)
+        h, w = (int(g.integers(1, 40)), int(g.integers(1, 40))) if case % 3 else (17, 23)
+        rgb = g.integers(0, 256, (int(g.integers(1, 3)), h, w, 3), dtype=np.uint8)
+        rgb[0, 0, 0] = (0, 128, 255)
+        seed = int(g.integers(1 << 31))
+        frames = Frames(CameraSpec("t", w, h, fovy_deg=60), np.tile(np.eye(4), (len(rgb), 1, 1)), rgb=rgb.copy())
+        got = fx.image(frames, dict(values), np.random.default_rng(seed), {})
+        assert np.array_equal(frames.rgb, rgb)  # (the rendered frames are not written to)
+        want = _camera_effects_per_pixel(rgb, values, np.random.default_rng(seed),
+                                         lambda r: fx.draw_many("white_balance", r, 3))
+        assert got.rgb.dtype == np.uint8 and np.array_equal(got.rgb, want), (case, values)
+        # the table itself is the per-pixel arithmetic of every level (a full 256-level image)
+        wb = 1.0 + fx.draw_many("white_balance", np.random.default_rng(seed), 3)
+        x = np.repeat(levels[:, None], 3, 1).astype(np.float32) / 255.0
+        x = x * (2.0 ** values["exposure_ev"]) * wb.astype(np.float32)
+        x = (np.clip(x, 0, 1) ** (1.0 / values["gamma"])) * 255.0
+        assert np.array_equal(_tone_table(values["exposure_ev"], wb, values["gamma"]).T.view(np.uint32),
+                              x.view(np.uint32))
+
+
+def test_fog_in_place_equals_the_blend_formula():
+    from types import SimpleNamespace
+
+    from sim.randomize.randomizers.lighting import Fog
+    from sim.sensors.camera import CameraSpec, Frames
+
+    fog = Fog()
+    g = np.random.default_rng(3)
+    for case in range(30):
+        n, h, w = int(g.integers(1, 3)), int(g.integers(1, 30)), int(g.integers(1, 30))
+        rgb = g.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
+        depth = np.where(g.random((n, h, w)) < 0.2, 0.0, g.uniform(0.1, 300, (n, h, w))).astype(np.float32)
+        dens = float(g.choice([0.004, 0.012, 0.03, g.uniform(0, 1)]))
+        hor_rgb = tuple(g.random(3)) if case % 2 else None
+        env = {"appearance": SimpleNamespace(sky_horizon=hor_rgb)} if hor_rgb else {}
+        frames = Frames(CameraSpec("t", w, h, fovy_deg=60), np.tile(np.eye(4), (n, 1, 1)), rgb=rgb.copy(), depth=depth)
+        got = fog.image(frames, {"density": dens}, None, env)
+        hor = np.asarray(hor_rgb or (0.72, 0.83, 0.95), np.float32) * 255.0
+        t = np.where(depth > 0, np.exp(-dens * depth), 0.0)[..., None]
+        want = np.clip(np.rint(rgb.astype(np.float32) * t + hor * (1.0 - t)), 0, 255).astype(np.uint8)
+        assert np.array_equal(got.rgb, want), case
+        assert np.array_equal(frames.rgb, rgb) and got.depth is depth

@@ -25,6 +25,10 @@ sim side: town seed 0, traversals sim_a..sim_d driven with the noise-free OS1-64
 columns, a scan every 2 m, ``--frames`` per traversal, default 60); there each traversal is a
 randomized scene (scope ``traversal``) and the neutral run derives one per traversal too (its
 conditions' object changes), and there is no camera.
+
+``--task cli``: what ``simgen generate --scene town [--scenario dr-town] --frames N`` makes with the
+CLI's defaults: random mode under the scene-derived rules, the default rig (OS1-64 + a 640x480
+RGB / semantic / depth / instance camera), compact frames, every labeler; capture seed 0.
 """
 from __future__ import annotations
 
@@ -46,14 +50,17 @@ def _children_cpu() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--task", choices=("seg", "placerec"), default="seg")
+    ap.add_argument("--task", choices=("seg", "placerec", "cli"), default="seg")
     ap.add_argument("--frames", type=int, default=None, help="seg: frames (48); placerec: per traversal (60)")
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--scenario", default="dr-town")
     ap.add_argument("--frames-per-iteration", type=int, default=None, help="override the scenario's")
-    ap.add_argument("--frame-format", choices=("v1", "compact"), default="v1", help="both runs' frame format")
+    ap.add_argument("--frame-format", choices=("v1", "compact"), default=None,
+                    help="both runs' frame format (default v1; --task cli: compact, as the CLI)")
     a = ap.parse_args()
+    a.frame_format_given = a.frame_format
+    a.frame_format = a.frame_format or "v1"
     if a.frames is None:
         a.frames = 48 if a.task == "seg" else 60
     scenario = a.scenario if a.frames_per_iteration is None else {"extends": a.scenario,
@@ -78,6 +85,16 @@ def main() -> None:
                               progress=False, frame_format=a.frame_format)
         what = f"placerec: {len(SIM_TRAVERSALS)} traversals x {a.frames} frames, OS1-64 x 512"
         n_frames = len(SIM_TRAVERSALS) * a.frames
+    elif a.task == "cli":
+        from sim.capture.rig import default_rig
+
+        cli_rig = default_rig("random")
+        fmt = "compact" if a.frame_format_given is None else a.frame_format
+
+        def run(out, sc):
+            generate(town, "random", cli_rig, a.frames, out, seed=0, scenario=sc, progress=False, frame_format=fmt)
+        what = f"cli: {a.frames} frames, the default rig (OS1-64 + 640x480 camera), scene-derived rules, {fmt} frames"
+        n_frames = a.frames
     else:
         def run(out, sc):
             generate(town, "random", rig, a.frames, out, seed=202, rules=_rules(town), scenario=sc, progress=False,

@@ -71,13 +71,23 @@ def _blur(img: np.ndarray, length: float, angle: float) -> np.ndarray:
         return img
     acc = np.zeros(img.shape, np.float32)
     pad = n + 1
-    p = np.pad(img.astype(np.float32), ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+    p = np.pad(np.asarray(img, np.float32), ((pad, pad), (pad, pad), (0, 0)), mode="edge")
     H, W = img.shape[:2]
     for k in range(n):
         t = k - (n - 1) / 2
         dy, dx = int(round(t * np.sin(angle))), int(round(t * np.cos(angle)))
         acc += p[pad + dy:pad + dy + H, pad + dx:pad + dx + W]
     return acc / n
+
+
+def _tone_table(exposure_ev: float, wb: np.ndarray, gamma: float) -> np.ndarray:
+    """(3, 256) float32: each channel's 8-bit levels after exposure (EV), white balance (the
+    three gains), clipping to [0, 1] and gamma, back on the 0-255 scale -- the float32
+    arithmetic of a pixel, done once per level instead of once per pixel (the same bits)."""
+    x = np.arange(256, dtype=np.float32)[:, None] / 255.0
+    x = x * (2.0 ** exposure_ev) * wb.astype(np.float32)
+    x = np.clip(x, 0, 1) ** (1.0 / gamma)
+    return np.ascontiguousarray((x * 255.0).T)
 
 
 @register
@@ -99,15 +109,19 @@ class CameraEffects(Randomizer):
         wb = 1.0 + self.draw_many("white_balance", rng, 3)
         angle = rng.uniform(0, np.pi)
         values["white_balance_rgb"] = [round(float(w), 6) for w in wb]
+        table = _tone_table(values["exposure_ev"], wb, values["gamma"])
         out = []
         for img in frames.rgb:
-            x = img.astype(np.float32) / 255.0
-            x = x * (2.0 ** values["exposure_ev"]) * wb.astype(np.float32)
-            x = np.clip(x, 0, 1) ** (1.0 / values["gamma"])
-            x = _blur(x * 255.0, values["blur_px"], angle)
-            if values["noise_std"] > 0:
-                x = x + rng.normal(0, values["noise_std"], x.shape).astype(np.float32)
-            x = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+            x = np.empty(img.shape, np.float32)
+            for c in range(img.shape[-1]):  # (the tone curve depends only on a pixel's level and channel)
+                x[..., c] = table[c][img[..., c]]
+            x = _blur(x, values["blur_px"], angle)
+            if values["noise_std"] > 0:  # normal(0, std): std x the standard normals, the same stream
+                z = rng.standard_normal(x.shape)
+                z *= values["noise_std"]
+                x += z.astype(np.float32)
+            np.rint(x, out=x)
+            x = np.clip(x, 0, 255, out=x).astype(np.uint8)
             q = int(values["jpeg_quality"])
             if q < 100:
                 from PIL import Image

@@ -76,7 +76,12 @@ class Fog(Randomizer):
             return frames
         app = env.get("appearance")
         hor = np.asarray(app.sky_horizon if app is not None else (0.72, 0.83, 0.95), np.float32) * 255.0
-        d = frames.depth.astype(np.float32)
-        t = np.where(d > 0, np.exp(-dens * d), 0.0)[..., None]
-        rgb = frames.rgb.astype(np.float32) * t + hor * (1.0 - t)
-        return replace(frames, rgb=np.clip(np.rint(rgb), 0, 255).astype(np.uint8))
+        d = np.asarray(frames.depth, np.float32)
+        t = np.where(d > 0, np.exp(-dens * d), 0.0)
+        rgb = frames.rgb.astype(np.float32)  # rgb * t + hor * (1 - t), in place, channel by channel
+        rgb *= t[..., None]
+        u = 1.0 - t
+        for c in range(rgb.shape[-1]):
+            rgb[..., c] += hor[c] * u
+        np.rint(rgb, out=rgb)
+        return replace(frames, rgb=np.clip(rgb, 0, 255, out=rgb).astype(np.uint8))
