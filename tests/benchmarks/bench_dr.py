@@ -26,6 +26,11 @@ columns, a scan every 2 m, ``--frames`` per traversal, default 60); there each t
 randomized scene (scope ``traversal``) and the neutral run derives one per traversal too (its
 conditions' object changes), and there is no camera.
 
+``--keep-models``: an upper bound, not a user's run: the randomized scenes' MuJoCo models are
+kept in memory from round to round (rounds 2+ of the scenario compile none; it still derives its
+scenes and builds their casters and render contexts), so it pays no more model set-up than
+neutral's disk-cached town.
+
 ``--task cli``: what ``simgen generate --scene town [--scenario dr-town] --frames N`` makes with the
 CLI's defaults: random mode under the scene-derived rules, the default rig (OS1-64 + a 640x480
 RGB / semantic / depth / instance camera), compact frames, every labeler; capture seed 0.
@@ -48,6 +53,20 @@ def _children_cpu() -> float:
     return t.children_user + t.children_system
 
 
+def _keep_randomized_models(mjcf) -> None:
+    """--keep-models: randomized (``one_off``) scenes' compiled models kept by content fingerprint."""
+    real, kept = mjcf._cached_compile, {}
+
+    def cached(scene, fingerprint, texture_size):
+        if not scene.meta.get("one_off"):
+            return real(scene, fingerprint, texture_size)
+        key = (fingerprint, texture_size)
+        if key not in kept:
+            kept[key] = real(scene, fingerprint, texture_size)
+        return kept[key]
+    mjcf._cached_compile = cached
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", choices=("seg", "placerec", "cli"), default="seg")
@@ -58,6 +77,8 @@ def main() -> None:
     ap.add_argument("--frames-per-iteration", type=int, default=None, help="override the scenario's")
     ap.add_argument("--frame-format", choices=("v1", "compact"), default=None,
                     help="both runs' frame format (default v1; --task cli: compact, as the CLI)")
+    ap.add_argument("--keep-models", action="store_true",
+                    help="upper bound: keep the randomized scenes' MuJoCo models from round to round")
     a = ap.parse_args()
     a.frame_format_given = a.frame_format
     a.frame_format = a.frame_format or "v1"
@@ -89,11 +110,12 @@ def main() -> None:
         from sim.capture.rig import default_rig
 
         cli_rig = default_rig("random")
-        fmt = "compact" if a.frame_format_given is None else a.frame_format
+        cli_fmt = "compact" if a.frame_format_given is None else a.frame_format
 
         def run(out, sc):
-            generate(town, "random", cli_rig, a.frames, out, seed=0, scenario=sc, progress=False, frame_format=fmt)
-        what = f"cli: {a.frames} frames, the default rig (OS1-64 + 640x480 camera), scene-derived rules, {fmt} frames"
+            generate(town, "random", cli_rig, a.frames, out, seed=0, scenario=sc, progress=False,
+                     frame_format=cli_fmt)
+        what = f"cli: {a.frames} frames, the default rig (OS1-64 + 640x480 camera), scene-derived rules, {cli_fmt} frames"
         n_frames = a.frames
     else:
         def run(out, sc):
@@ -102,6 +124,8 @@ def main() -> None:
         what = f"seg: {a.frames} frames, {a.size}x{a.size} camera"
         n_frames = a.frames
     import sim.backends.mujoco_render.mjcf as mjcf
+    if a.keep_models:
+        _keep_randomized_models(mjcf)
     from sim.backends import get_raycaster, gl, resolve_backend
     from sim.backends.mujoco_render import MujocoRenderer  # (imports outside the timing)
 
@@ -132,6 +156,7 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     fpi = f", frames_per_iteration {a.frames_per_iteration or 'as in the scenario'}" if a.task == "seg" else ""
     fmt = "" if a.frame_format == "v1" else f", {a.frame_format} frames"
+    fmt += ", randomized models kept across rounds (an upper bound)" if a.keep_models else ""
     print(f"load average {os.getloadavg()[0]:.2f}; {what}{fpi}{fmt}")
     best = {k: min(v) for k, v in times.items()}
     best_cpu = {k: min(v) for k, v in cpu.items()}
