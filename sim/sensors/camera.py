@@ -335,10 +335,8 @@ class Appearance:
         if any(getattr(self, name) is None for name in _CANON_FIELDS):  # (a scenario's replace() sets them all)
             (el_lo, el_hi), sun_c, (i_lo, i_hi), amb, zen, hor = _TOD[self.time_of_day]
             el, az = np.radians((el_lo + el_hi) / 2), np.radians(215.0)
-            canon = {"sun_dir": tuple(-np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])),
-                     "sun_color": sun_c, "sun_intensity": (i_lo + i_hi) / 2, "ambient": amb,
-                     "sky_zenith": zen, "sky_horizon": hor}
-            for name, v in canon.items():
+            sun_dir = tuple(-np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+            for name, v in zip(_CANON_FIELDS, (sun_dir, sun_c, (i_lo + i_hi) / 2, amb, zen, hor)):
                 if getattr(self, name) is None:
                     object.__setattr__(self, name, v)
         d = np.asarray(self.sun_dir, float)

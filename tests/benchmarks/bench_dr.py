@@ -80,8 +80,8 @@ def main() -> None:
     ap.add_argument("--keep-models", action="store_true",
                     help="upper bound: keep the randomized scenes' MuJoCo models from round to round")
     a = ap.parse_args()
-    a.frame_format_given = a.frame_format
-    a.frame_format = a.frame_format or "v1"
+    if a.frame_format is None:
+        a.frame_format = "compact" if a.task == "cli" else "v1"
     if a.frames is None:
         a.frames = 48 if a.task == "seg" else 60
     scenario = a.scenario if a.frames_per_iteration is None else {"extends": a.scenario,
@@ -110,12 +110,11 @@ def main() -> None:
         from sim.capture.rig import default_rig
 
         cli_rig = default_rig("random")
-        cli_fmt = "compact" if a.frame_format_given is None else a.frame_format
 
         def run(out, sc):
             generate(town, "random", cli_rig, a.frames, out, seed=0, scenario=sc, progress=False,
-                     frame_format=cli_fmt)
-        what = f"cli: {a.frames} frames, the default rig (OS1-64 + 640x480 camera), scene-derived rules, {cli_fmt} frames"
+                     frame_format=a.frame_format)
+        what = f"cli: {a.frames} frames, the default rig (OS1-64 + 640x480 camera), scene-derived rules"
         n_frames = a.frames
     else:
         def run(out, sc):
